@@ -1,0 +1,48 @@
+"""torchphong: classic lighting (ambient, point, spot and distant lights, the Phong reflection
+model) as batched, differentiable, exportable PyTorch modules over G-buffers.
+
+The stable entry points are :func:`load_gbuffer`, :func:`load_lights` and :func:`relight`
+(CONTRACT section 8); the building blocks are the light groups, :class:`PhongMaterial`,
+:func:`phong_illumination` (the one lighting formula) and :class:`PhongShading`.
+"""
+
+from ._checks import InputError
+from .analytic import sphere_gbuffer
+from .gbuffer import GBuffer, load_gbuffer
+from .lights import (
+    AmbientLights,
+    DirectionalLights,
+    Lights,
+    PointLights,
+    SpotLights,
+    attenuation,
+    spot_falloff,
+)
+from .lights_file import load_light_variants, load_lights, parse_lights
+from .materials import PhongMaterial
+from .reflection import phong_illumination
+from .relight import relight
+from .shading import PhongShading
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AmbientLights",
+    "DirectionalLights",
+    "GBuffer",
+    "InputError",
+    "Lights",
+    "PhongMaterial",
+    "PhongShading",
+    "PointLights",
+    "SpotLights",
+    "attenuation",
+    "load_gbuffer",
+    "load_light_variants",
+    "load_lights",
+    "parse_lights",
+    "phong_illumination",
+    "relight",
+    "sphere_gbuffer",
+    "spot_falloff",
+]

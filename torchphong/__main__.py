@@ -1,0 +1,7 @@
+"""``python -m torchphong``: the same command line as ``torchphong``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

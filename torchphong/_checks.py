@@ -1,0 +1,42 @@
+"""The one validation style of torchphong: raise :class:`InputError` naming what is wrong."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from torch import Tensor
+
+
+class InputError(ValueError):
+    """Bad input from a user: a file, a key, a shape or a value. The CLI maps it to exit 2."""
+
+
+def check_vectors(name: str, x: Tensor, *, dim: int = 1, size: int = 3) -> None:
+    """Raise unless ``x`` is a floating tensor with ``size`` entries along ``dim``."""
+    if not x.is_floating_point():
+        raise InputError(f"{name} must be a floating-point tensor, got {x.dtype}")
+    if x.ndim < 2 or x.shape[dim] != size:
+        raise InputError(f"{name} must have {size} entries along dim {dim}, got {tuple(x.shape)}")
+
+
+def check_light_field(name: str, x: Tensor, last: int | None) -> None:
+    """Raise unless ``x`` is ``(B, L, last)`` (or ``(B, L)`` when ``last`` is None) and floating."""
+    want = 2 if last is None else 3
+    if not x.is_floating_point():
+        raise InputError(f"{name} must be a floating-point tensor, got {x.dtype}")
+    if x.ndim != want or (last is not None and x.shape[-1] != last):
+        shape = "(B, L)" if last is None else f"(B, L, {last})"
+        raise InputError(f"{name} must have shape {shape}, got {tuple(x.shape)}")
+
+
+def check_same_lights(group: str, shapes: dict[str, Sequence[int]]) -> None:
+    """Raise unless every field of a light group has the same light count ``L``."""
+    counts = {name: shape[1] for name, shape in shapes.items()}
+    if len(set(counts.values())) > 1:
+        raise InputError(f"{group}: fields disagree on the number of lights: {counts}")
+
+
+def check_choice(name: str, value: str, choices: Sequence[str]) -> None:
+    """Raise unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")

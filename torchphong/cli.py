@@ -1,0 +1,107 @@
+"""The ``torchphong`` command line (CONTRACT section 5). Bad input exits 2 with one line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import torch
+
+from ._checks import InputError
+from .image_io import FORMATS
+from .lights_file import load_light_variants, read_lights_json
+from .reflection import CONVENTIONS
+from .relight import DEFAULT_TILE_PIXELS
+from .relight_job import run_relight
+
+DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32, "float64": torch.float64}
+
+
+def _background(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected R,G,B (three numbers), got {text!r}")
+    return values
+
+
+def _device(name: str) -> torch.device:
+    try:
+        device = torch.device(name)
+    except RuntimeError as error:
+        raise InputError(f"--device: {error}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device {name}: CUDA is not available on this machine")
+    return device
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="torchphong", description="Batched, differentiable Phong lighting.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    relight = commands.add_parser(
+        "relight",
+        help="relight G-buffer files under one or more light variants",
+        description="Shade G-buffer .npz files (CONTRACT section 6) under the lights of LIGHTS.json; "
+        "one image per input and variant: OUTDIR/STEM.EXT, or OUTDIR/STEM_K.EXT for several variants. "
+        "Existing outputs are skipped unless --overwrite; inputs are never modified.",
+    )
+    relight.add_argument("gbuffers", nargs="+", metavar="GBUFFER", help="G-buffer .npz files")
+    relight.add_argument("--lights", required=True, metavar="LIGHTS.json",
+                         help="a list of lights, a list of such lists (variants), or an object with 'lights'")
+    relight.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    relight.add_argument("--format", choices=FORMATS, default="png", help="output format (default png)")
+    relight.add_argument("--convention", choices=CONVENTIONS, default=None,
+                         help="lighting equations (default: the lights file's 'convention', else lecture)")
+    relight.add_argument("--two-sided", action="store_true", default=None, help="flip normals facing away")
+    relight.add_argument("--background", type=_background, default=(0.0, 0.0, 0.0), metavar="R,G,B",
+                         help="linear background colour (default 0,0,0)")
+    relight.add_argument("--batch-size", type=int, default=8, help="frames shaded together (default 8)")
+    relight.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    relight.add_argument("--dtype", choices=DTYPES, default="float32", help="G-buffer precision (default float32)")
+    relight.add_argument("--compile", action="store_true", help="torch.compile the shading stage")
+    relight.add_argument("--tile-pixels", type=int, default=DEFAULT_TILE_PIXELS,
+                         help=f"pixels per eager shading step, bounds memory (default {DEFAULT_TILE_PIXELS})")
+    relight.add_argument("--overwrite", action="store_true", help="redo outputs that exist")
+    relight.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _relight(args: argparse.Namespace) -> int:
+    _, options, _ = read_lights_json(args.lights)
+    convention = args.convention or options.get("convention", "lecture")
+    variants = load_light_variants(args.lights, convention=convention)
+    summary = run_relight(
+        args.gbuffers,
+        variants,
+        args.output,
+        fmt=args.format,
+        batch_size=args.batch_size,
+        device=_device(args.device),
+        dtype=DTYPES[args.dtype],
+        convention=convention,
+        two_sided=bool(args.two_sided),
+        background=args.background,
+        overwrite=args.overwrite,
+        compile=args.compile,
+        tile_pixels=args.tile_pixels,
+        progress=not args.quiet,
+    )
+    print(f"relight: wrote {summary['written']} image(s), skipped {summary['skipped']} existing", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status (2 for bad input)."""
+    args = _parser().parse_args(argv)
+    try:
+        return {"relight": _relight}[args.command](args)
+    except InputError as error:
+        print(f"torchphong {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

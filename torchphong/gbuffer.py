@@ -1,0 +1,209 @@
+"""The G-buffer: per-pixel surface samples, the contract between rasterizer and shading.
+
+In Python every image-like field is ``B x C x H x W`` (PyTorch/kornia); on disk a file
+holds one frame as ``H x W x C`` arrays (CONTRACT section 6). A field that was not
+produced (or is not needed) is None.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ._atomic import atomic_output
+from ._checks import InputError
+
+#: Channels of every image-like field, in file order.
+CHANNELS = {
+    "position": 3,
+    "normal": 3,
+    "ka": 3,
+    "kd": 3,
+    "ks": 3,
+    "shininess": 1,
+    "mask": 1,
+    "depth": 1,
+    "face_id": 1,
+}
+#: Fields a file must hold to be shaded; material maps default as a scene's material does.
+REQUIRED = ("position", "normal", "mask", "eye")
+MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
+
+
+@dataclass(frozen=True)
+class GBuffer:
+    """Per-pixel surface samples of ``B`` frames (nearest surface only).
+
+    Attributes:
+        position: ``(B, 3, H, W)`` world-space position; 0 off-mask.
+        normal: ``(B, 3, H, W)`` unit world-space shading normal; 0 off-mask.
+        ka, kd, ks: ``(B, 3, H, W)`` material reflectances.
+        shininess: ``(B, 1, H, W)`` specular exponent.
+        mask: ``(B, 1, H, W)`` 1 where a surface was hit, else 0 (the background).
+        depth: ``(B, 1, H, W)`` distance along the camera's viewing axis.
+        face_id: ``(B, 1, H, W)`` int64 index of the face hit, -1 on the background.
+        eye: ``(B, 3)`` camera position in world space.
+    """
+
+    position: Tensor | None = None
+    normal: Tensor | None = None
+    ka: Tensor | None = None
+    kd: Tensor | None = None
+    ks: Tensor | None = None
+    shininess: Tensor | None = None
+    mask: Tensor | None = None
+    depth: Tensor | None = None
+    face_id: Tensor | None = None
+    eye: Tensor | None = None
+
+    def fields(self) -> dict[str, Tensor]:
+        """The fields that are present, by name."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+
+    def replace(self, **changes: Tensor | None) -> GBuffer:
+        """A copy with some fields replaced (or dropped with None)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.mask.shape[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.mask.shape[2])
+
+    @property
+    def width(self) -> int:
+        return int(self.mask.shape[3])
+
+    def rows(self, start: int, stop: int) -> GBuffer:
+        """The image rows ``start:stop`` of every image-like field (``eye`` is kept)."""
+        return self.replace(
+            **{name: value[:, :, start:stop] for name, value in self.fields().items() if name != "eye"}
+        )
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> GBuffer:
+        """Move to ``device`` and cast floating fields to ``dtype`` (``face_id`` stays int64).
+
+        Casting to a narrower dtype saturates instead of overflowing: float16 cannot hold a
+        shininess of 1e5, which becomes 65504 rather than inf.
+        """
+        changes = {}
+        for name, value in self.fields().items():
+            if dtype is not None and value.is_floating_point() and value.dtype != dtype:
+                limit = torch.finfo(dtype).max
+                value = value.clamp(-limit, limit) if torch.finfo(value.dtype).max > limit else value
+                value = value.to(dtype)
+            changes[name] = value.to(device) if device is not None else value
+        return self.replace(**changes)
+
+    def detach(self) -> GBuffer:
+        return self.replace(**{name: value.detach() for name, value in self.fields().items()})
+
+    @staticmethod
+    def cat(frames: list[GBuffer]) -> GBuffer:
+        """Concatenate along the batch dimension; all frames must hold the same fields and size."""
+        names = [sorted(f.fields()) for f in frames]
+        if any(n != names[0] for n in names):
+            raise InputError(f"cannot batch G-buffers with different fields: {names}")
+        return GBuffer(**{name: torch.cat([getattr(f, name) for f in frames]) for name in names[0]})
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write one frame (``B == 1``) to ``path`` as an ``.npz`` of ``H x W x C`` arrays, atomically."""
+        if self.batch_size != 1:
+            raise InputError(f"a G-buffer file holds one frame; this G-buffer has B = {self.batch_size}")
+        arrays = {}
+        for name, value in self.fields().items():
+            value = value.detach().cpu()[0]
+            if name == "eye":
+                arrays[name] = value.to(torch.float32).numpy()
+            elif name == "face_id":
+                arrays[name] = value.permute(1, 2, 0).to(torch.int64).numpy()
+            else:
+                arrays[name] = value.permute(1, 2, 0).to(torch.float32).numpy()
+        with atomic_output(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+
+
+# So torch.export and torch.compile can take a GBuffer as an input (fields may be None).
+torch.export.register_dataclass(GBuffer, serialized_type_name="torchphong.GBuffer")
+
+
+def _array_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shapes and dtypes of the arrays in an ``.npz``, read from their headers only."""
+    headers = {}
+    with zipfile.ZipFile(path) as archive:
+        for member in archive.namelist():
+            if not member.endswith(".npy"):
+                continue
+            with archive.open(member) as f:
+                version = np.lib.format.read_magic(f)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, _, dtype = read(f)
+            headers[member[: -len(".npy")]] = (tuple(shape), dtype)
+    return headers
+
+
+def inspect_gbuffer(path: str | os.PathLike) -> tuple[int, int]:
+    """Check a G-buffer file's arrays without loading them; return its ``(height, width)``.
+
+    Raises:
+        InputError: naming the file and the missing or malformed array.
+    """
+    path = Path(path)
+    try:
+        headers = _array_headers(path)
+    except (OSError, zipfile.BadZipFile, ValueError) as error:
+        raise InputError(f"{path}: not a readable G-buffer .npz ({error})") from None
+    for name in REQUIRED:
+        if name not in headers:
+            raise InputError(f"{path}: G-buffer has no {name!r} array")
+    shape, _ = headers["eye"]
+    if shape != (3,):
+        raise InputError(f"{path}: 'eye' must have shape (3,), got {shape}")
+    size = None
+    for name, channels in CHANNELS.items():
+        if name not in headers:
+            continue
+        shape, dtype = headers[name]
+        if len(shape) != 3 or shape[2] != channels:
+            raise InputError(f"{path}: {name!r} must be H x W x {channels}, got {shape}")
+        if size is not None and shape[:2] != size:
+            raise InputError(f"{path}: {name!r} is {shape[0]} x {shape[1]}, other arrays are {size[0]} x {size[1]}")
+        size = shape[:2]
+        if dtype.kind not in "fiub":
+            raise InputError(f"{path}: {name!r} has non-numeric dtype {dtype}")
+    return size
+
+
+def load_gbuffer(path: str | os.PathLike) -> GBuffer:
+    """Read a G-buffer ``.npz`` (CONTRACT section 6) as ``(1, C, H, W)`` tensors.
+
+    Unknown arrays are ignored. Missing material maps take the scene defaults
+    (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``); ``position``, ``normal``,
+    ``mask`` and ``eye`` are required.
+
+    Raises:
+        InputError: naming the file and the missing or malformed array.
+    """
+    height, width = inspect_gbuffer(path)
+    fields = {}
+    with np.load(path, allow_pickle=False) as arrays:
+        for name, channels in CHANNELS.items():
+            if name in arrays.files:
+                array = torch.from_numpy(np.ascontiguousarray(arrays[name]))
+                dtype = torch.int64 if name == "face_id" else torch.float32
+                fields[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
+        fields["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
+    for name, value in MATERIAL_DEFAULTS.items():
+        if name not in fields:
+            fields[name] = torch.full((1, CHANNELS[name], height, width), value)
+    return GBuffer(**fields)

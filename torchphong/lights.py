@@ -1,0 +1,336 @@
+"""Light sources, stacked along a light axis: every field is ``B x L x ...``.
+
+A group holds ``L`` lights of one kind for each of ``B`` batch elements (``B = 1``
+broadcasts over the batch), so each sample can have its own lights and a scene mixes any
+kinds and counts through :class:`Lights`. Fields are buffers; :meth:`LightGroup.learn`
+turns chosen ones into ``nn.Parameter`` s. An intensity that a group does not have is
+``None``, and the reflection model then does no work for it (no zero tensors).
+
+Every emitting group answers one question, :meth:`incident`: for light ``k`` and points
+``(B, 3, *S)``, the unit direction *towards* the light and the scalar ``att * spot`` factor
+(``None`` for directional lights, which have neither).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import InputError, check_light_field, check_same_lights
+from ._numerics import cosine_power, dot, unit, unit_and_length
+
+#: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
+#: law of a point source (the lecture), and OpenGL's "no attenuation".
+LECTURE_ATTENUATION = (0.0, 0.0, 1.0)
+OPENGL_ATTENUATION = (1.0, 0.0, 0.0)
+
+
+def per_point(values: Tensor, like: Tensor) -> Tensor:
+    """``(B, C)`` -> ``(B, C, 1, ..., 1)`` in ``like``'s dtype, to broadcast over ``like``'s points."""
+    return values.reshape(values.shape + (1,) * (like.ndim - values.ndim)).to(like.dtype)
+
+
+def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> Tensor:
+    """Distance attenuation ``1 / (a + b d + c d^2)``.
+
+    The denominator is clamped at the dtype's smallest normal number, so a light sitting on
+    the surface (``d = 0``) under the inverse-square law gives a huge but finite factor.
+
+    Args:
+        distance: ``d``, shape :math:`(B, 1, *S)`.
+        distance_sq: ``d^2``, same shape (passed in because the caller has it already).
+        coefficients: ``[a, b, c]``, shape :math:`(B, 3)`.
+
+    Example:
+        >>> d = torch.tensor([[[0.0, 1.0, 2.0]]])
+        >>> attenuation(d, d * d, torch.tensor([[0.0, 0.0, 1.0]])).tolist()
+        [[[8.507059173023462e+37, 1.0, 0.25]]]
+    """
+    a, b, c = (per_point(coefficients[:, i : i + 1], distance) for i in range(3))
+    denominator = a + b * distance + c * distance_sq
+    return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
+
+
+def spot_falloff(cos_angle: Tensor, exponent: Tensor, cos_cutoff: Tensor) -> Tensor:
+    """The lecture's spotlight cone: ``cos^e`` of the angle to the axis, 0 beyond the cutoff.
+
+    Args:
+        cos_angle: cosine of the angle between the spot axis and ``point - position``, any shape.
+        exponent: ``e >= 0``, broadcastable (``0^0 = 1``).
+        cos_cutoff: cosine of the cutoff angle, broadcastable.
+
+    Example:
+        >>> c = torch.tensor([1.0, 0.5, 0.49])
+        >>> spot_falloff(c, torch.tensor(2.0), torch.tensor(0.5)).tolist()
+        [1.0, 0.25, 0.0]
+    """
+    inside = cos_angle >= cos_cutoff
+    return torch.where(inside, cosine_power(cos_angle, exponent), torch.zeros_like(cos_angle))
+
+
+def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -> Tensor:
+    """``attenuation``, or :data:`LECTURE_ATTENUATION` for every light of ``position`` :math:`(B, L, 3)`."""
+    if attenuation is not None:
+        return attenuation
+    position = torch.as_tensor(position)
+    return position.new_tensor(LECTURE_ATTENUATION).expand_as(position).clone()
+
+
+class LightGroup(nn.Module):
+    """Common storage of a group of lights: ``(B, L, ...)`` buffers, optional intensities."""
+
+    #: Fields of shape ``(B, L, 3)`` (or ``(B, L)`` for names in ``_scalar_fields``).
+    _fields: tuple[str, ...] = ()
+    _scalar_fields: tuple[str, ...] = ()
+    _optional_fields: tuple[str, ...] = ()
+
+    def __init__(self, **fields: Tensor | None) -> None:
+        super().__init__()
+        shapes = {}
+        for name in self._fields:
+            value = fields[name]
+            if value is None:
+                if name not in self._optional_fields:
+                    raise InputError(f"{type(self).__name__}.{name} is required")
+                self.register_buffer(name, None)
+                continue
+            value = torch.as_tensor(value)
+            if not value.is_floating_point():
+                value = value.to(torch.get_default_dtype())
+            check_light_field(
+                f"{type(self).__name__}.{name}", value, None if name in self._scalar_fields else 3
+            )
+            shapes[name] = value.shape
+            self.register_buffer(name, value)
+        check_same_lights(type(self).__name__, shapes)
+        self._count = next(iter(shapes.values()))[1]
+
+    @property
+    def count(self) -> int:
+        """``L``, the number of lights in the group."""
+        return self._count
+
+    def learn(self, *names: str) -> LightGroup:
+        """Turn the named buffers into ``nn.Parameter`` s (in place) and return ``self``.
+
+        Example:
+            >>> light = PointLights(torch.zeros(1, 1, 3), diffuse=torch.ones(1, 1, 3)).learn("position")
+            >>> [name for name, _ in light.named_parameters()]
+            ['position']
+        """
+        for name in names:
+            value = getattr(self, name, None)
+            if name not in self._fields or value is None:
+                raise InputError(f"{type(self).__name__} has no field {name!r} to learn")
+            delattr(self, name)
+            self.register_parameter(name, nn.Parameter(value.detach().clone()))
+        return self
+
+    def intensity(self, name: str, k: int, like: Tensor) -> Tensor | None:
+        """Light ``k``'s ``ambient``/``diffuse``/``specular`` RGB, ``(B, 3, 1, ...)`` like ``like``, or None."""
+        value = getattr(self, name)
+        return None if value is None else per_point(value[:, k], like)
+
+
+class AmbientLights(LightGroup):
+    """Uniform ambient illumination (the lecture's ambient light source).
+
+    Args:
+        color: intensities, :math:`(B, L, 3)`.
+
+    Example:
+        >>> AmbientLights(torch.full((1, 2, 3), 0.1)).total().shape
+        torch.Size([1, 3])
+    """
+
+    _fields = ("color",)
+
+    def __init__(self, color: Tensor) -> None:
+        super().__init__(color=color)
+
+    def total(self) -> Tensor:
+        """The summed ambient intensity ``A``, :math:`(B, 3)`."""
+        return self.color.sum(dim=1)
+
+
+class DirectionalLights(LightGroup):
+    """Distant lights: a direction of travel, no position, no attenuation.
+
+    Args:
+        direction: the way the light travels (need not be unit length), :math:`(B, L, 3)`.
+        ambient, diffuse, specular: RGB intensities :math:`(B, L, 3)`, or None when absent.
+    """
+
+    _fields = ("direction", "ambient", "diffuse", "specular")
+    _optional_fields = ("ambient", "diffuse", "specular")
+
+    def __init__(
+        self,
+        direction: Tensor,
+        *,
+        ambient: Tensor | None = None,
+        diffuse: Tensor | None = None,
+        specular: Tensor | None = None,
+    ) -> None:
+        super().__init__(direction=direction, ambient=ambient, diffuse=diffuse, specular=specular)
+
+    def incident(self, points: Tensor, k: int) -> tuple[Tensor, None]:
+        """``(to_light, None)``: ``to_light = -normalize(direction_k)``, :math:`(B, 3, 1, ...)`."""
+        return -unit(per_point(self.direction[:, k], points)), None
+
+
+class PointLights(LightGroup):
+    """Omnidirectional lights at ``position`` with ``1 / (a + b d + c d^2)`` attenuation.
+
+    Args:
+        position: world-space positions, :math:`(B, L, 3)`.
+        ambient, diffuse, specular: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        attenuation: ``[a, b, c]`` per light, :math:`(B, L, 3)`.
+
+    Example:
+        >>> light = PointLights(torch.tensor([[[0.0, 0.0, 2.0]]]), diffuse=torch.ones(1, 1, 3),
+        ...                     attenuation=torch.tensor([[[0.0, 0.0, 1.0]]]))
+        >>> to_light, factor = light.incident(torch.zeros(1, 3, 4, 5), 0)
+        >>> to_light.shape, factor.shape, factor[0, 0, 0, 0].item()
+        (torch.Size([1, 3, 4, 5]), torch.Size([1, 1, 4, 5]), 0.25)
+    """
+
+    _fields = ("position", "attenuation", "ambient", "diffuse", "specular")
+    _optional_fields = ("ambient", "diffuse", "specular")
+
+    def __init__(
+        self,
+        position: Tensor,
+        *,
+        ambient: Tensor | None = None,
+        diffuse: Tensor | None = None,
+        specular: Tensor | None = None,
+        attenuation: Tensor | None = None,
+    ) -> None:
+        super().__init__(
+            position=position,
+            attenuation=_inverse_square_unless_given(attenuation, position),
+            ambient=ambient,
+            diffuse=diffuse,
+            specular=specular,
+        )
+
+    def _towards(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
+        to_light, distance, distance_sq = unit_and_length(
+            per_point(self.position[:, k], points) - points
+        )
+        return to_light, attenuation(distance, distance_sq, self.attenuation[:, k])
+
+    def incident(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
+        return self._towards(points, k)
+
+
+class SpotLights(PointLights):
+    """Point lights restricted to a cone: ``max(-l . s, 0)^e`` inside ``cutoff`` degrees, else 0.
+
+    Args:
+        position, ambient, diffuse, specular, attenuation: as :class:`PointLights`.
+        direction: the spot axis ``s`` (need not be unit length), :math:`(B, L, 3)`.
+        cutoff: half-angle of the cone in degrees, in [0, 90], :math:`(B, L)`.
+        exponent: ``e >= 0``, :math:`(B, L)`; zeros when None.
+    """
+
+    _fields = PointLights._fields + ("direction", "cutoff", "exponent")
+    _scalar_fields = ("cutoff", "exponent")
+
+    def __init__(
+        self,
+        position: Tensor,
+        direction: Tensor,
+        cutoff: Tensor,
+        *,
+        exponent: Tensor | None = None,
+        ambient: Tensor | None = None,
+        diffuse: Tensor | None = None,
+        specular: Tensor | None = None,
+        attenuation: Tensor | None = None,
+    ) -> None:
+        cutoff = torch.as_tensor(cutoff)
+        if exponent is None:
+            exponent = torch.zeros(cutoff.shape, dtype=torch.as_tensor(direction).dtype)
+        # The point-light fields plus the cone's, validated together by LightGroup.
+        LightGroup.__init__(
+            self,
+            position=position,
+            attenuation=_inverse_square_unless_given(attenuation, position),
+            ambient=ambient,
+            diffuse=diffuse,
+            specular=specular,
+            direction=direction,
+            cutoff=cutoff,
+            exponent=exponent,
+        )
+
+    def incident(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """``(to_light, att * spot)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
+        to_light, att = self._towards(points, k)
+        axis = unit(per_point(self.direction[:, k], points))
+        cos_angle = -dot(to_light, axis)
+        cos_cutoff = torch.cos(self.cutoff[:, k : k + 1] * (math.pi / 180.0))
+        falloff = spot_falloff(
+            cos_angle, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points)
+        )
+        return to_light, att * falloff
+
+
+class Lights(nn.Module):
+    """The lights of one scene variant, one optional group per kind.
+
+    Args:
+        ambient, directional, point, spot: the groups present; None for a kind the scene lacks.
+
+    Example:
+        >>> lights = Lights(point=PointLights(torch.zeros(1, 2, 3), diffuse=torch.ones(1, 2, 3)))
+        >>> [type(g).__name__ for g in lights.emitters()], lights.batch_size
+        (['PointLights'], 1)
+    """
+
+    def __init__(
+        self,
+        *,
+        ambient: AmbientLights | None = None,
+        directional: DirectionalLights | None = None,
+        point: PointLights | None = None,
+        spot: SpotLights | None = None,
+    ) -> None:
+        super().__init__()
+        self.ambient = ambient
+        self.directional = directional
+        self.point = point
+        self.spot = spot
+        sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
+        if len(sizes - {1}) > 1:
+            raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
+        self.batch_size = max(sizes, default=1)
+
+    def emitters(self) -> list[LightGroup]:
+        """The groups with a direction (directional, point, spot), in that order."""
+        return [g for g in (self.directional, self.point, self.spot) if g is not None]
+
+    def global_ambient(self, *, attenuated_ambient: bool) -> Tensor | None:
+        """The ambient intensity that needs no per-point work, :math:`(B, 3)`, or None if zero.
+
+        That is the ambient lights' sum ``A`` plus each emitter's own ambient term, except
+        where the convention attenuates it (OpenGL's point and spot lights), which the
+        reflection model then adds per point.
+        """
+        terms = [self.ambient.total()] if self.ambient is not None else []
+        for group in self.emitters():
+            per_point_ambient = attenuated_ambient and not isinstance(group, DirectionalLights)
+            if group.ambient is not None and not per_point_ambient:
+                terms.append(group.ambient.sum(dim=1))
+        if not terms:
+            return None
+        total = terms[0]
+        for term in terms[1:]:
+            total = total + term
+        return total

@@ -1,0 +1,61 @@
+"""Phong materials: ``ka``, ``kd``, ``ks`` (RGB) and ``shininess``.
+
+Each field is either constant per batch element, :math:`(B, C)`, or a map over the points,
+:math:`(B, C, *S)` (for example a G-buffer's per-pixel maps); ``C`` is 3 for the
+reflectances and 1 for shininess, and ``B = 1`` broadcasts. A reflectance that is None
+is *absent*: the reflection model skips its term entirely (no ``ks`` means no specular work).
+Defaults for files (``kd = 1`` and so on) are applied by the file readers, not here.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import InputError
+
+#: The exponent used when a material has ``ks`` but no shininess (CONTRACT section 4).
+DEFAULT_SHININESS = 1.0
+
+
+class PhongMaterial(nn.Module):
+    """Reflectances and shininess, registered as buffers (``.to()`` and ``state_dict`` work).
+
+    Args:
+        ka, kd, ks: RGB reflectances, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
+        shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`; only
+            used with ``ks``; :data:`DEFAULT_SHININESS` when None.
+
+    Example:
+        >>> m = PhongMaterial(kd=torch.tensor([[0.8, 0.2, 0.2]]))
+        >>> m.field("kd", torch.zeros(2, 3, 8, 8)).shape, m.ks is None
+        (torch.Size([1, 3, 1, 1]), True)
+    """
+
+    def __init__(
+        self,
+        *,
+        ka: Tensor | None = None,
+        kd: Tensor | None = None,
+        ks: Tensor | None = None,
+        shininess: Tensor | None = None,
+    ) -> None:
+        super().__init__()
+        if ks is not None and shininess is None:
+            shininess = torch.full((1, 1), DEFAULT_SHININESS, dtype=torch.as_tensor(ks).dtype)
+        for name, value, channels in (("ka", ka, 3), ("kd", kd, 3), ("ks", ks, 3), ("shininess", shininess, 1)):
+            if value is not None:
+                value = torch.as_tensor(value)
+                if not value.is_floating_point() or value.ndim < 2 or value.shape[1] != channels:
+                    raise InputError(
+                        f"material {name} must be a floating tensor of shape (B, {channels}) or "
+                        f"(B, {channels}, ...), got {tuple(value.shape)} {value.dtype}"
+                    )
+            self.register_buffer(name, value)
+
+    def field(self, name: str, like: Tensor) -> Tensor | None:
+        """The field ``name`` in ``like``'s dtype, shaped to broadcast over its points, or None."""
+        value = getattr(self, name)
+        if value is None:
+            return None
+        return value.reshape(value.shape + (1,) * (like.ndim - value.ndim)).to(like.dtype)

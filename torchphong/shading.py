@@ -1,0 +1,101 @@
+"""Phong shading of a G-buffer: the reflection model evaluated at every pixel.
+
+:class:`PhongShading` is the shading stage (G-buffer in, image out) that ``relight``, the
+renderer and the ONNX export share. It reads only the fields it :attr:`~PhongShading.requires`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import InputError, check_choice
+from .gbuffer import GBuffer
+from .lights import Lights
+from .materials import PhongMaterial
+from .reflection import CONVENTIONS, phong_illumination
+
+
+def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
+    """``value`` on hit pixels and 0 elsewhere, so background garbage (even NaN) never reaches
+    a normalisation or a power, and its gradient is exactly 0."""
+    return None if value is None else torch.where(mask, value, torch.zeros((), dtype=value.dtype, device=value.device))
+
+
+class PhongShading(nn.Module):
+    """Shade a G-buffer per pixel; background pixels (``mask`` 0) get ``background``.
+
+    Args:
+        lights: the scene's :class:`Lights`.
+        convention: ``"lecture"`` or ``"opengl"`` (CONTRACT section 1).
+        two_sided: flip normals facing away from the eye.
+        background: linear RGB of the background, 3 numbers (default black).
+
+    Shape:
+        - Input: a :class:`GBuffer` with ``(B, C, H, W)`` fields and ``eye`` ``(B, 3)``;
+          material fields that are None are absent terms.
+        - Output: ``(B, 3, H, W)`` linear RGB, in the G-buffer's dtype.
+
+    Example:
+        >>> from torchphong.lights import DirectionalLights
+        >>> shade = PhongShading(Lights(directional=DirectionalLights(torch.tensor([[[0.0, 0, -1]]]),
+        ...                                                          diffuse=torch.ones(1, 1, 3))))
+        >>> shade.requires
+        ('position', 'normal', 'mask', 'eye', 'kd')
+    """
+
+    def __init__(
+        self,
+        lights: Lights,
+        *,
+        convention: str = "lecture",
+        two_sided: bool = False,
+        background: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
+    ) -> None:
+        super().__init__()
+        check_choice("convention", convention, CONVENTIONS)
+        background = torch.as_tensor(background, dtype=torch.get_default_dtype())
+        if background.shape != (3,):
+            raise InputError(f"background must be 3 numbers, got shape {tuple(background.shape)}")
+        self.lights = lights
+        self.convention = convention
+        self.two_sided = two_sided
+        self.register_buffer("background", background)
+
+    @property
+    def requires(self) -> tuple[str, ...]:
+        """The G-buffer fields this scene's lights can use (geometry first, then materials)."""
+        emitters = self.lights.emitters()
+        has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
+        materials = []
+        if self.lights.ambient is not None or has("ambient"):
+            materials.append("ka")
+        if has("diffuse"):
+            materials.append("kd")
+        if has("specular"):
+            materials += ["ks", "shininess"]
+        return ("position", "normal", "mask", "eye", *materials)
+
+    def forward(self, gbuffer: GBuffer) -> Tensor:
+        required = self.requires
+        for name in ("position", "normal", "mask", "eye"):
+            if getattr(gbuffer, name) is None:
+                raise InputError(f"G-buffer has no {name!r}, which shading needs")
+        mask = gbuffer.mask > 0.5
+        material = PhongMaterial(
+            **{name: _hit(getattr(gbuffer, name), mask) for name in ("ka", "kd", "ks", "shininess")
+               if name in required}
+        )
+        rgb = phong_illumination(
+            _hit(gbuffer.position, mask),
+            _hit(gbuffer.normal, mask),
+            gbuffer.eye,
+            material,
+            self.lights,
+            convention=self.convention,
+            two_sided=self.two_sided,
+        )
+        background = self.background.to(rgb.dtype).view(1, 3, 1, 1)
+        return torch.where(mask, rgb, background)
