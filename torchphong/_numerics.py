@@ -71,26 +71,38 @@ def unit(v: Tensor) -> Tensor:
     return unit_and_length(v)[0]
 
 
-def cosine_power(cosine: Tensor, exponent: Tensor) -> Tensor:
-    """``max(cosine, 0) ^ exponent`` with ``0^0 = 1``, safe for exponents from 0 to 1e6 and more.
+def one_minus_cosine(a: Tensor, b: Tensor) -> Tensor:
+    """``1 - a.b`` for unit vectors along dim 1, as half the squared chord ``|a - b|^2 / 2``.
 
-    The cosine is clamped to [0, 1] first: a cosine of unit vectors can round above 1
-    (bfloat16 reaches 1.0156) and ``1.0156 ^ 1000`` is 5e6, not ~1. Cosines at or below
-    ``sqrt(finfo.tiny)`` (1e-19 in float32) count as exactly 0, so the derivative
-    ``exponent * cosine^(exponent - 1)`` stays finite for exponents below 1; the pow itself
-    only ever sees bases in (1e-19, 1], where its value and gradients are finite for any
-    finite exponent.
+    Near ``a = b`` this is accurate relative to itself, where ``1 - a.b`` cancels to
+    rounding noise: that noise, raised to a shininess ``alpha``, would be a relative error
+    of ``alpha * 1e-7`` in float32 (1e-3 at ``alpha`` = 1e4); the chord's is about
+    ``sqrt(2 alpha) * 1e-7``.
+
+    Returns:
+        :math:`(B, 1, *S)`, in [0, 2].
+    """
+    chord = a - b
+    return 0.5 * dot(chord, chord)
+
+
+def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor) -> Tensor:
+    """``max(cos, 0) ^ exponent`` from ``u = 1 - cos``, with ``0^0 = 1``; exponents 0 to 1e6 and more.
+
+    Evaluated as ``exp(exponent * log1p(-u))`` where ``cos > 0``: no base above 1 can
+    occur (``u >= 0``), values stay in [0, 1], and ``log1p`` never sees ``-1`` (the double
+    where), so values and gradients are finite for any finite exponent. For ``cos <= 0``
+    the result is 0, or 1 for a zero exponent.
 
     Args:
-        cosine: any shape.
-        exponent: broadcastable to ``cosine``, ``>= 0``.
+        one_minus_cos: ``1 - cos`` (see :func:`one_minus_cosine`), any shape.
+        exponent: broadcastable to it, ``>= 0``.
 
     Example:
-        >>> cosine_power(torch.tensor([0.0, 0.0, 0.5, 1.2]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
+        >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
         [1.0, 0.0, 0.25, 1.0]
     """
-    cosine = cosine.clamp(0.0, 1.0)
-    positive = cosine > _tiny(cosine) ** 0.5
-    base = torch.where(positive, cosine, torch.ones_like(cosine))
-    at_zero = (exponent == 0).to(cosine.dtype)  # 0^0 = 1, 0^e = 0 for e > 0
-    return torch.where(positive, base**exponent, at_zero)
+    lit = one_minus_cos < 1.0
+    u = torch.where(lit, one_minus_cos, torch.zeros_like(one_minus_cos))
+    at_zero = (exponent == 0).to(u.dtype)  # 0^0 = 1, 0^e = 0 for e > 0
+    return torch.where(lit, torch.exp(exponent * torch.log1p(-u)), at_zero)

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_lights
-from ._numerics import cosine_power, dot, unit, unit_and_length
+from ._numerics import dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
 
 #: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
 #: law of a point source (the lecture), and OpenGL's "no attenuation".
@@ -53,21 +53,28 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> 
     return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
 
 
-def spot_falloff(cos_angle: Tensor, exponent: Tensor, cos_cutoff: Tensor) -> Tensor:
-    """The lecture's spotlight cone: ``cos^e`` of the angle to the axis, 0 beyond the cutoff.
+def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: Tensor) -> Tensor:
+    """The lecture's spotlight cone: ``max(-l . s, 0)^e`` within the cutoff angle, else 0.
 
     Args:
-        cos_angle: cosine of the angle between the spot axis and ``point - position``, any shape.
-        exponent: ``e >= 0``, broadcastable (``0^0 = 1``).
-        cos_cutoff: cosine of the cutoff angle, broadcastable.
+        to_light: unit vectors ``l`` from the points to the light, :math:`(B, 3, *S)`.
+        axis: the unit spot axis ``s``, broadcastable to ``to_light``.
+        exponent: ``e >= 0``, broadcastable to :math:`(B, 1, *S)` (``0^0 = 1``).
+        cos_cutoff: cosine of the cutoff angle, broadcastable likewise.
+
+    Returns:
+        :math:`(B, 1, *S)`.
 
     Example:
-        >>> c = torch.tensor([1.0, 0.5, 0.49])
-        >>> spot_falloff(c, torch.tensor(2.0), torch.tensor(0.5)).tolist()
-        [1.0, 0.25, 0.0]
+        >>> s = torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1)
+        >>> l = torch.tensor([[0.0, 0.6, 0.6], [0.0, 0.0, 0.8], [1.0, 1.0, 1.0]]).T[None]
+        >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).tolist()  # 45 deg, axis, 54.7 deg
+        [[[0.5, 1.0, 0.0]]]
     """
-    inside = cos_angle >= cos_cutoff
-    return torch.where(inside, cosine_power(cos_angle, exponent), torch.zeros_like(cos_angle))
+    inside = -dot(to_light, axis) >= cos_cutoff
+    # cos(angle) = -l.s, and 1 - cos = |l + s|^2 / 2 (see one_minus_cosine).
+    cone = power_of_cosine(one_minus_cosine(to_light, -axis), exponent)
+    return torch.where(inside, cone, torch.zeros_like(cone))
 
 
 def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -> Tensor:
@@ -274,10 +281,9 @@ class SpotLights(PointLights):
         """``(to_light, att * spot)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
         to_light, att = self._towards(points, k)
         axis = unit(per_point(self.direction[:, k], points))
-        cos_angle = -dot(to_light, axis)
         cos_cutoff = torch.cos(self.cutoff[:, k : k + 1] * (math.pi / 180.0))
         falloff = spot_falloff(
-            cos_angle, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points)
+            to_light, axis, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points)
         )
         return to_light, att * falloff
 

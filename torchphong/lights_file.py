@@ -87,11 +87,10 @@ def _parse_light(entry: Any, where: str, convention: str) -> tuple[str, dict[str
     return kind, fields
 
 
-def _stack(kind: str, lights: list[dict[str, Any]]) -> Any:
+def _stack(kind: str, lights: list[dict[str, Any]], dtype: torch.dtype) -> Any:
     """A light group of ``kind`` from parsed lights: ``(1, L, ...)`` tensors, absent terms None."""
     if not lights:
         return None
-    dtype = torch.get_default_dtype()
 
     def field(name: str) -> torch.Tensor:
         return torch.tensor([light[name] for light in lights], dtype=dtype).unsqueeze(0)
@@ -112,8 +111,10 @@ def _stack(kind: str, lights: list[dict[str, Any]]) -> Any:
                       exponent=field("exponent"), attenuation=field("attenuation"), **terms)
 
 
-def parse_lights(entries: Any, *, convention: str = "lecture", where: str = "lights") -> Lights:
-    """A :class:`Lights` from a parsed JSON list of light objects."""
+def parse_lights(
+    entries: Any, *, convention: str = "lecture", dtype: torch.dtype | None = None, where: str = "lights"
+) -> Lights:
+    """A :class:`Lights` from a parsed JSON list of light objects, in ``dtype`` (default: torch's)."""
     check_choice("convention", convention, CONVENTIONS)
     if not isinstance(entries, list):
         raise InputError(f"{where}: expected a list of lights, got {json_type(entries)}")
@@ -121,7 +122,8 @@ def parse_lights(entries: Any, *, convention: str = "lecture", where: str = "lig
     for i, entry in enumerate(entries):
         kind, fields = _parse_light(entry, f"{where}[{i}]", convention)
         by_kind[kind].append(fields)
-    return Lights(**{kind: _stack(kind, found) for kind, found in by_kind.items()})
+    dtype = dtype or torch.get_default_dtype()
+    return Lights(**{kind: _stack(kind, found, dtype) for kind, found in by_kind.items()})
 
 
 def read_lights_json(source: str | os.PathLike | list | dict) -> tuple[list[list], dict[str, Any], str]:
@@ -157,7 +159,7 @@ def read_lights_json(source: str | os.PathLike | list | dict) -> tuple[list[list
 
 
 def load_light_variants(
-    source: str | os.PathLike | list | dict, *, convention: str | None = None
+    source: str | os.PathLike | list | dict, *, convention: str | None = None, dtype: torch.dtype | None = None
 ) -> list[Lights]:
     """Every variant's :class:`Lights` in a lights file (or parsed JSON value).
 
@@ -165,18 +167,23 @@ def load_light_variants(
         source: a path, or the parsed JSON (any of the three forms of CONTRACT section 5).
         convention: sets the default attenuation; when None, the file's own ``convention``
             key if it is an object that has one, else ``"lecture"``.
+        dtype: of the light tensors (default: torch's default dtype).
     """
     variants, options, where = read_lights_json(source)
     convention = convention or options.get("convention", "lecture")
     many = len(variants) > 1
     return [
-        parse_lights(entries, convention=convention, where=f"{where}[{k}]" if many else where)
+        parse_lights(entries, convention=convention, dtype=dtype, where=f"{where}[{k}]" if many else where)
         for k, entries in enumerate(variants)
     ]
 
 
 def load_lights(
-    source: str | os.PathLike | list | dict, *, convention: str | None = None, variant: int = 0
+    source: str | os.PathLike | list | dict,
+    *,
+    convention: str | None = None,
+    dtype: torch.dtype | None = None,
+    variant: int = 0,
 ) -> Lights:
     """One variant's :class:`Lights` (the first unless ``variant`` says), from any section-5 form.
 
@@ -185,7 +192,7 @@ def load_lights(
         >>> lights.point.position.shape, lights.point.ambient is None
         (torch.Size([1, 1, 3]), True)
     """
-    variants = load_light_variants(source, convention=convention)
+    variants = load_light_variants(source, convention=convention, dtype=dtype)
     if not -len(variants) <= variant < len(variants):
         raise InputError(f"lights: variant {variant} requested, the file has {len(variants)}")
     return variants[variant]

@@ -20,32 +20,32 @@ import torch
 from torch import Tensor
 
 from ._checks import check_choice, check_vectors
-from ._numerics import compute_dtype, cosine_power, dot, unit
+from ._numerics import compute_dtype, dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
 from .lights import Lights, per_point
 from .materials import PhongMaterial
 
 CONVENTIONS = ("lecture", "opengl")
 
 
-def specular_cosine(
-    n_dot_l: Tensor, n_dot_v: Tensor, to_light: Tensor, to_eye: Tensor, *, half_vector: bool
+def specular_one_minus_cosine(
+    normal: Tensor, n_dot_l: Tensor, to_light: Tensor, to_eye: Tensor, *, half_vector: bool
 ) -> Tensor:
-    """The cosine raised to the shininess: ``r.v`` (lecture) or ``n.h`` (OpenGL).
+    """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
 
-    ``r = 2 (n.l) n - l`` is never formed: ``r.v = 2 (n.l)(n.v) - l.v``. With the half
-    vector ``h = normalize(l + v)``: ``n.h = (n.l + n.v) / |l + v|``, and 0 where ``l = -v``.
+    ``r = 2 (n.l) n - l`` is the mirror direction of ``l``; ``h = normalize(l + v)`` the half
+    vector, and where ``l = -v`` (no half vector) the cosine counts as 0.
 
     Args:
-        n_dot_l, n_dot_v: :math:`(B, 1, *S)`.
-        to_light, to_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
+        normal, to_light, to_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
+        n_dot_l: :math:`(B, 1, *S)`.
+
+    Returns:
+        :math:`(B, 1, *S)`.
     """
-    l_dot_v = dot(to_light, to_eye)
     if not half_vector:
-        return 2.0 * n_dot_l * n_dot_v - l_dot_v
-    half_length_sq = dot(to_light, to_light) + dot(to_eye, to_eye) + 2.0 * l_dot_v
-    nonzero = half_length_sq > torch.finfo(half_length_sq.dtype).tiny
-    safe = torch.where(nonzero, half_length_sq, torch.ones_like(half_length_sq))
-    return torch.where(nonzero, (n_dot_l + n_dot_v) * torch.rsqrt(safe), torch.zeros_like(safe))
+        return one_minus_cosine(2.0 * n_dot_l * normal - to_light, to_eye)
+    half, length, _ = unit_and_length(to_light + to_eye)
+    return torch.where(length > 0, one_minus_cosine(normal, half), torch.ones_like(length))
 
 
 def _add(total: Tensor | None, term: Tensor) -> Tensor:
@@ -101,12 +101,9 @@ def phong_illumination(
 
     to_eye = unit(per_point(eye, position) - position)
     n = unit(normal.to(position.dtype))
-    n_dot_v = dot(n, to_eye)
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
-        facing_away = n_dot_v < 0
-        n = torch.where(facing_away, -n, n)
-        n_dot_v = n_dot_v.abs()
+        n = torch.where(dot(n, to_eye) < 0, -n, n)
 
     diffuse = specular = local_ambient = None
     for group in lights.emitters():
@@ -121,11 +118,11 @@ def phong_illumination(
                 weight = weight if falloff is None else weight * falloff
                 diffuse = _add(diffuse, light_diffuse * weight)
             if light_specular is not None:
-                cosine = specular_cosine(n_dot_l, n_dot_v, to_light, to_eye, half_vector=opengl)
+                one_minus_cos = specular_one_minus_cosine(n, n_dot_l, to_light, to_eye, half_vector=opengl)
                 # No highlight from a light below the horizon; none behind the mirror direction
-                # (cosine_power clamps the cosine at 0).
+                # (power_of_cosine gives 0 where the cosine is <= 0).
                 highlight = torch.where(
-                    n_dot_l > 0, cosine_power(cosine, shininess), torch.zeros_like(cosine)
+                    n_dot_l > 0, power_of_cosine(one_minus_cos, shininess), torch.zeros_like(n_dot_l)
                 )
                 highlight = highlight if falloff is None else highlight * falloff
                 specular = _add(specular, light_specular * highlight)
