@@ -91,8 +91,8 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor) -> Tensor:
 
     Evaluated as ``exp(exponent * log1p(-u))`` where ``cos > 0``: no base above 1 can
     occur (``u >= 0``), values stay in [0, 1], and ``log1p`` never sees ``-1`` (the double
-    where), so values and gradients are finite for any finite exponent. For ``cos <= 0``
-    the result is 0, or 1 for a zero exponent.
+    where), so values and gradients are finite for any exponent (an infinite one is taken as
+    the largest finite one). For ``cos <= 0`` the result is 0, or 1 for a zero exponent.
 
     Args:
         one_minus_cos: ``1 - cos`` (see :func:`one_minus_cosine`), any shape.
@@ -105,4 +105,6 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor) -> Tensor:
     lit = one_minus_cos < 1.0
     u = torch.where(lit, one_minus_cos, torch.zeros_like(one_minus_cos))
     at_zero = (exponent == 0).to(u.dtype)  # 0^0 = 1, 0^e = 0 for e > 0
+    # An infinite exponent (float16 turns 65520 into inf) would make inf * 0 = NaN at u = 0.
+    exponent = exponent.clamp(max=torch.finfo(exponent.dtype).max)
     return torch.where(lit, torch.exp(exponent * torch.log1p(-u)), at_zero)

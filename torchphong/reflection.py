@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._checks import check_choice, check_vectors
+from ._checks import InputError, check_choice, check_vectors
 from ._numerics import compute_dtype, dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
 from .lights import Lights, per_point
 from .materials import PhongMaterial
@@ -27,13 +27,27 @@ from .materials import PhongMaterial
 CONVENTIONS = ("lecture", "opengl")
 
 
+def reflect(to_light: Tensor, normal: Tensor, n_dot_l: Tensor | None = None) -> Tensor:
+    """The mirror direction ``r = 2 (n.l) n - l`` of ``to_light`` about ``normal`` (unit, dim 1).
+
+    Both vectors point away from the surface, and so does ``r``. Pass ``n_dot_l``
+    :math:`(B, 1, *S)` when it is at hand already.
+
+    Example:
+        >>> reflect(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5, torch.tensor([[0.0, 0, 1]]).T[None]).flatten()
+        tensor([-0.7071,  0.0000,  0.7071])
+    """
+    n_dot_l = dot(normal, to_light) if n_dot_l is None else n_dot_l
+    return 2.0 * n_dot_l * normal - to_light
+
+
 def specular_one_minus_cosine(
-    normal: Tensor, n_dot_l: Tensor, to_light: Tensor, to_eye: Tensor, *, half_vector: bool
+    normal: Tensor, to_light: Tensor, to_eye: Tensor, n_dot_l: Tensor, *, half_vector: bool
 ) -> Tensor:
     """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
 
-    ``r = 2 (n.l) n - l`` is the mirror direction of ``l``; ``h = normalize(l + v)`` the half
-    vector, and where ``l = -v`` (no half vector) the cosine counts as 0.
+    ``r`` is :func:`reflect` of ``l``; ``h = normalize(l + v)`` the half vector, and where
+    ``l = -v`` (no half vector) the cosine counts as 0.
 
     Args:
         normal, to_light, to_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
@@ -43,7 +57,7 @@ def specular_one_minus_cosine(
         :math:`(B, 1, *S)`.
     """
     if not half_vector:
-        return one_minus_cosine(2.0 * n_dot_l * normal - to_light, to_eye)
+        return one_minus_cosine(reflect(to_light, normal, n_dot_l), to_eye)
     half, length, _ = unit_and_length(to_light + to_eye)
     return torch.where(length > 0, one_minus_cosine(normal, half), torch.ones_like(length))
 
@@ -53,10 +67,21 @@ def _add(total: Tensor | None, term: Tensor) -> Tensor:
     return term if total is None else total + term
 
 
+def uses_view(lights: Lights, *, specular: bool, two_sided: bool) -> bool:
+    """Whether shading needs the view vector (and so ``eye``): for highlights (a specular
+    material lit by a light with a specular intensity) or to flip back-facing normals."""
+    return two_sided or (specular and any(group.specular is not None for group in lights.emitters()))
+
+
+def uses_position(lights: Lights, *, view: bool) -> bool:
+    """Whether shading needs the points' positions: for the view vector or positional lights."""
+    return view or lights.point is not None or lights.spot is not None
+
+
 def phong_illumination(
-    position: Tensor,
+    position: Tensor | None,
     normal: Tensor,
-    eye: Tensor,
+    eye: Tensor | None,
     material: PhongMaterial,
     lights: Lights,
     *,
@@ -66,10 +91,11 @@ def phong_illumination(
     """Linear RGB radiance of points under ``lights`` (CONTRACT section 1), unclamped.
 
     Args:
-        position: world-space points, :math:`(B, 3, *S)`.
+        position: world-space points, :math:`(B, 3, *S)`; may be None when
+            :func:`uses_position` says the scene does not need it.
         normal: surface normals (normalised here; zero-length ones reflect only ambient
             light), :math:`(B, 3, *S)`.
-        eye: camera positions, :math:`(B, 3)`.
+        eye: camera positions, :math:`(B, 3)`; may be None when :func:`uses_view` says so.
         material: :class:`PhongMaterial`, constants :math:`(B, C)` or maps :math:`(B, C, *S)`.
         lights: :class:`Lights`; every field :math:`(B, L, ...)`, ``B`` = 1 broadcasts.
         convention: ``"lecture"`` (``r.v``, unattenuated per-light ambient) or ``"opengl"``
@@ -78,7 +104,7 @@ def phong_illumination(
         two_sided: flip normals that face away from the eye.
 
     Returns:
-        :math:`(B, 3, *S)`, in ``position.dtype``; float16/bfloat16 inputs are evaluated in float32.
+        :math:`(B, 3, *S)`, in ``normal.dtype``; float16/bfloat16 inputs are evaluated in float32.
 
     Example:
         >>> from torchphong.lights import DirectionalLights
@@ -90,17 +116,25 @@ def phong_illumination(
         (torch.Size([2, 3, 4, 4]), [1.0, 1.0, 1.0])
     """
     check_choice("convention", convention, CONVENTIONS)
-    check_vectors("position", position)
     check_vectors("normal", normal)
-    check_vectors("eye", eye)
     opengl = convention == "opengl"
-    out_dtype = position.dtype
-    position = position.to(compute_dtype(out_dtype))
-    ka, kd, ks = (material.field(name, position) for name in ("ka", "kd", "ks"))
-    shininess = material.field("shininess", position) if ks is not None else None
-
-    to_eye = unit(per_point(eye, position) - position)
-    n = unit(normal.to(position.dtype))
+    out_dtype = normal.dtype
+    n = unit(normal.to(compute_dtype(out_dtype)))
+    ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
+    shininess = material.field("shininess", n) if ks is not None else None
+    view = uses_view(lights, specular=ks is not None, two_sided=two_sided)
+    if uses_position(lights, view=view):
+        if position is None:
+            raise InputError("position is needed for positional lights and highlights, got None")
+        check_vectors("position", position)
+        position = position.to(n.dtype)
+    else:
+        position = None  # directional lights only: not read, whatever was passed
+    if view:
+        if eye is None:
+            raise InputError("eye is needed for highlights and two-sided shading, got None")
+        check_vectors("eye", eye)
+        to_eye = unit(per_point(eye, n) - position)
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
         n = torch.where(dot(n, to_eye) < 0, -n, n)
@@ -108,17 +142,18 @@ def phong_illumination(
     diffuse = specular = local_ambient = None
     for group in lights.emitters():
         for k in range(group.count):
-            to_light, falloff = group.incident(position, k)
+            # Directional lights read only the points' shape, which the normals have too.
+            to_light, falloff = group.incident(n if position is None else position, k)
             n_dot_l = dot(n, to_light)
-            light_diffuse = group.intensity("diffuse", k, position) if kd is not None else None
-            light_specular = group.intensity("specular", k, position) if ks is not None else None
+            light_diffuse = group.intensity("diffuse", k, n) if kd is not None else None
+            light_specular = group.intensity("specular", k, n) if ks is not None else None
             if light_diffuse is not None:
                 # Below the horizon (n.l <= 0) a light gives no diffuse light.
                 weight = n_dot_l.clamp_min(0.0)
                 weight = weight if falloff is None else weight * falloff
                 diffuse = _add(diffuse, light_diffuse * weight)
             if light_specular is not None:
-                one_minus_cos = specular_one_minus_cosine(n, n_dot_l, to_light, to_eye, half_vector=opengl)
+                one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl)
                 # No highlight from a light below the horizon; none behind the mirror direction
                 # (power_of_cosine gives 0 where the cosine is <= 0).
                 highlight = torch.where(
@@ -128,21 +163,21 @@ def phong_illumination(
                 specular = _add(specular, light_specular * highlight)
             if opengl and ka is not None and falloff is not None and group.ambient is not None:
                 # OpenGL attenuates each positional light's ambient term too.
-                local_ambient = _add(local_ambient, group.intensity("ambient", k, position) * falloff)
+                local_ambient = _add(local_ambient, group.intensity("ambient", k, n) * falloff)
 
     terms = []
     if ka is not None:
         ambient = lights.global_ambient(attenuated_ambient=opengl)
         if ambient is not None:
-            terms.append(ka * per_point(ambient, position))
+            terms.append(ka * per_point(ambient, n))
         if local_ambient is not None:
             terms.append(ka * local_ambient)
     if diffuse is not None:
         terms.append(kd * diffuse)
     if specular is not None:
         terms.append(ks * specular)
-    rgb = torch.zeros((), dtype=position.dtype, device=position.device)
+    rgb = torch.zeros((), dtype=n.dtype, device=n.device)
     for term in terms:
         rgb = rgb + term
-    shape = torch.broadcast_shapes(position.shape, rgb.shape)
+    shape = torch.broadcast_shapes(n.shape, rgb.shape)
     return rgb.expand(shape).to(out_dtype)

@@ -15,7 +15,7 @@ from ._checks import InputError, check_choice
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
-from .reflection import CONVENTIONS, phong_illumination
+from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 
 
 def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
@@ -43,7 +43,7 @@ class PhongShading(nn.Module):
         >>> shade = PhongShading(Lights(directional=DirectionalLights(torch.tensor([[[0.0, 0, -1]]]),
         ...                                                          diffuse=torch.ones(1, 1, 3))))
         >>> shade.requires
-        ('position', 'normal', 'mask', 'eye', 'kd')
+        ('normal', 'mask', 'kd')
     """
 
     def __init__(
@@ -66,9 +66,17 @@ class PhongShading(nn.Module):
 
     @property
     def requires(self) -> tuple[str, ...]:
-        """The G-buffer fields this scene's lights can use (geometry first, then materials)."""
+        """The G-buffer fields this scene can use: exactly the inputs of its exported model.
+
+        ``normal`` and ``mask`` always; ``position`` for positional lights or highlights;
+        ``eye`` for highlights or two-sided shading; a material map for each term that some
+        light has (``ka`` for ambient, ``kd`` diffuse, ``ks`` and ``shininess`` specular).
+        """
         emitters = self.lights.emitters()
         has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
+        view = uses_view(self.lights, specular=True, two_sided=self.two_sided)
+        geometry = ["position"] if uses_position(self.lights, view=view) else []
+        geometry += ["normal", "mask"] + (["eye"] if view else [])
         materials = []
         if self.lights.ambient is not None or has("ambient"):
             materials.append("ka")
@@ -76,11 +84,11 @@ class PhongShading(nn.Module):
             materials.append("kd")
         if has("specular"):
             materials += ["ks", "shininess"]
-        return ("position", "normal", "mask", "eye", *materials)
+        return (*geometry, *materials)
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
         required = self.requires
-        for name in ("position", "normal", "mask", "eye"):
+        for name in required[: required.index("mask") + 1] + (("eye",) if "eye" in required else ()):
             if getattr(gbuffer, name) is None:
                 raise InputError(f"G-buffer has no {name!r}, which shading needs")
         mask = gbuffer.mask > 0.5
@@ -89,9 +97,9 @@ class PhongShading(nn.Module):
                if name in required}
         )
         rgb = phong_illumination(
-            _hit(gbuffer.position, mask),
+            _hit(gbuffer.position, mask) if "position" in required else None,
             _hit(gbuffer.normal, mask),
-            gbuffer.eye,
+            gbuffer.eye if "eye" in required else None,
             material,
             self.lights,
             convention=self.convention,
@@ -99,3 +107,15 @@ class PhongShading(nn.Module):
         )
         background = self.background.to(rgb.dtype).view(1, 3, 1, 1)
         return torch.where(mask, rgb, background)
+
+
+#: aten ops that only describe or re-view tensors; :func:`count_compute_ops` leaves them out.
+_METADATA_OPS = ("_assert_tensor_metadata", "to.", "_to_copy", "view", "reshape", "expand", "select",
+                 "slice", "unsqueeze", "squeeze", "alias", "detach", "zeros.default", "ones_like", "zeros_like",
+                 "scalar_tensor")
+
+
+def count_compute_ops(program: torch.export.ExportedProgram) -> int:
+    """How many aten calls in an exported shading graph compute values (not metadata or views)."""
+    targets = [str(node.target) for node in program.graph.nodes if node.op == "call_function"]
+    return sum(1 for target in targets if not any(op in target for op in _METADATA_OPS))
