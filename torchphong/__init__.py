@@ -7,6 +7,7 @@ The stable entry points are :func:`load_gbuffer`, :func:`load_lights` and :func:
 """
 
 from ._checks import InputError
+from . import camera
 from .analytic import sphere_gbuffer
 from .gbuffer import GBuffer, load_gbuffer
 from .lights import (
@@ -37,6 +38,7 @@ __all__ = [
     "PointLights",
     "SpotLights",
     "attenuation",
+    "camera",
     "load_gbuffer",
     "load_light_variants",
     "load_lights",

@@ -1,0 +1,95 @@
+"""Benchmark of the shading stage (``tp.relight``): frames per second and op counts.
+
+    python examples/benchmark_relight.py [--size 512] [--repeats 7] [--no-compile]
+
+Prints medians of ``--repeats`` timed runs after a warm-up, with ratios taken within
+this one run (the machine is shared and noisy). Scenes shade the analytic sphere's
+G-buffer (every pixel-material map present; about 60 % of pixels covered).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import torch
+
+import torchphong as tp
+from torchphong.relight import drop_absent_terms
+from torchphong.shading import count_compute_ops
+
+
+def point_lights(count: int) -> list[dict]:
+    return [{"type": "point", "position": [3 * (i % 4) - 4.5, 2.0, 3.0 + i // 4], "diffuse": 0.5, "specular": 0.5,
+             "attenuation": [1, 0, 0.02]} for i in range(count)]
+
+
+FULL = [{"type": "ambient", "color": 0.05},
+        {"type": "point", "position": [2, 2, 3], "color": 1, "ambient": 0.1, "attenuation": [1, 0, 0.05]},
+        {"type": "spot", "position": [-2, 3, 1], "direction": [2, -3, -1], "cutoff": 25, "exponent": 8, "color": 1},
+        {"type": "directional", "direction": [1, 0.2, -1], "color": 0.3}]
+DIFFUSE_DIRECTIONAL = [{"type": "directional", "direction": [1, 0.2, -1], "diffuse": 1}]
+
+
+def median_seconds(run, repeats: int) -> float:
+    run()  # warm-up (and, when compiled, the compilation)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    args = parser.parse_args(argv)
+    torch.manual_seed(0)
+    print(f"$ python examples/benchmark_relight.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.size}x{args.size}, batch 1, "
+          f"median of {args.repeats}")
+    gbuffer = tp.sphere_gbuffer(height=args.size, width=args.size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
+                                ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
+
+    print("\n| lights | eager ms | eager frames/s | compiled ms | compiled frames/s |")
+    print("|---|---|---|---|---|")
+    with torch.inference_mode():
+        for count in (1, 4, 16):
+            lights = tp.load_lights(point_lights(count))
+            eager = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats)
+            row = f"| {count} point | {eager * 1e3:.1f} | {1 / eager:.1f} |"
+            if args.no_compile:
+                print(row + " - | - |")
+                continue
+            torch._dynamo.reset()
+            compiled_stage = torch.compile(tp.PhongShading(lights), fullgraph=True)
+            trimmed = drop_absent_terms(gbuffer)
+            compiled = median_seconds(lambda: compiled_stage(trimmed), args.repeats)
+            print(row + f" {compiled * 1e3:.1f} | {1 / compiled:.1f} |")
+
+    print("\nOnly what the scene requires (eager, same G-buffer):")
+    print("\n| scene | reads | compute ops (torch.export) | eager ms |")
+    print("|---|---|---|---|")
+    timings = {}
+    small = tp.sphere_gbuffer(height=8, width=8, ka=(0.2,) * 3, kd=(0.8,) * 3, ks=(0.6,) * 3, dtype=torch.float32)
+    for name, lights_json in (("diffuse-only directional", DIFFUSE_DIRECTIONAL),
+                              ("full (ambient + point + spot + directional, specular)", FULL)):
+        lights = tp.load_lights(lights_json)
+        shading = tp.PhongShading(lights)
+        inputs = small.replace(**{f: None for f in ("position", "ka", "ks", "shininess", "eye")
+                                  if f not in shading.requires})
+        ops = count_compute_ops(torch.export.export(shading, (inputs,)))
+        with torch.inference_mode():
+            timings[name] = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats)
+        print(f"| {name} | {', '.join(shading.requires)} | {ops} | {timings[name] * 1e3:.1f} |")
+    fast, full = timings.values()
+    print(f"\nfull / diffuse-only directional time ratio: {full / fast:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

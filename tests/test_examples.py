@@ -1,0 +1,50 @@
+"""The examples run, and the analytic sphere they start from is exact."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+
+import numpy as np
+import torch
+
+import torchphong as tp
+
+
+def test_analytic_sphere_example(tmp_path, monkeypatch):
+    out = tmp_path / "sphere.npz"
+    monkeypatch.setattr(sys, "argv", ["analytic_sphere.py", "-o", str(out), "--size", "16"])
+    runpy.run_path("examples/analytic_sphere.py", run_name="__main__")
+    gbuffer = tp.load_gbuffer(out)
+    assert gbuffer.position.shape == (1, 3, 16, 16) and 0 < gbuffer.mask.sum() < 256
+
+
+def test_sphere_gbuffer_is_exact():
+    """Hit points lie on the sphere and on their pixel's ray; normals are radial; misses are misses."""
+    g = tp.sphere_gbuffer(center=(0.2, -0.1, 0.3), radius=0.8, eye=(1.0, 2.0, 4.0), target=(0.0, 0.0, 0.0),
+                          fov_y=50.0, height=21, width=30)
+    hit = g.mask[0, 0] > 0
+    p = g.position[0].permute(1, 2, 0)[hit]
+    center = torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64)
+    torch.testing.assert_close((p - center).norm(dim=-1), torch.full((len(p),), 0.8, dtype=torch.float64))
+    torch.testing.assert_close(g.normal[0].permute(1, 2, 0)[hit], (p - center) / 0.8)
+    directions, forward = tp.camera.pixel_rays_world((1.0, 2.0, 4.0), (0, 0, 0), (0, 1, 0), 50.0, 21, 30)
+    eye = torch.tensor([1.0, 2.0, 4.0], dtype=torch.float64)
+    along = torch.linalg.cross(p - eye, directions[hit], dim=-1)
+    assert along.abs().max() < 1e-12  # on the pixel's ray
+    torch.testing.assert_close(g.depth[0, 0][hit], (p - eye) @ forward)
+    # A pixel misses exactly when its ray passes farther than the radius from the centre.
+    offset = eye - center
+    closest = (offset - (directions @ offset)[..., None] * directions).norm(dim=-1)
+    np.testing.assert_array_equal(hit.numpy(), (closest <= 0.8).numpy())
+
+
+def test_pixel_rays_follow_the_conventions():
+    """Row 0 is the top; the centre of an odd image looks at the target; fov_y is the full angle."""
+    directions, forward = tp.camera.pixel_rays_world((0, 0, 5), (0, 0, 0), (0, 1, 0), 90.0, 3, 5)
+    torch.testing.assert_close(directions[1, 2], torch.tensor([0.0, 0, -1], dtype=torch.float64))
+    assert directions[0, 2, 1] > 0 and directions[2, 2, 1] < 0  # top row looks up
+    assert directions[1, 0, 0] < 0 and directions[1, 4, 0] > 0  # column 0 looks left
+    # Row 0's centre is at y = 1 - 1/3 on the image plane at z = -1 (tan 45 = 1).
+    top = directions[0, 2]
+    assert abs(top[1] / -top[2] - 2 / 3) < 1e-12
