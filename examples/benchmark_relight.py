@@ -12,12 +12,15 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 
 import torchphong as tp
 from torchphong.relight import drop_absent_terms
+from torchphong.relight_job import run_relight
 from torchphong.shading import count_compute_ops
 
 
@@ -89,6 +92,20 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {name} | {', '.join(shading.requires)} | {ops} | {timings[name] * 1e3:.1f} |")
     fast, full = timings.values()
     print(f"\nfull / diffuse-only directional time ratio: {full / fast:.1f}x")
+
+    frames = 8
+    with tempfile.TemporaryDirectory() as folder:
+        inputs = [Path(folder) / f"frame{i}.npz" for i in range(frames)]
+        for path in inputs:
+            gbuffer.save(path)
+        variants = [tp.load_lights(point_lights(4))]
+        print(f"\n`torchphong relight` end to end ({frames} frames, 4 point lights, load + shade + write):\n")
+        print("| output | eager frames/s |")
+        print("|---|---|")
+        for fmt in ("npy", "png"):
+            start = time.perf_counter()
+            run_relight(inputs, variants, Path(folder) / fmt, fmt=fmt, progress=False)
+            print(f"| {fmt} | {frames / (time.perf_counter() - start):.1f} |")
 
 
 if __name__ == "__main__":

@@ -48,3 +48,30 @@ def test_pixel_rays_follow_the_conventions():
     # Row 0's centre is at y = 1 - 1/3 on the image plane at z = -1 (tan 45 = 1).
     top = directions[0, 2]
     assert abs(top[1] / -top[2] - 2 / 3) < 1e-12
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch, capsys):
+    """The quick-start snippet in README.md runs as written (on a G-buffer made here)."""
+    text = open("README.md").read()
+    snippet = text.split("```python\n", 1)[1].split("```", 1)[0]
+    tp.sphere_gbuffer(height=12, width=12, ks=(0.5,) * 3).save(tmp_path / "demo.npz")
+    snippet = snippet.replace('"out/demo.npz"', repr(str(tmp_path / "demo.npz")))
+    exec(compile(snippet, "README.md", "exec"), {})
+    assert capsys.readouterr().out.strip() == "torch.Size([1, 1, 3])"
+
+
+def test_benchmark_smoke(capsys):
+    """The benchmark runs at a tiny size and prints every table (no timing is asserted)."""
+    namespace = runpy.run_path("examples/benchmark_relight.py")
+    namespace["main"](["--size", "16", "--repeats", "1", "--no-compile"])
+    out = capsys.readouterr().out
+    assert "| 16 point |" in out and "diffuse-only directional time ratio" in out and "| png |" in out
+
+
+def test_specular_precision_smoke(capsys, monkeypatch):
+    namespace = runpy.run_path("examples/specular_precision.py")
+    monkeypatch.setitem(namespace["main"].__globals__, "highlight_cases",
+                        lambda alpha, count, generator: namespace["highlight_cases"](alpha, 1000, generator))
+    namespace["main"]()
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 1e+06")]
+    assert len(rows) == 1

@@ -115,3 +115,14 @@ def test_unit_of_zero_vector_has_zero_gradient():
     v = torch.zeros(1, 3, 1, requires_grad=True)
     unit(v).sum().backward()
     assert (v.grad == 0).all()
+
+
+def test_near_light_keeps_its_distance_in_float32():
+    """A float64 light 1e-6 from a float32 point at distance ~1 keeps d to ~1e-7 relative."""
+    point = torch.tensor([0.7, -0.3, 0.9])
+    offset = torch.tensor([3e-7, -5e-7, 8e-7], dtype=torch.float64)
+    light = tp.PointLights((point.double() + offset).view(1, 1, 3))
+    _, att = light.incident(point.view(1, 3, 1), 0)
+    exact = 1.0 / (offset @ offset).item()
+    assert att.dtype == torch.float32
+    assert abs(att.item() / exact - 1) < 1e-6

@@ -26,23 +26,28 @@ def test_forms(tmp_path):
         tp.load_lights(path, variant=2)
 
 
+def _f64(values) -> torch.Tensor:
+    return torch.tensor(values, dtype=torch.float64)
+
+
 def test_shorthands_and_defaults():
     lights = tp.load_lights([POINT, {"type": "point", "position": [0, 0, 0], "diffuse": [1, 0, 0]},
                              {"type": "ambient", "color": [0.1, 0.2, 0.3]}])
     point = lights.point
-    torch.testing.assert_close(point.diffuse[0], torch.tensor([[0.5] * 3, [1.0, 0, 0]]))
-    torch.testing.assert_close(point.specular[0], torch.tensor([[0.5] * 3, [0.0] * 3]))
+    assert point.position.dtype == torch.float64  # JSON numbers kept exactly
+    torch.testing.assert_close(point.diffuse[0], _f64([[0.5] * 3, [1.0, 0, 0]]))
+    torch.testing.assert_close(point.specular[0], _f64([[0.5] * 3, [0.0] * 3]))
     assert point.ambient is None  # no light has an ambient term: structurally absent
-    torch.testing.assert_close(point.attenuation[0], torch.tensor([[0.0, 0, 1]] * 2))
-    opengl = tp.load_lights([POINT], convention="opengl")
+    torch.testing.assert_close(point.attenuation[0], _f64([[0.0, 0, 1]] * 2))
+    opengl = tp.load_lights([POINT], convention="opengl", dtype=torch.float32)
     torch.testing.assert_close(opengl.point.attenuation[0], torch.tensor([[1.0, 0, 0]]))
     assert lights.directional is None and lights.spot is None
-    torch.testing.assert_close(lights.ambient.total(), torch.tensor([[0.1, 0.2, 0.3]]))
+    torch.testing.assert_close(lights.ambient.total(), _f64([[0.1, 0.2, 0.3]]))
 
 
 def test_scene_convention_sets_default_attenuation():
     lights = tp.load_lights({"convention": "opengl", "lights": [POINT]})
-    torch.testing.assert_close(lights.point.attenuation[0], torch.tensor([[1.0, 0, 0]]))
+    torch.testing.assert_close(lights.point.attenuation[0], _f64([[1.0, 0, 0]]))
 
 
 def test_opengl_cutoff_180_is_a_point_light():

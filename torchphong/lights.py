@@ -32,6 +32,25 @@ def per_point(values: Tensor, like: Tensor) -> Tensor:
     return values.reshape(values.shape + (1,) * (like.ndim - values.ndim)).to(like.dtype)
 
 
+def offset_to(position: Tensor, points: Tensor) -> Tensor:
+    """``position - points``: from each point to a position :math:`(B, 3)`, in ``points``' dtype.
+
+    When ``position`` is more precise than the points (float64 lights, float32 G-buffer),
+    it is split into ``hi + lo`` in the points' dtype and the offset taken as
+    ``(hi - p) + lo``: ``hi - p`` is exact for a light near the point (Sterbenz), so a light
+    1e-6 away from a surface at distance 1 keeps its distance to ~1e-7 relative, where a
+    float32 light position alone would be off by ~10 %.
+
+    Returns:
+        :math:`(B, 3, *S)`.
+    """
+    high = position.to(points.dtype)
+    offset = per_point(high, points) - points
+    if torch.finfo(position.dtype).eps < torch.finfo(points.dtype).eps:
+        offset = offset + per_point(position - high.to(position.dtype), points)
+    return offset
+
+
 def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> Tensor:
     """Distance attenuation ``1 / (a + b d + c d^2)``.
 
@@ -226,9 +245,7 @@ class PointLights(LightGroup):
 
     def _towards(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
         """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
-        to_light, distance, distance_sq = unit_and_length(
-            per_point(self.position[:, k], points) - points
-        )
+        to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points))
         return to_light, attenuation(distance, distance_sq, self.attenuation[:, k])
 
     def incident(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:

@@ -114,7 +114,13 @@ def _stack(kind: str, lights: list[dict[str, Any]], dtype: torch.dtype) -> Any:
 def parse_lights(
     entries: Any, *, convention: str = "lecture", dtype: torch.dtype | None = None, where: str = "lights"
 ) -> Lights:
-    """A :class:`Lights` from a parsed JSON list of light objects, in ``dtype`` (default: torch's)."""
+    """A :class:`Lights` from a parsed JSON list of light objects.
+
+    Args:
+        dtype: of the light tensors; float64 by default, which holds JSON numbers exactly.
+            Lights are cast per use to the dtype of the points they shade (see
+            :func:`torchphong.lights.offset_to` for why float64 positions help float32 shading).
+    """
     check_choice("convention", convention, CONVENTIONS)
     if not isinstance(entries, list):
         raise InputError(f"{where}: expected a list of lights, got {json_type(entries)}")
@@ -122,7 +128,7 @@ def parse_lights(
     for i, entry in enumerate(entries):
         kind, fields = _parse_light(entry, f"{where}[{i}]", convention)
         by_kind[kind].append(fields)
-    dtype = dtype or torch.get_default_dtype()
+    dtype = dtype or torch.float64
     return Lights(**{kind: _stack(kind, found, dtype) for kind, found in by_kind.items()})
 
 
@@ -167,7 +173,7 @@ def load_light_variants(
         source: a path, or the parsed JSON (any of the three forms of CONTRACT section 5).
         convention: sets the default attenuation; when None, the file's own ``convention``
             key if it is an object that has one, else ``"lecture"``.
-        dtype: of the light tensors (default: torch's default dtype).
+        dtype: of the light tensors (default float64, see :func:`parse_lights`).
     """
     variants, options, where = read_lights_json(source)
     convention = convention or options.get("convention", "lecture")

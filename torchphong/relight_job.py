@@ -90,11 +90,11 @@ def run_relight(
     skipped = sum(len(f.outputs) for f in frames) - todo
     outdir.mkdir(parents=True, exist_ok=True)
 
-    compute = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
     stages = []
     for lights in variants:
+        # Lights keep their own (float64) dtype: they are cast per use, see lights.offset_to.
         stage = PhongShading(lights, convention=convention, two_sided=two_sided, background=background)
-        stage = stage.to(device=device, dtype=compute)
+        stage = stage.to(device=device)
         stages.append(torch.compile(stage, fullgraph=True) if compile else stage)
 
     written = 0
