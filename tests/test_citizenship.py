@@ -61,11 +61,15 @@ def test_requires_follows_the_lights():
     assert tp.PhongShading(full).requires == ("position", "normal", "mask", "eye", "ka", "kd", "ks", "shininess")
 
 
-def test_relight_rejects_lights_on_another_device():
+def test_relight_rejects_lights_that_do_not_fit():
     gbuffer, lights = _scene(np.random.default_rng(3))
-    meta = gbuffer.to("meta")
     with pytest.raises(tp.InputError, match="is on cpu, the G-buffer on meta"):
-        tp.relight(meta, lights)
+        tp.relight(gbuffer.to("meta"), lights)
+    two = tp.Lights(point=tp.PointLights(torch.zeros(2, 1, 3), diffuse=torch.ones(2, 1, 3)))
+    with pytest.raises(tp.InputError, match="batch size 2, the G-buffer 3"):
+        tp.relight(tp.GBuffer.cat([gbuffer] * 3), two)
+    with pytest.raises(tp.InputError, match="has no 'normal'"):
+        tp.relight(gbuffer.replace(normal=None), lights)
 
 
 def test_compile_fullgraph_matches_eager():

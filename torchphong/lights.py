@@ -313,8 +313,8 @@ class Lights(nn.Module):
 
     Example:
         >>> lights = Lights(point=PointLights(torch.zeros(1, 2, 3), diffuse=torch.ones(1, 2, 3)))
-        >>> [type(g).__name__ for g in lights.emitters()], lights.batch_size
-        (['PointLights'], 1)
+        >>> [type(g).__name__ for g in lights.emitters()]
+        ['PointLights']
     """
 
     def __init__(
@@ -333,7 +333,6 @@ class Lights(nn.Module):
         sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
         if len(sizes - {1}) > 1:
             raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
-        self.batch_size = max(sizes, default=1)
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

@@ -165,19 +165,16 @@ def phong_illumination(
                 # OpenGL attenuates each positional light's ambient term too.
                 local_ambient = _add(local_ambient, group.intensity("ambient", k, n) * falloff)
 
-    terms = []
+    rgb = None
     if ka is not None:
         ambient = lights.global_ambient(attenuated_ambient=opengl)
-        if ambient is not None:
-            terms.append(ka * per_point(ambient, n))
-        if local_ambient is not None:
-            terms.append(ka * local_ambient)
+        ambient = local_ambient if ambient is None else _add(local_ambient, per_point(ambient, n))
+        rgb = None if ambient is None else ka * ambient
     if diffuse is not None:
-        terms.append(kd * diffuse)
+        rgb = _add(rgb, kd * diffuse)
     if specular is not None:
-        terms.append(ks * specular)
-    rgb = torch.zeros((), dtype=n.dtype, device=n.device)
-    for term in terms:
-        rgb = rgb + term
+        rgb = _add(rgb, ks * specular)
+    if rgb is None:  # nothing in the scene reflects: black
+        rgb = torch.zeros((), dtype=n.dtype, device=n.device)
     shape = torch.broadcast_shapes(n.shape, rgb.shape)
     return rgb.expand(shape).to(out_dtype)

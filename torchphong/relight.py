@@ -10,7 +10,7 @@ from torch import Tensor
 from ._checks import InputError
 from .gbuffer import GBuffer
 from .lights import Lights
-from .shading import PhongShading
+from .shading import PhongShading, check_lights_fit
 
 #: Pixels shaded per step in eager mode. Working in row tiles of about this size keeps the
 #: temporaries in cache and avoids page faults on fresh allocations (measured ~4x faster
@@ -48,13 +48,6 @@ def shade_in_tiles(shading: PhongShading, gbuffer: GBuffer, tile_pixels: int = D
     return torch.cat(bands, dim=2)
 
 
-def _check_devices(gbuffer: GBuffer, lights: Lights) -> None:
-    device = gbuffer.mask.device
-    for name, value in list(lights.named_buffers()) + list(lights.named_parameters()):
-        if value.device != device:
-            raise InputError(f"lights.{name} is on {value.device}, the G-buffer on {device}: move one with .to()")
-
-
 def relight(
     gbuffer: GBuffer,
     lights: Lights,
@@ -70,6 +63,10 @@ def relight(
         gbuffer: :class:`GBuffer` with ``(B, C, H, W)`` fields.
         lights: :class:`Lights` with ``(B, L, ...)`` fields (``B`` = 1 broadcasts), on the
             G-buffer's device; their dtype may differ (they are cast per use).
+
+    Raises:
+        InputError: a field the shading needs is missing, or the lights do not fit the
+            G-buffer (device, batch size).
         convention, two_sided, background: as :class:`PhongShading`.
         tile_pixels: pixels shaded per step (see :data:`DEFAULT_TILE_PIXELS`).
 
@@ -81,6 +78,6 @@ def relight(
     """
     if gbuffer.mask is None:
         raise InputError("G-buffer has no 'mask', which shading needs")
-    _check_devices(gbuffer, lights)
+    check_lights_fit(lights, gbuffer)  # before drop_absent_terms reads the data
     shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background)
     return shade_in_tiles(shading.to(gbuffer.mask.device), drop_absent_terms(gbuffer), tile_pixels)

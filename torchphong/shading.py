@@ -24,6 +24,16 @@ def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
     return None if value is None else torch.where(mask, value, torch.zeros((), dtype=value.dtype, device=value.device))
 
 
+def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
+    """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
+    device, batch = gbuffer.mask.device, gbuffer.mask.shape[0]
+    for name, value in list(lights.named_buffers()) + list(lights.named_parameters()):
+        if value.device != device:
+            raise InputError(f"lights.{name} is on {value.device}, the G-buffer on {device}: move one with .to()")
+        if value.shape[0] not in (1, batch):
+            raise InputError(f"lights.{name} has batch size {value.shape[0]}, the G-buffer {batch}")
+
+
 class PhongShading(nn.Module):
     """Shade a G-buffer per pixel; background pixels (``mask`` 0) get ``background``.
 
@@ -88,9 +98,10 @@ class PhongShading(nn.Module):
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
         required = self.requires
-        for name in required[: required.index("mask") + 1] + (("eye",) if "eye" in required else ()):
-            if getattr(gbuffer, name) is None:
+        for name in ("position", "normal", "mask", "eye"):
+            if name in required and getattr(gbuffer, name) is None:
                 raise InputError(f"G-buffer has no {name!r}, which shading needs")
+        check_lights_fit(self.lights, gbuffer)
         mask = gbuffer.mask > 0.5
         material = PhongMaterial(
             **{name: _hit(getattr(gbuffer, name), mask) for name in ("ka", "kd", "ks", "shininess")
