@@ -8,9 +8,12 @@ pixel ``(x, y)`` samples the ray through the image-plane point ``(x + 0.5, y + 0
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
+import kornia
 import torch
 from torch import Tensor
 
@@ -73,3 +76,84 @@ def pixel_rays_world(
     directions_world = directions_view @ world_from_view_rotation.T
     directions_world = directions_world / directions_world.norm(dim=-1, keepdim=True)
     return directions_world, -world_from_view_rotation[:, 2]
+
+
+def perspective(fov_y: float, aspect: float, near: float, far: float, *, dtype: torch.dtype = torch.float64) -> Tensor:
+    """OpenGL's ``clip_from_view`` (4 x 4) for a pinhole camera; ``w_clip = -z_view`` (the depth)."""
+    f = 1.0 / math.tan(math.radians(fov_y) / 2.0)
+    m = torch.zeros(4, 4, dtype=dtype)
+    m[0, 0], m[1, 1] = f / aspect, f
+    m[2, 2], m[2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
+    m[3, 2] = -1.0
+    return m
+
+
+def orthographic(height: float, aspect: float, near: float, far: float, *, dtype: torch.dtype = torch.float64) -> Tensor:
+    """OpenGL's ``clip_from_view`` (4 x 4) for a view ``height`` world units tall; ``w_clip = 1``."""
+    m = torch.eye(4, dtype=dtype)
+    m[0, 0], m[1, 1] = 2.0 / (height * aspect), 2.0 / height
+    m[2, 2], m[2, 3] = -2.0 / (far - near), -(far + near) / (far - near)
+    return m
+
+
+PROJECTIONS = ("perspective", "orthographic")
+
+
+@dataclass(frozen=True)
+class Camera:
+    """``B`` pinhole (or orthographic) cameras over images of one size.
+
+    Attributes:
+        view_from_world: ``(B, 4, 4)``.
+        clip_from_view: ``(B, 4, 4)`` (OpenGL conventions).
+        eye: ``(B, 3)`` world-space camera positions.
+        near, far: ``(B,)`` clipping distances along the viewing axis.
+    """
+
+    view_from_world: Tensor
+    clip_from_view: Tensor
+    eye: Tensor
+    near: Tensor
+    far: Tensor
+
+    @staticmethod
+    def look_at(
+        eye: Sequence[float],
+        target: Sequence[float],
+        up: Sequence[float],
+        *,
+        aspect: float,
+        fov_y: float = 45.0,
+        near: float = 0.01,
+        far: float = 100.0,
+        projection: str = "perspective",
+        ortho_height: float = 2.0,
+    ) -> Camera:
+        """One camera (``B = 1``) from the scene file's camera keys (CONTRACT section 3)."""
+        if not 0.0 < near < far:
+            raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
+        if projection == "perspective":
+            if not 0.0 < fov_y < 180.0:
+                raise InputError(f"camera.fov_y must be in (0, 180) degrees, got {fov_y}")
+            clip_from_view = perspective(fov_y, aspect, near, far)
+        elif projection == "orthographic":
+            clip_from_view = orthographic(ortho_height, aspect, near, far)
+        else:
+            raise InputError(f"camera.projection must be one of {PROJECTIONS}, got {projection!r}")
+        eye_t = torch.tensor(eye, dtype=torch.float64)
+        view_from_world = look_at(eye_t, torch.tensor(target, dtype=torch.float64), torch.tensor(up, dtype=torch.float64))
+        return Camera(view_from_world[None], clip_from_view[None], eye_t[None],
+                      torch.tensor([near], dtype=torch.float64), torch.tensor([far], dtype=torch.float64))
+
+    @staticmethod
+    def cat(cameras: Sequence[Camera]) -> Camera:
+        """Concatenate along the batch dimension."""
+        return Camera(*(torch.cat([getattr(c, f.name) for c in cameras]) for f in dataclasses.fields(Camera)))
+
+    def project(self, points_world: Tensor, batch: Tensor) -> tuple[Tensor, Tensor]:
+        """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``."""
+        view_from_world = self.view_from_world.to(points_world)[batch]
+        points_view = kornia.geometry.linalg.transform_points(view_from_world, points_world[:, None, :])
+        homogeneous = kornia.geometry.conversions.convert_points_to_homogeneous(points_view)  # (N, 1, 4)
+        clip = (self.clip_from_view.to(points_world)[batch] @ homogeneous.transpose(1, 2)).squeeze(-1)
+        return clip, -points_view[:, 0, 2]

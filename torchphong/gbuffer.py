@@ -31,6 +31,7 @@ CHANNELS = {
     "mask": 1,
     "depth": 1,
     "face_id": 1,
+    "bary": 3,
 }
 #: Fields a file must hold to be shaded; material maps default as a scene's material does.
 REQUIRED = ("position", "normal", "mask", "eye")
@@ -50,6 +51,8 @@ class GBuffer:
         depth: ``(B, 1, H, W)`` distance along the camera's viewing axis.
         face_id: ``(B, 1, H, W)`` int64 index of the face hit, -1 on the background.
         eye: ``(B, 3)`` camera position in world space.
+        bary: ``(B, 3, H, W)`` perspective-correct barycentrics in that face (from the
+            rasterizer; an extra array in files); 0 on the background.
     """
 
     position: Tensor | None = None
@@ -62,6 +65,7 @@ class GBuffer:
     depth: Tensor | None = None
     face_id: Tensor | None = None
     eye: Tensor | None = None
+    bary: Tensor | None = None
 
     def fields(self) -> dict[str, Tensor]:
         """The fields that are present, by name."""

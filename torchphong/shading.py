@@ -1,7 +1,10 @@
-"""Phong shading of a G-buffer: the reflection model evaluated at every pixel.
+"""The three polygon shading modes over the one reflection model: *where* it is evaluated.
 
-:class:`PhongShading` is the shading stage (G-buffer in, image out) that ``relight``, the
-renderer and the ONNX export share. It reads only the fields it :attr:`~PhongShading.requires`.
+- :class:`PhongShading`: at every pixel of a G-buffer (interpolated, renormalised normals).
+  It is the shading stage (G-buffer in, image out) that ``relight``, the renderer and the
+  ONNX export share, and it reads only the fields it :attr:`~PhongShading.requires`.
+- :class:`GouraudShading`: at every vertex, colours interpolated per pixel.
+- :class:`FlatShading`: once per triangle, at its centroid with its geometric normal.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from ._checks import InputError, check_choice
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
+from .mesh import MeshBatch, face_normals
+from .raster import Fragments, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 
 
@@ -130,3 +135,69 @@ def count_compute_ops(program: torch.export.ExportedProgram) -> int:
     """How many aten calls in an exported shading graph compute values (not metadata or views)."""
     targets = [str(node.target) for node in program.graph.nodes if node.op == "call_function"]
     return sum(1 for target in targets if not any(op in target for op in _METADATA_OPS))
+
+
+def _material(values: dict[str, Tensor], meshes: MeshBatch, batch: Tensor) -> PhongMaterial:
+    """A :class:`PhongMaterial` of ``(B, C, N_max)`` maps from per-element ``(N, C)`` values."""
+    return PhongMaterial(**{name: meshes.padded(value, batch) for name, value in values.items()})
+
+
+class _MeshShading(nn.Module):
+    """Shared storage of the modes that evaluate the model on mesh elements, not pixels."""
+
+    #: The fragment fields these modes read.
+    requires = ("face_id", "bary", "mask")
+
+    def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
+                 background: Sequence[float] | Tensor = (0.0, 0.0, 0.0)) -> None:
+        super().__init__()
+        check_choice("convention", convention, CONVENTIONS)
+        self.lights = lights
+        self.convention = convention
+        self.two_sided = two_sided
+        self.register_buffer("background", torch.as_tensor(background, dtype=torch.get_default_dtype()))
+
+    def _illuminate(self, points: Tensor, normals: Tensor, eye: Tensor, material: PhongMaterial) -> Tensor:
+        return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
+                                  two_sided=self.two_sided)
+
+    def _finish(self, rgb: Tensor, mask: Tensor) -> Tensor:
+        return torch.where(mask, rgb, self.background.to(rgb.dtype).view(1, 3, 1, 1))
+
+
+class GouraudShading(_MeshShading):
+    """Gouraud shading: the model evaluated at every vertex (with its vertex normal), the
+    colours interpolated across each triangle with perspective-correct barycentrics.
+
+    Shape:
+        - Input: :class:`~torchphong.raster.Fragments`, the :class:`~torchphong.mesh.MeshBatch`
+          and ``eye`` ``(B, 3)``.
+        - Output: ``(B, 3, H, W)``.
+    """
+
+    def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
+        batch = meshes.vertex_batch
+        rgb = self._illuminate(meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch),
+                               eye, _material(meshes.materials, meshes, batch))
+        return self._finish(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments.mask)
+
+
+class FlatShading(_MeshShading):
+    """Flat shading: one colour per triangle, the model evaluated at its centroid with its
+    geometric normal (and the mean of its corners' materials).
+
+    Shape: as :class:`GouraudShading`.
+    """
+
+    requires = ("face_id", "mask")
+
+    def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
+        batch = meshes.face_batch
+        corners = meshes.vertices[meshes.faces]  # (F, 3, 3)
+        materials = {name: value[meshes.faces].mean(dim=1) for name, value in meshes.materials.items()}
+        rgb = self._illuminate(meshes.padded(corners.mean(dim=1), batch),
+                               meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
+                               eye, _material(materials, meshes, batch))
+        per_face = meshes.packed(rgb, batch)  # (F, 3)
+        image = per_face[fragments.face_id.clamp(min=0).squeeze(1)].permute(0, 3, 1, 2)
+        return self._finish(image, fragments.mask)

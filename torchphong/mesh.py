@@ -1,0 +1,196 @@
+"""Meshes: the trimesh boundary, vertex normals as the lecture defines them, and packing.
+
+A :class:`Mesh` is one triangle mesh in world space (its transform applied). A
+:class:`MeshBatch` packs the meshes of ``B`` images into one vertex list and one face list
+(indices global), with the image of each face and per-vertex material values, so that
+images with different meshes and vertex counts rasterize in one call.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+
+from ._checks import InputError
+from ._numerics import unit
+
+NORMAL_SOURCES = ("average", "file")
+
+
+def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
+    """Unit geometric normals ``(F, 3)`` (counter-clockwise = front); 0 for degenerate faces."""
+    corners = vertices[faces]
+    cross = torch.linalg.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], dim=-1)
+    return unit(cross.T[None])[0].T
+
+
+def average_vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
+    """The lecture's vertex normals ``(V, 3)``: the normalised average of the unit normals of
+    the faces that share each vertex (0 for a vertex no face uses)."""
+    normals = face_normals(vertices, faces)
+    summed = torch.zeros_like(vertices).index_add_(0, faces.reshape(-1), normals.repeat_interleave(3, dim=0))
+    return unit(summed.T[None])[0].T
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """One world-space triangle mesh.
+
+    Attributes:
+        vertices: ``(V, 3)`` float64.
+        faces: ``(F, 3)`` int64, counter-clockwise = front facing.
+        vertex_normals: ``(V, 3)`` unit normals (averaged, or the file's).
+        vertex_colors: ``(V, 3)`` in [0, 1], or None when the mesh has none.
+    """
+
+    vertices: Tensor
+    faces: Tensor
+    vertex_normals: Tensor
+    vertex_colors: Tensor | None = None
+
+    @staticmethod
+    def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,
+                     vertex_normals: str = "average", name: str = "mesh") -> Mesh:
+        """A :class:`Mesh` from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
+
+        ``vertex_normals="file"`` uses the normals the file carried (transformed by the
+        inverse transpose); a mesh without them is an error. A mirroring transform reverses
+        the winding, so front faces stay front faces.
+        """
+        if vertex_normals not in NORMAL_SOURCES:
+            raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
+        transform = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
+        vertices = np.asarray(mesh.vertices, dtype=np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        linear = transform[:3, :3]
+        if np.linalg.det(linear) < 0:
+            faces = faces[:, ::-1].copy()
+        vertices_t, faces_t = torch.from_numpy(vertices), torch.from_numpy(faces)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise InputError(f"{name}: face indices out of range for {len(vertices)} vertices")
+        if vertex_normals == "file":
+            if "vertex_normals" not in mesh._cache:  # trimesh keeps a file's normals in its cache
+                raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
+            normals = np.asarray(mesh.vertex_normals, dtype=np.float64) @ np.linalg.inv(linear)
+            normals_t = unit(torch.from_numpy(normals).T[None])[0].T
+        else:
+            normals_t = average_vertex_normals(vertices_t, faces_t)
+        colors = None
+        if getattr(mesh.visual, "kind", None) == "vertex":
+            colors = torch.from_numpy(np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
+        return Mesh(vertices_t, faces_t, normals_t, colors)
+
+
+def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,
+                   vertex_normals: str = "average", name: str = "mesh") -> list[Mesh]:
+    """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``)."""
+    path = Path(path)
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception as error:  # trimesh raises many kinds for unreadable files
+        raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
+    if isinstance(loaded, trimesh.Scene):
+        parts = []
+        for node in loaded.graph.nodes_geometry:
+            node_transform, geometry = loaded.graph[node]
+            if isinstance(loaded.geometry[geometry], trimesh.Trimesh):
+                parts.append((loaded.geometry[geometry], node_transform))
+    elif isinstance(loaded, trimesh.Trimesh):
+        parts = [(loaded, np.eye(4))]
+    else:
+        parts = []
+    parts = [(m, t) for m, t in parts if len(m.faces)]
+    if not parts:
+        raise InputError(f"{name}.path: {path} holds no triangle mesh")
+    outer = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
+    return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name) for m, t in parts]
+
+
+@dataclass(frozen=True)
+class MeshBatch:
+    """The meshes of ``B`` images, packed.
+
+    Attributes:
+        vertices: ``(V, 3)``; vertex_normals: ``(V, 3)``.
+        faces: ``(F, 3)`` int64 indices into the packed vertices.
+        vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
+        materials: per-vertex ``ka``, ``kd``, ``ks`` ``(V, 3)`` and ``shininess`` ``(V, 1)``;
+            a term no mesh has is absent from the dict.
+        batch_size: ``B``.
+    """
+
+    vertices: Tensor
+    faces: Tensor
+    vertex_normals: Tensor
+    vertex_batch: Tensor
+    face_batch: Tensor
+    materials: dict[str, Tensor]
+    batch_size: int
+
+    @staticmethod
+    def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
+        """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
+        to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``."""
+        vertices, faces, normals, vertex_batch, face_batch = [], [], [], [], []
+        per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
+        present = set()
+        offset = 0
+        for b, meshes in enumerate(images):
+            for mesh, material in meshes:
+                count = len(mesh.vertices)
+                vertices.append(mesh.vertices)
+                faces.append(mesh.faces + offset)
+                normals.append(mesh.vertex_normals)
+                vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
+                face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
+                for name in per_vertex:
+                    value = torch.as_tensor(material.get(name, 0.0), dtype=torch.float64)
+                    if name == "kd" and mesh.vertex_colors is not None:
+                        column = mesh.vertex_colors
+                    else:
+                        column = value.reshape(-1).expand(count, 1 if name == "shininess" else 3)
+                    if name != "shininess" and bool((column != 0).any()):
+                        present.add(name)
+                    per_vertex[name].append(column)
+                offset += count
+        if not vertices:
+            empty = torch.zeros(0, 3, dtype=torch.float64)
+            return MeshBatch(empty, torch.zeros(0, 3, dtype=torch.int64), empty, torch.zeros(0, dtype=torch.int64),
+                             torch.zeros(0, dtype=torch.int64), {}, len(images))
+        if "ks" in present:
+            present.add("shininess")
+        materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
+        return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),
+                         torch.cat(face_batch), materials, len(images))
+
+    def _slots(self, batch: Tensor) -> tuple[Tensor, int]:
+        """Each element's position within its image, and the largest count per image."""
+        counts = torch.bincount(batch, minlength=self.batch_size)
+        slot = torch.arange(len(batch), device=batch.device) - (torch.cumsum(counts, 0) - counts)[batch]
+        return slot, int(counts.max()) if len(batch) else 0
+
+    def padded(self, values: Tensor, batch: Tensor) -> Tensor:
+        """Per-element values ``(N, C)`` with image ``batch`` ``(N,)`` as ``(B, C, N_max)``, zero-padded."""
+        slot, size = self._slots(batch)
+        out = values.new_zeros(self.batch_size, values.shape[1], size)
+        out[batch, :, slot] = values
+        return out
+
+    def packed(self, padded: Tensor, batch: Tensor) -> Tensor:
+        """The inverse of :meth:`padded`: ``(B, C, N_max)`` back to ``(N, C)``."""
+        slot, _ = self._slots(batch)
+        return padded[batch, :, slot]
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> MeshBatch:
+        """Move to ``device``; cast the floating fields to ``dtype``."""
+        def move(t: Tensor) -> Tensor:
+            return t.to(device=device, dtype=dtype if t.is_floating_point() else None)
+        return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_normals), move(self.vertex_batch),
+                         move(self.face_batch), {k: move(v) for k, v in self.materials.items()}, self.batch_size)

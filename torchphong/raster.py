@@ -1,0 +1,310 @@
+"""A small, vectorized, pure-torch triangle rasterizer. It knows nothing about lighting.
+
+It reads top to bottom as the classic steps:
+
+1. **Clip** triangles against the near plane (a triangle crossing it becomes one or two
+   triangles; one wholly in front of ``near`` is dropped, one wholly beyond ``far`` too).
+2. **Project** to screen space: ``x_screen = (x_ndc + 1) / 2 * W``,
+   ``y_screen = (1 - y_ndc) / 2 * H`` (row 0 at the top), snapped to 1/256 pixel as GL
+   implementations do. The snap makes the edge functions below exact in float64.
+3. **Candidates**: each triangle's bounding box of pixel centres, cut into bands of rows,
+   grouped into chunks of about ``chunk_pixels`` candidates, so memory is bounded
+   whatever the size of a triangle or an image.
+4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
+   the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
+   exactly one of them, so a closed mesh has no cracks and no double coverage.
+5. **Perspective-correct barycentrics** (:func:`perspective_correct`) and the view depth.
+6. **Depth test**: the nearest fragment wins, ties to the lower face index, by one
+   ``scatter_reduce('amin')`` on a packed (depth bits, face index) key per chunk; fragments
+   outside ``[near, far]`` are discarded.
+
+The output :class:`Fragments` name, per pixel, the face hit and its barycentrics with
+respect to that *original* face (clipping is invisible to the caller). Nothing here is
+differentiable: gradients reach vertex attributes through :func:`interpolate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ._checks import InputError
+
+#: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
+#: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
+#: vertices within 2^17 pixels of the image.
+SUBPIXEL = 256
+#: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
+#: about 200 bytes per candidate.
+DEFAULT_CHUNK_PIXELS = 1 << 18
+
+
+@dataclass(frozen=True)
+class Fragments:
+    """The nearest surface at every pixel of ``B`` images.
+
+    Attributes:
+        face_id: ``(B, 1, H, W)`` int64 index into the packed faces; -1 on the background.
+        bary: ``(B, 3, H, W)`` perspective-correct barycentrics in that face; 0 on the background.
+        depth: ``(B, 1, H, W)`` distance along the viewing axis; 0 on the background.
+        mask: ``(B, 1, H, W)`` bool, True where a face covers the pixel centre.
+    """
+
+    face_id: Tensor
+    bary: Tensor
+    depth: Tensor
+    mask: Tensor
+
+
+def perspective_correct(screen_bary: Tensor, w: Tensor) -> Tensor:
+    """Barycentrics in the triangle itself from barycentrics in its screen-space image.
+
+    A quantity that is affine over the 3D triangle is not affine over its perspective
+    image; ``value / w`` is. So the 3D barycentrics are ``(l_i / w_i) / sum_j (l_j / w_j)``
+    for screen barycentrics ``l`` and clip ``w`` (the view depth under perspective, 1 under
+    an orthographic camera, where this is the identity).
+
+    Args:
+        screen_bary: ``(N, 3)``; w: ``(N, 3)``, positive.
+
+    Example:
+        >>> perspective_correct(torch.tensor([[0.5, 0.5, 0.0]]), torch.tensor([[1.0, 3.0, 1.0]])).tolist()
+        [[0.75, 0.25, 0.0]]
+    """
+    weighted = screen_bary / w
+    return weighted / weighted.sum(dim=-1, keepdim=True)
+
+
+def _clip_near(
+    corners_clip: Tensor, corners_depth: Tensor, corners_vertex: Tensor, near: Tensor
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Clip triangles against ``depth >= near``.
+
+    Args:
+        corners_clip: ``(F, 3, 4)`` clip coordinates of each face's corners.
+        corners_depth: ``(F, 3)`` their view depth.
+        corners_vertex: ``(F, 3)`` their global vertex indices (to order shared edges).
+        near: ``(F,)`` each face's near distance.
+
+    Returns:
+        ``(clip, depth, source, bary)`` of the ``T`` triangles kept: ``(T, 3, 4)``,
+        ``(T, 3)``, ``(T,)`` the face each came from, and ``(T, 3, 3)`` the barycentrics
+        of each corner with respect to that face.
+    """
+    faces = torch.arange(len(corners_clip), device=corners_clip.device)
+    behind = corners_depth < near[:, None]
+    count = behind.sum(dim=1)
+    identity = torch.eye(3, dtype=corners_clip.dtype, device=corners_clip.device)
+    keep = count == 0
+    pieces = [(corners_clip[keep], corners_depth[keep], faces[keep], identity.expand(int(keep.sum()), 3, 3))]
+    for n_behind in (1, 2):
+        chosen = count == n_behind
+        if not bool(chosen.any()):
+            continue
+        # Roll the corners so that the lone corner (behind for 1, in front for 2) comes first;
+        # a roll keeps the winding.
+        lone = behind[chosen] if n_behind == 1 else ~behind[chosen]
+        first = lone.to(torch.int64).argmax(dim=1)
+        order = (first[:, None] + torch.arange(3, device=first.device)) % 3
+        clip = torch.take_along_dim(corners_clip[chosen], order[:, :, None], dim=1)
+        depth = torch.take_along_dim(corners_depth[chosen], order, dim=1)
+        vertex = torch.take_along_dim(corners_vertex[chosen], order, dim=1)
+        bary = identity[order]  # (n, 3, 3): corner k of the rolled triangle in the face's barycentrics
+        n_near = near[chosen]
+
+        def crossing(a: int, b: int) -> tuple[Tensor, Tensor, Tensor]:
+            """Where edge (a, b) meets the near plane, computed from its lower-indexed vertex
+            first, so that the two faces sharing the edge get bitwise the same point."""
+            swap = (vertex[:, a] > vertex[:, b])[:, None]
+            lo, hi = torch.where(swap, b, a), torch.where(swap, a, b)
+            pick = lambda t, i: torch.take_along_dim(t, i.view(-1, *([1] * (t.ndim - 1))), dim=1).squeeze(1)  # noqa: E731
+            d_lo, d_hi = pick(depth, lo[:, 0]), pick(depth, hi[:, 0])
+            t = ((n_near - d_lo) / (d_hi - d_lo))[:, None]
+            c_lo, c_hi = pick(clip, lo[:, 0]), pick(clip, hi[:, 0])
+            b_lo, b_hi = pick(bary, lo[:, 0]), pick(bary, hi[:, 0])
+            return c_lo + t * (c_hi - c_lo), n_near, b_lo + t * (b_hi - b_lo)
+
+        ab, ac = crossing(0, 1), crossing(0, 2)
+        corner = lambda k: (clip[:, k], depth[:, k], bary[:, k])  # noqa: E731
+        if n_behind == 1:  # corners 1, 2 in front: the quad (ab, 1, 2, ac) as two triangles
+            triangles = [(ab, corner(1), corner(2)), (ab, corner(2), ac)]
+        else:  # only corner 0 in front: the triangle (0, ab, ac)
+            triangles = [(corner(0), ab, ac)]
+        for tri in triangles:
+            pieces.append((
+                torch.stack([c for c, _, _ in tri], dim=1),
+                torch.stack([d.expand(len(clip)) for _, d, _ in tri], dim=1),
+                faces[chosen],
+                torch.stack([b for _, _, b in tri], dim=1),
+            ))
+    return tuple(torch.cat(parts) for parts in zip(*pieces))
+
+
+def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor) -> Tensor:
+    """Twice the signed area of (a, b, p); positive when p is to the left of a -> b with y down."""
+    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+
+
+def _owns_tie(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, orientation: Tensor) -> Tensor:
+    """Top-left rule: whether a centre exactly on edge a -> b belongs to the triangle.
+
+    The edge's inward normal is ``orientation * (-(by - ay), bx - ax)``; the centre belongs
+    if the interior lies to the right of the edge (a left edge: normal x > 0) or below a
+    horizontal edge (a top edge: normal x = 0, y > 0). The triangle on the other side of
+    the edge has the opposite normal, so exactly one of the two owns the centre.
+    """
+    nx, ny = -(by - ay) * orientation, (bx - ax) * orientation
+    return (nx > 0) | ((nx == 0) & (ny > 0))
+
+
+def rasterize(
+    verts_clip: Tensor,
+    verts_depth: Tensor,
+    faces: Tensor,
+    face_batch: Tensor,
+    *,
+    batch_size: int,
+    height: int,
+    width: int,
+    near: Tensor,
+    far: Tensor,
+    cull_backfaces: bool = False,
+    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+) -> Fragments:
+    """Rasterize packed triangles into ``batch_size`` images of ``height x width``.
+
+    Args:
+        verts_clip: ``(V, 4)`` clip coordinates (OpenGL: ``x, y, z, w``; ``w > 0`` in front).
+        verts_depth: ``(V,)`` distance of each vertex along its camera's viewing axis.
+        faces: ``(F, 3)`` int64 vertex indices, counter-clockwise = front facing.
+        face_batch: ``(F,)`` int64 image each face is drawn into.
+        near, far: ``(batch_size,)`` clipping distances along the viewing axis.
+        cull_backfaces: drop triangles that are clockwise on screen.
+        chunk_pixels: bound on candidate (triangle, pixel) pairs examined at once.
+
+    Returns:
+        :class:`Fragments`.
+    """
+    if chunk_pixels < width:
+        raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
+    device = verts_clip.device
+    with torch.no_grad():
+        verts_clip, verts_depth = verts_clip.detach().double(), verts_depth.detach().double()
+        near, far = near.double().to(device), far.double().to(device)
+        # 1. Clip against the near plane; drop what lies wholly beyond far.
+        corners_depth = verts_depth[faces]
+        beyond = (corners_depth > far[face_batch][:, None]).all(dim=1)
+        kept = torch.nonzero(~beyond).squeeze(1)
+        clip, depth, source, corner_bary = _clip_near(
+            verts_clip[faces[kept]], corners_depth[kept], faces[kept], near[face_batch[kept]]
+        )
+        source = kept[source]
+        image = face_batch[source]
+
+        # 2. Screen space, snapped to 1/SUBPIXEL pixel.
+        ndc = clip[..., :2] / clip[..., 3:4]
+        x = torch.round((ndc[..., 0] + 1.0) * (0.5 * width * SUBPIXEL)) / SUBPIXEL
+        y = torch.round((1.0 - ndc[..., 1]) * (0.5 * height * SUBPIXEL)) / SUBPIXEL
+        area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
+        # Edge functions times the orientation are positive inside either winding. With y
+        # down, counter-clockwise in NDC (front facing) has negative area here.
+        orientation = torch.sign(area)
+        drawn = (area < 0) if cull_backfaces else (area != 0)
+        order = torch.nonzero(drawn).squeeze(1)
+        x, y, area, orientation = x[order], y[order], area[order], orientation[order]
+        clip_w, depth, source, corner_bary, image = clip[order, :, 3], depth[order], source[order], \
+            corner_bary[order], image[order]
+
+        # 3. Candidate pixels: bounding boxes of pixel centres, in bands of rows.
+        x0 = torch.ceil(x.min(dim=1).values - 0.5).clamp(min=0).to(torch.int64)
+        x1 = torch.floor(x.max(dim=1).values - 0.5).clamp(max=width - 1).to(torch.int64)
+        y0 = torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0).to(torch.int64)
+        y1 = torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1).to(torch.int64)
+        box_w, box_h = (x1 - x0 + 1).clamp(min=0), (y1 - y0 + 1).clamp(min=0)
+        band_rows = (chunk_pixels // box_w.clamp(min=1)).clamp(min=1)
+        bands = torch.where(box_w > 0, (box_h + band_rows - 1) // band_rows, torch.zeros_like(box_h))
+        item_tri = torch.repeat_interleave(torch.arange(len(bands), device=device), bands)
+        first_band = torch.cumsum(bands, 0) - bands
+        band = torch.arange(len(item_tri), device=device) - first_band[item_tri]
+        item_y0 = y0[item_tri] + band * band_rows[item_tri]
+        item_rows = torch.minimum(band_rows[item_tri], y1[item_tri] - item_y0 + 1)
+        item_count = item_rows * box_w[item_tri]
+        item_start = torch.cumsum(item_count, 0) - item_count
+        item_chunk = item_start // chunk_pixels
+
+        pixels = batch_size * height * width
+        key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
+        winner_bary = torch.zeros(pixels, 3, dtype=torch.float64, device=device)
+        winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
+        boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
+                                                                    device=device)).tolist()
+        for lo, hi in zip(boundaries[:-1], boundaries[1:]):
+            if lo == hi:
+                continue
+            items = torch.arange(lo, hi, device=device)
+            counts = item_count[items]
+            item = torch.repeat_interleave(items, counts)
+            offset = torch.arange(len(item), device=device) - (torch.cumsum(counts, 0) - counts).repeat_interleave(counts)
+            tri = item_tri[item]
+            row_width = box_w[tri]
+            px = x0[tri] + offset % row_width
+            py = item_y0[item] + offset // row_width
+
+            # 4. Inside test at pixel centres, top-left rule on ties.
+            cx, cy = px.double() + 0.5, py.double() + 0.5
+            tx, ty, o = x[tri], y[tri], orientation[tri]
+            inside = torch.ones_like(cx, dtype=torch.bool)
+            edges = []
+            for i in range(3):  # edge i is opposite corner i: corners (i+1) -> (i+2)
+                a, b = (i + 1) % 3, (i + 2) % 3
+                e = _edge(tx[:, a], ty[:, a], tx[:, b], ty[:, b], cx, cy) * o
+                inside &= (e > 0) | ((e == 0) & _owns_tie(tx[:, a], ty[:, a], tx[:, b], ty[:, b], o))
+                edges.append(e)
+            hit = torch.nonzero(inside).squeeze(1)
+            tri, px, py = tri[hit], px[hit], py[hit]
+            screen_bary = torch.stack([e[hit] for e in edges], dim=1) / (area[tri] * orientation[tri])[:, None]
+
+            # 5. Perspective-correct barycentrics and depth.
+            bary = perspective_correct(screen_bary, clip_w[tri])
+            frag_depth = (bary * depth[tri]).sum(dim=1)
+            face_bary = torch.bmm(bary[:, None, :], corner_bary[tri]).squeeze(1)
+
+            # 6. Depth test: nearest wins, ties to the lower face index.
+            img = image[tri]
+            visible = (frag_depth >= near[img]) & (frag_depth <= far[img])
+            tri, px, py, img = tri[visible], px[visible], py[visible], img[visible]
+            frag_depth, face_bary = frag_depth[visible], face_bary[visible]
+            depth_bits = frag_depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as ints
+            frag_key = (depth_bits << 32) | source[tri]
+            pixel = (img * height + py) * width + px
+            key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
+            won = frag_key == key[pixel]
+            winner_face[pixel[won]] = source[tri[won]]
+            winner_bary[pixel[won]] = face_bary[won]
+
+        mask = winner_face >= 0
+        depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
+        shape = (batch_size, height, width)
+        return Fragments(
+            face_id=winner_face.view(shape).unsqueeze(1),
+            bary=winner_bary.float().view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
+            depth=depth_image.view(shape).unsqueeze(1),
+            mask=mask.view(shape).unsqueeze(1),
+        )
+
+
+def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
+    """Per-pixel values from per-vertex ``values`` ``(V, C)``: ``sum_i bary_i * values[face_i]``.
+
+    Differentiable with respect to ``values`` (not through coverage). Background pixels are 0.
+
+    Returns:
+        ``(B, C, H, W)``.
+    """
+    face = fragments.face_id.clamp(min=0)  # (B, 1, H, W)
+    corners = values[faces[face.squeeze(1)]]  # (B, H, W, 3, C)
+    bary = fragments.bary.permute(0, 2, 3, 1).to(values.dtype)  # (B, H, W, 3)
+    out = (bary.unsqueeze(-1) * corners).sum(dim=-2).permute(0, 3, 1, 2)
+    return torch.where(fragments.mask, out, torch.zeros((), dtype=values.dtype, device=values.device))

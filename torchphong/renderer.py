@@ -1,0 +1,113 @@
+"""Rendering meshes: the rasterizer, then one of the three shading modes.
+
+``Renderer(lights, shading=...)`` composes :func:`rasterize_meshes` with
+:class:`~torchphong.shading.FlatShading`, :class:`~torchphong.shading.GouraudShading` or
+:class:`~torchphong.shading.PhongShading`; each mode gets only the fields it reads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import check_choice
+from ._numerics import unit
+from .camera import Camera
+from .gbuffer import GBuffer
+from .lights import Lights
+from .mesh import MeshBatch, face_normals
+from .raster import DEFAULT_CHUNK_PIXELS, Fragments, interpolate, rasterize
+from .shading import FlatShading, GouraudShading, PhongShading
+
+SHADING_MODES = ("flat", "gouraud", "phong")
+#: Every field a rendered G-buffer can hold (what ``render --gbuffer`` writes).
+GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "depth", "face_id", "bary", "eye")
+
+
+def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
+                     chunk_pixels: int = DEFAULT_CHUNK_PIXELS) -> Fragments:
+    """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``."""
+    clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
+    return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
+                     width=width, near=camera.near, far=camera.far, cull_backfaces=cull_backfaces,
+                     chunk_pixels=chunk_pixels)
+
+
+def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Camera, fields: Iterable[str], *,
+                           face_normal: bool = False) -> GBuffer:
+    """The requested G-buffer ``fields`` by interpolating the meshes' vertex attributes.
+
+    ``normal`` is the interpolated vertex normal renormalised at every pixel, or with
+    ``face_normal`` the face's geometric normal. A material term no mesh has is a map of
+    zeros. Differentiable with respect to the meshes' vertex attributes.
+    """
+    fields = set(fields)
+    mask = fragments.mask
+    dtype = meshes.vertices.dtype
+    out: dict[str, Tensor] = {}
+    if "position" in fields:
+        out["position"] = interpolate(meshes.vertices, meshes.faces, fragments)
+    if "normal" in fields:
+        if face_normal:
+            per_face = face_normals(meshes.vertices, meshes.faces)
+            normal = per_face[fragments.face_id.clamp(min=0).squeeze(1)].permute(0, 3, 1, 2)
+            out["normal"] = torch.where(mask, normal, torch.zeros((), dtype=dtype))
+        else:
+            out["normal"] = unit(interpolate(meshes.vertex_normals, meshes.faces, fragments))
+    for name in ("ka", "kd", "ks", "shininess"):
+        if name in fields:
+            values = meshes.materials.get(name)
+            if values is None:
+                values = meshes.vertices.new_zeros(len(meshes.vertices), 1 if name == "shininess" else 3)
+            out[name] = interpolate(values, meshes.faces, fragments)
+    if "mask" in fields:
+        out["mask"] = mask.to(dtype)
+    if "depth" in fields:
+        out["depth"] = fragments.depth.to(dtype)
+    if "face_id" in fields:
+        out["face_id"] = fragments.face_id
+    if "bary" in fields:
+        out["bary"] = fragments.bary.to(dtype)
+    if "eye" in fields:
+        out["eye"] = camera.eye.to(dtype)
+    return GBuffer(**out)
+
+
+class Renderer(nn.Module):
+    """Rasterize, then shade with one of the three modes.
+
+    Args:
+        lights: the scene's :class:`~torchphong.lights.Lights`.
+        shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
+        convention, two_sided, background: as :class:`~torchphong.shading.PhongShading`.
+        cull_backfaces: skip triangles facing away from the camera.
+        chunk_pixels: the rasterizer's memory bound (see :mod:`torchphong.raster`).
+
+    Shape:
+        - Input: a :class:`~torchphong.mesh.MeshBatch` of ``B`` images, a ``B``-camera
+          :class:`~torchphong.camera.Camera`, and the image size.
+        - Output: ``(B, 3, H, W)`` linear RGB in the meshes' dtype.
+    """
+
+    def __init__(self, lights: Lights, *, shading: str = "phong", convention: str = "lecture",
+                 two_sided: bool = False, background: Sequence[float] = (0.0, 0.0, 0.0),
+                 cull_backfaces: bool = False, chunk_pixels: int = DEFAULT_CHUNK_PIXELS) -> None:
+        super().__init__()
+        check_choice("shading", shading, SHADING_MODES)
+        mode = {"flat": FlatShading, "gouraud": GouraudShading, "phong": PhongShading}[shading]
+        self.shading = mode(lights, convention=convention, two_sided=two_sided, background=background)
+        self.mode = shading
+        self.cull_backfaces = cull_backfaces
+        self.chunk_pixels = chunk_pixels
+
+    def fragments(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Fragments:
+        return rasterize_meshes(meshes, camera, height, width, cull_backfaces=self.cull_backfaces,
+                                chunk_pixels=self.chunk_pixels)
+
+    def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
+        fragments = self.fragments(meshes, camera, height, width)
+        if self.mode == "phong":
+            return self.shading(gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
+        return self.shading(fragments, meshes, camera.eye.to(meshes.vertices.dtype))
