@@ -16,9 +16,8 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/python examples/analytic_sphere.py -o out/demo.npz
-	$(BIN)/torchphong relight out/demo.npz --lights examples/demo_lights.json -o out --format png --overwrite
-	@echo "wrote out/demo.png"
+	$(BIN)/torchphong render examples/scene.json -o out/demo.png --gbuffer out/demo.npz
+	@echo "wrote out/demo.png (and its G-buffer, out/demo.npz)"
 
 # pytest exits 5 when it collects no tests; that is not a failure of the suite.
 test: $(STAMP)

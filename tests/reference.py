@@ -85,3 +85,88 @@ def shade_gbuffer(fields: dict, lights, *, convention="lecture", two_sided=False
                 flat["shininess"][:, 0], lights, convention=convention, two_sided=two_sided)
     hit = fields["mask"].reshape(h * w, 1) > 0.5
     return np.where(hit, rgb, np.asarray(background, np.float64)).reshape(h, w, 3)
+
+
+def pixel_rays(eye, target, up, height, width, *, fov_y=45.0, ortho_height=None):
+    """Origins and unit directions ``(H, W, 3)`` of the rays through the pixel centres (CONTRACT 3)."""
+    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
+    forward = _normalize(target - eye)
+    right = _normalize(np.cross(forward, up))
+    true_up = np.cross(right, forward)
+    x = ((np.arange(width) + 0.5) / width * 2 - 1)[None, :, None]
+    y = (1 - (np.arange(height) + 0.5) / height * 2)[:, None, None]
+    aspect = width / height
+    if ortho_height is None:
+        t = np.tan(np.radians(fov_y) / 2)
+        directions = _normalize(forward + x * t * aspect * right + y * t * true_up)
+        origins = np.broadcast_to(eye, directions.shape)
+    else:
+        origins = eye + x * (ortho_height * aspect / 2) * right + y * (ortho_height / 2) * true_up
+        directions = np.broadcast_to(forward, origins.shape)
+    return origins, directions, forward
+
+
+def raycast(vertices, faces, eye, target, up, height, width, *, near, far, fov_y=45.0, ortho_height=None):
+    """Nearest hit per pixel by ray-triangle intersection (Moller-Trumbore), both sides.
+
+    Returns ``(face_id (H, W) int, depth (H, W), bary (H, W, 3), min_edge (H, W))``:
+    -1 / 0 where nothing is hit with view depth in ``[near, far]``; ``min_edge`` is the
+    smallest barycentric of the hit (how close the ray passes to an edge).
+    """
+    origins, directions, forward = pixel_rays(eye, target, up, height, width, fov_y=fov_y, ortho_height=ortho_height)
+    o = origins.reshape(-1, 1, 3)
+    d = directions.reshape(-1, 1, 3)
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]  # (F, 3, 3)
+    v0, e1, e2 = tri[None, :, 0], tri[None, :, 1] - tri[None, :, 0], tri[None, :, 2] - tri[None, :, 0]
+    p = np.cross(d, e2)
+    det = (e1 * p).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        s = o - v0
+        u = (s * p).sum(-1) * inv
+        q = np.cross(s, e1)
+        v = (d * q).sum(-1) * inv
+        t = (e2 * q).sum(-1) * inv
+    depth = t * (d @ forward)  # along the viewing axis
+    ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (depth >= near) & (depth <= far)
+    depth = np.where(ok, depth, np.inf)
+    face = np.argmin(depth, axis=1)
+    rows = np.arange(len(face))
+    hit = np.isfinite(depth[rows, face])
+    bary = np.stack([1 - u - v, u, v], -1)[rows, face]
+    face_id = np.where(hit, face, -1).reshape(height, width)
+    return (face_id, np.where(hit, depth[rows, face], 0).reshape(height, width),
+            np.where(hit[:, None], bary, 0).reshape(height, width, 3), bary.min(-1).reshape(height, width))
+
+
+def screen_positions(points, eye, target, up, height, width, *, fov_y=45.0, ortho_height=None):
+    """Exact screen coordinates ``(N, 2)`` (x right, y down, pixels) and view depths ``(N,)``."""
+    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
+    forward = _normalize(target - eye)
+    right = _normalize(np.cross(forward, up))
+    true_up = np.cross(right, forward)
+    rel = np.asarray(points, np.float64) - eye
+    xv, yv, depth = rel @ right, rel @ true_up, rel @ forward
+    aspect = width / height
+    if ortho_height is None:
+        t = np.tan(np.radians(fov_y) / 2)
+        ndc_x, ndc_y = xv / (depth * t * aspect), yv / (depth * t)
+    else:
+        ndc_x, ndc_y = xv / (ortho_height * aspect / 2), yv / (ortho_height / 2)
+    return np.stack([(ndc_x + 1) / 2 * width, (1 - ndc_y) / 2 * height], -1), depth
+
+
+def edge_distance(vertices, faces, eye, target, up, height, width, *, near, fov_y=45.0, ortho_height=None):
+    """Distance ``(H, W)`` in pixels from each pixel centre to the nearest edge of any
+    triangle wholly beyond ``near`` (where sub-pixel snapping may decide coverage)."""
+    screen, depth = screen_positions(vertices, eye, target, up, height, width, fov_y=fov_y, ortho_height=ortho_height)
+    faces = np.asarray(faces)
+    faces = faces[(depth[faces] > near).all(axis=1)]
+    centres = np.stack(np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5, indexing="xy"), -1).reshape(-1, 1, 2)
+    best = np.full(len(centres), np.inf)
+    for i in range(3):
+        a, b = screen[faces[:, i]][None], screen[faces[:, (i + 1) % 3]][None]
+        ab = b - a
+        t = np.clip(((centres - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
+        best = np.minimum(best, np.linalg.norm(centres - (a + t[..., None] * ab), axis=-1).min(axis=1))
+    return best.reshape(height, width)

@@ -1,9 +1,10 @@
 """torchphong: classic lighting (ambient, point, spot and distant lights, the Phong reflection
 model) as batched, differentiable, exportable PyTorch modules over G-buffers.
 
-The stable entry points are :func:`load_gbuffer`, :func:`load_lights` and :func:`relight`
-(CONTRACT section 8); the building blocks are the light groups, :class:`PhongMaterial`,
-:func:`phong_illumination` (the one lighting formula) and :class:`PhongShading`.
+The stable entry points are :func:`load_scene`, :func:`render`, :func:`load_gbuffer`,
+:func:`load_lights` and :func:`relight` (CONTRACT section 8); the building blocks are the
+light groups, :class:`PhongMaterial`, :func:`phong_illumination` (the one lighting
+formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 """
 
 from ._checks import InputError
@@ -23,28 +24,36 @@ from .lights_file import load_light_variants, load_lights, parse_lights
 from .materials import PhongMaterial
 from .reflection import phong_illumination
 from .relight import relight
-from .shading import PhongShading
+from .render import render, render_with_gbuffer
+from .scene import Scene, load_scene
+from .shading import FlatShading, GouraudShading, PhongShading
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AmbientLights",
     "DirectionalLights",
+    "FlatShading",
     "GBuffer",
+    "GouraudShading",
     "InputError",
     "Lights",
     "PhongMaterial",
     "PhongShading",
     "PointLights",
+    "Scene",
     "SpotLights",
     "attenuation",
     "camera",
     "load_gbuffer",
     "load_light_variants",
     "load_lights",
+    "load_scene",
     "parse_lights",
     "phong_illumination",
     "relight",
+    "render",
+    "render_with_gbuffer",
     "sphere_gbuffer",
     "spot_falloff",
 ]

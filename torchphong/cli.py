@@ -9,8 +9,11 @@ from collections.abc import Sequence
 import torch
 
 from ._checks import InputError
-from .image_io import FORMATS
+from .image_io import FORMATS, check_format, write_image
 from .lights_file import load_light_variants, read_lights_json
+from .render import render, render_with_gbuffer
+from .renderer import SHADING_MODES
+from .scene import load_scene
 from .reflection import CONVENTIONS
 from .relight import DEFAULT_TILE_PIXELS
 from .relight_job import run_relight
@@ -41,6 +44,17 @@ def _device(name: str) -> torch.device:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchphong", description="Batched, differentiable Phong lighting.")
     commands = parser.add_subparsers(dest="command", required=True)
+    draw = commands.add_parser(
+        "render", help="render a scene file to an image",
+        description="Render SCENE.json (CONTRACT section 4) to OUT: .npy (float32 linear H x W x 3), "
+        ".png (8-bit sRGB) or .exr (linear half, with the OpenEXR bindings).",
+    )
+    draw.add_argument("scene", metavar="SCENE.json")
+    draw.add_argument("-o", "--output", required=True, metavar="OUT", help="image file: .npy, .png or .exr")
+    draw.add_argument("--shading", choices=SHADING_MODES, default=None, help="override the scene's shading mode")
+    draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer (section 6)")
+    draw.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    draw.add_argument("--dtype", choices=DTYPES, default="float32", help="precision (default float32)")
     relight = commands.add_parser(
         "relight",
         help="relight G-buffer files under one or more light variants",
@@ -67,6 +81,21 @@ def _parser() -> argparse.ArgumentParser:
     relight.add_argument("--overwrite", action="store_true", help="redo outputs that exist")
     relight.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
+
+
+def _render(args: argparse.Namespace) -> int:
+    check_format(args.output.rsplit(".", 1)[-1].lower() if "." in args.output else "")
+    if args.gbuffer is not None and not args.gbuffer.endswith(".npz"):
+        raise InputError(f"--gbuffer: expected a .npz path, got {args.gbuffer!r}")
+    scene = load_scene(args.scene)
+    options = dict(shading=args.shading, device=_device(args.device), dtype=DTYPES[args.dtype])
+    if args.gbuffer is None:
+        image = render(scene, **options)
+    else:
+        image, gbuffer = render_with_gbuffer(scene, **options)
+        gbuffer.save(args.gbuffer)
+    write_image(args.output, image[0])
+    return 0
 
 
 def _relight(args: argparse.Namespace) -> int:
@@ -97,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (2 for bad input)."""
     args = _parser().parse_args(argv)
     try:
-        return {"relight": _relight}[args.command](args)
+        return {"render": _render, "relight": _relight}[args.command](args)
     except InputError as error:
         print(f"torchphong {args.command}: error: {error}", file=sys.stderr)
         return 2

@@ -13,7 +13,8 @@ It reads top to bottom as the classic steps:
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
-5. **Perspective-correct barycentrics** (:func:`perspective_correct`) and the view depth.
+5. **Perspective-correct barycentrics** (:func:`perspective_correct`) and the view depth,
+   from the exact (unsnapped) screen positions: snapping decides coverage only.
 6. **Depth test**: the nearest fragment wins, ties to the lower face index, by one
    ``scatter_reduce('amin')`` on a packed (depth bits, face index) key per chunk; fragments
    outside ``[near, far]`` are discarded.
@@ -50,12 +51,15 @@ class Fragments:
         bary: ``(B, 3, H, W)`` perspective-correct barycentrics in that face; 0 on the background.
         depth: ``(B, 1, H, W)`` distance along the viewing axis; 0 on the background.
         mask: ``(B, 1, H, W)`` bool, True where a face covers the pixel centre.
+        coverage: ``(B, 1, H, W)`` int64 number of drawn triangles covering each pixel
+            centre (before the depth test), when asked for with ``count_coverage``; else None.
     """
 
     face_id: Tensor
     bary: Tensor
     depth: Tensor
     mask: Tensor
+    coverage: Tensor | None = None
 
 
 def perspective_correct(screen_bary: Tensor, w: Tensor) -> Tensor:
@@ -172,6 +176,7 @@ def rasterize(
     far: Tensor,
     cull_backfaces: bool = False,
     chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    count_coverage: bool = False,
 ) -> Fragments:
     """Rasterize packed triangles into ``batch_size`` images of ``height x width``.
 
@@ -183,6 +188,8 @@ def rasterize(
         near, far: ``(batch_size,)`` clipping distances along the viewing axis.
         cull_backfaces: drop triangles that are clockwise on screen.
         chunk_pixels: bound on candidate (triangle, pixel) pairs examined at once.
+        count_coverage: also count the triangles covering each pixel centre (for tests of
+            the fill rule: a closed mesh culled to its front faces covers each centre once).
 
     Returns:
         :class:`Fragments`.
@@ -203,17 +210,21 @@ def rasterize(
         source = kept[source]
         image = face_batch[source]
 
-        # 2. Screen space, snapped to 1/SUBPIXEL pixel.
+        # 2. Screen space; the coverage test uses positions snapped to 1/SUBPIXEL pixel,
+        #    the barycentrics the exact ones (so depth and attributes carry no snapping error).
         ndc = clip[..., :2] / clip[..., 3:4]
-        x = torch.round((ndc[..., 0] + 1.0) * (0.5 * width * SUBPIXEL)) / SUBPIXEL
-        y = torch.round((1.0 - ndc[..., 1]) * (0.5 * height * SUBPIXEL)) / SUBPIXEL
+        exact_x, exact_y = (ndc[..., 0] + 1.0) * (0.5 * width), (1.0 - ndc[..., 1]) * (0.5 * height)
+        x = torch.round(exact_x * SUBPIXEL) / SUBPIXEL
+        y = torch.round(exact_y * SUBPIXEL) / SUBPIXEL
         area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
+        exact_area = _edge(exact_x[:, 0], exact_y[:, 0], exact_x[:, 1], exact_y[:, 1], exact_x[:, 2], exact_y[:, 2])
         # Edge functions times the orientation are positive inside either winding. With y
         # down, counter-clockwise in NDC (front facing) has negative area here.
         orientation = torch.sign(area)
-        drawn = (area < 0) if cull_backfaces else (area != 0)
+        drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0)
         order = torch.nonzero(drawn).squeeze(1)
         x, y, area, orientation = x[order], y[order], area[order], orientation[order]
+        exact_x, exact_y, exact_area = exact_x[order], exact_y[order], exact_area[order]
         clip_w, depth, source, corner_bary, image = clip[order, :, 3], depth[order], source[order], \
             corner_bary[order], image[order]
 
@@ -238,6 +249,7 @@ def rasterize(
         key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
         winner_bary = torch.zeros(pixels, 3, dtype=torch.float64, device=device)
         winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
+        coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
         boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                     device=device)).tolist()
         for lo, hi in zip(boundaries[:-1], boundaries[1:]):
@@ -256,15 +268,18 @@ def rasterize(
             cx, cy = px.double() + 0.5, py.double() + 0.5
             tx, ty, o = x[tri], y[tri], orientation[tri]
             inside = torch.ones_like(cx, dtype=torch.bool)
-            edges = []
             for i in range(3):  # edge i is opposite corner i: corners (i+1) -> (i+2)
                 a, b = (i + 1) % 3, (i + 2) % 3
                 e = _edge(tx[:, a], ty[:, a], tx[:, b], ty[:, b], cx, cy) * o
                 inside &= (e > 0) | ((e == 0) & _owns_tie(tx[:, a], ty[:, a], tx[:, b], ty[:, b], o))
-                edges.append(e)
             hit = torch.nonzero(inside).squeeze(1)
-            tri, px, py = tri[hit], px[hit], py[hit]
-            screen_bary = torch.stack([e[hit] for e in edges], dim=1) / (area[tri] * orientation[tri])[:, None]
+            tri, px, py, cx, cy = tri[hit], px[hit], py[hit], cx[hit], cy[hit]
+            if coverage is not None:
+                coverage.index_add_(0, (image[tri] * height + py) * width + px, torch.ones_like(px))
+            ex, ey = exact_x[tri], exact_y[tri]
+            screen_bary = torch.stack(
+                [_edge(ex[:, (i + 1) % 3], ey[:, (i + 1) % 3], ex[:, (i + 2) % 3], ey[:, (i + 2) % 3], cx, cy)
+                 for i in range(3)], dim=1) / exact_area[tri][:, None]
 
             # 5. Perspective-correct barycentrics and depth.
             bary = perspective_correct(screen_bary, clip_w[tri])
@@ -292,6 +307,7 @@ def rasterize(
             bary=winner_bary.float().view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
             depth=depth_image.view(shape).unsqueeze(1),
             mask=mask.view(shape).unsqueeze(1),
+            coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
         )
 
 

@@ -27,12 +27,12 @@ GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "
 
 
 def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
-                     chunk_pixels: int = DEFAULT_CHUNK_PIXELS) -> Fragments:
+                     chunk_pixels: int = DEFAULT_CHUNK_PIXELS, count_coverage: bool = False) -> Fragments:
     """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``."""
     clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
     return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
                      width=width, near=camera.near, far=camera.far, cull_backfaces=cull_backfaces,
-                     chunk_pixels=chunk_pixels)
+                     chunk_pixels=chunk_pixels, count_coverage=count_coverage)
 
 
 def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Camera, fields: Iterable[str], *,
@@ -106,8 +106,11 @@ class Renderer(nn.Module):
         return rasterize_meshes(meshes, camera, height, width, cull_backfaces=self.cull_backfaces,
                                 chunk_pixels=self.chunk_pixels)
 
-    def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
-        fragments = self.fragments(meshes, camera, height, width)
+    def shade(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
+        """The image of rasterized ``fragments``; each mode reads only the fields it needs."""
         if self.mode == "phong":
             return self.shading(gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices.dtype))
+
+    def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
+        return self.shade(self.fragments(meshes, camera, height, width), meshes, camera)

@@ -1,0 +1,239 @@
+"""The rasterizer against ray casting (our own and trimesh's), the fill rule, clipping,
+perspective-correct interpolation and gradients through interpolated attributes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+import torchphong as tp
+from torchphong.camera import Camera
+from torchphong.mesh import Mesh, MeshBatch
+from torchphong.raster import interpolate, rasterize
+from torchphong.renderer import gbuffer_from_fragments, rasterize_meshes
+
+from . import reference
+
+
+def _batch(vertices, faces, material=None) -> MeshBatch:
+    v = torch.as_tensor(np.asarray(vertices, np.float64))
+    f = torch.as_tensor(np.asarray(faces, np.int64))
+    mesh = Mesh(v, f, tp.mesh.average_vertex_normals(v, f))
+    return MeshBatch.pack([[(mesh, material or {"kd": 1.0})]])
+
+
+def _random_soup(rng, count=40):
+    centers = rng.uniform(-1, 1, (count, 1, 3))
+    vertices = (centers + rng.normal(scale=0.4, size=(count, 3, 3))).reshape(-1, 3)
+    return vertices, np.arange(3 * count).reshape(count, 3)
+
+
+CAMERAS = [
+    dict(eye=[0.3, 0.4, 4.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=50.0),
+    dict(eye=[-3.0, 2.0, 1.5], target=[0.2, -0.1, 0.1], up=[0, 0, 1], fov_y=35.0),
+    dict(eye=[0.0, 0.0, 4.0], target=[0, 0, 0], up=[1, 1, 0], fov_y=60.0, ortho_height=3.0),
+]
+
+
+def _camera(spec, height, width, near=0.5, far=20.0) -> Camera:
+    spec = dict(spec)
+    ortho = spec.pop("ortho_height", None)
+    return Camera.look_at(spec["eye"], spec["target"], spec["up"], aspect=width / height, fov_y=spec["fov_y"],
+                          near=near, far=far, projection="orthographic" if ortho else "perspective",
+                          ortho_height=ortho or 2.0)
+
+
+def _reference(vertices, faces, spec, height, width, near=0.5):
+    options = dict(near=near, fov_y=spec["fov_y"], ortho_height=spec.get("ortho_height"))
+    hit = reference.raycast(vertices, faces, spec["eye"], spec["target"], spec["up"], height, width, far=20.0,
+                            **options)
+    distance = reference.edge_distance(vertices, faces, spec["eye"], spec["target"], spec["up"], height, width,
+                                       **options)
+    return hit, distance
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("spec", CAMERAS, ids=["front", "oblique", "orthographic"])
+def test_matches_ray_casting(spec, seed):
+    """Face ids, depth and barycentrics agree with ray casting wherever the pixel centre is
+    more than 0.01 pixel from every edge (closer, the 1/256-pixel snap may decide)."""
+    vertices, faces = _random_soup(np.random.default_rng(seed))
+    height, width = 30, 41
+    fragments = rasterize_meshes(_batch(vertices, faces), _camera(spec, height, width), height, width)
+    (face, depth, bary, _), distance = _reference(vertices, faces, spec, height, width)
+    got_face = fragments.face_id[0, 0].numpy()
+    clear = distance > 0.01
+    assert (got_face == face)[clear].all()
+    # Every disagreement is within 0.01 px of an edge (above); soups of 40 slivers have many
+    # such centres: across 180 seeds and cameras at most 0.33 % of pixels disagreed.
+    assert (got_face != face).mean() < 0.005
+    same = (got_face == face) & (face >= 0)
+    np.testing.assert_allclose(fragments.depth[0, 0].numpy()[same], depth[same], rtol=1e-6)
+    np.testing.assert_allclose(fragments.bary[0].permute(1, 2, 0).numpy()[same], bary[same], atol=1e-5)
+
+
+def test_matches_trimesh_ray_casting():
+    """Coverage and face ids of a displaced sphere agree with trimesh's ray caster."""
+    pytest.importorskip("rtree")
+    rng = np.random.default_rng(11)
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    sphere.vertices *= rng.uniform(0.8, 1.2, (len(sphere.vertices), 1))
+    height, width = 48, 64
+    spec = dict(eye=[0.5, 1.0, 3.5], target=[0, 0, 0], up=[0, 1, 0], fov_y=45.0)
+    fragments = rasterize_meshes(_batch(sphere.vertices, sphere.faces), _camera(spec, height, width), height, width)
+    origins, directions, _ = reference.pixel_rays(spec["eye"], spec["target"], spec["up"], height, width)
+    caster = trimesh.ray.ray_triangle.RayMeshIntersector(sphere)
+    first = caster.intersects_first(origins.reshape(-1, 3), directions.reshape(-1, 3)).reshape(height, width)
+    got = fragments.face_id[0, 0].numpy()
+    assert ((got >= 0) == (first >= 0)).mean() > 0.999
+    assert (got == first).mean() > 0.995
+
+
+def test_closed_mesh_is_covered_exactly_once():
+    """Culled to its front faces, a closed mesh covers every centre inside its silhouette once."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    for spec in CAMERAS:
+        camera = _camera(spec, 96, 80)
+        meshes = _batch(sphere.vertices, sphere.faces)
+        culled = rasterize_meshes(meshes, camera, 96, 80, cull_backfaces=True, count_coverage=True)
+        both = rasterize_meshes(meshes, camera, 96, 80, count_coverage=True)
+        assert set(culled.coverage.unique().tolist()) <= {0, 1}
+        torch.testing.assert_close(culled.mask, both.mask)  # no cracks
+        assert (both.coverage[both.mask] == 2).all()  # front and back, nothing more
+
+
+def test_top_left_rule_on_exact_ties():
+    """Vertices exactly on pixel centres: each centre of a tiled square belongs to one triangle.
+
+    An orthographic camera maps world (x, y) to pixel coordinates one to one, so every grid
+    vertex and every shared edge passes exactly through pixel centres.
+    """
+    size = 8
+    ticks = np.arange(0.5, size, 1.0) - size / 2  # pixel centres, in world units
+    grid = np.stack(np.meshgrid(ticks[:5], ticks[:5], indexing="xy"), -1).reshape(-1, 2)
+    vertices = np.concatenate([grid, np.zeros((len(grid), 1))], axis=1)
+    faces = []
+    for row in range(4):
+        for col in range(4):
+            a, b, c, d = row * 5 + col, row * 5 + col + 1, (row + 1) * 5 + col, (row + 1) * 5 + col + 1
+            faces += [[a, b, d], [a, d, c]] if (row + col) % 2 else [[a, b, c], [b, d, c]]
+    camera = Camera.look_at([0, 0, 5], [0, 0, 0], [0, 1, 0], aspect=1.0, near=1.0, far=10.0,
+                            projection="orthographic", ortho_height=float(size))
+    fragments = rasterize_meshes(_batch(vertices, faces), camera, size, size, count_coverage=True)
+    coverage = fragments.coverage[0, 0]
+    assert set(coverage.unique().tolist()) <= {0, 1}
+    # The square spans centres 0..4 in x and in y; the top-left rule keeps its left and top
+    # boundaries (columns 0 and rows 0..3 of the covered block) and drops the right/bottom ones.
+    assert coverage.sum() == 16
+    rows, cols = torch.nonzero(coverage, as_tuple=True)
+    assert cols.min() == 0 and cols.max() == 3
+
+
+def test_near_plane_clips_instead_of_dropping():
+    """A triangle crossing the near plane draws exactly its part beyond near."""
+    vertices = np.array([[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]])  # one corner behind the eye's near
+    spec = dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=90.0)
+    height, width = 40, 40
+    fragments = rasterize_meshes(_batch(vertices, [[0, 1, 2]]), _camera(spec, height, width, near=1.0), height, width)
+    face, depth, bary, _ = reference.raycast(vertices, [[0, 1, 2]], spec["eye"], spec["target"], spec["up"],
+                                             height, width, near=1.0, far=20.0, fov_y=90.0)
+    got = fragments.face_id[0, 0].numpy()
+    assert 0 < (face == 0).sum() < height * width and (got == face).mean() > 0.99
+    same = (got == 0) & (face == 0)
+    assert fragments.depth[0, 0].numpy()[same].min() >= 1.0 - 1e-6
+    np.testing.assert_allclose(fragments.bary[0].permute(1, 2, 0).numpy()[same], bary[same], atol=1e-3)
+
+
+def test_interpolation_is_perspective_correct():
+    """Interpolated positions of a steep plane lie on their pixels' rays; affine ones would not."""
+    vertices = np.array([[-2.0, -1.0, 1.0], [2.0, -1.0, 1.0], [2.0, 1.0, -6.0], [-2.0, 1.0, -6.0]])
+    faces = [[0, 1, 2], [0, 2, 3]]
+    spec = dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=60.0)
+    meshes = _batch(vertices, faces)
+    camera = _camera(spec, 32, 32)
+    fragments = rasterize_meshes(meshes, camera, 32, 32)
+    position = interpolate(meshes.vertices, meshes.faces, fragments)[0].permute(1, 2, 0).numpy()
+    origins, directions, _ = reference.pixel_rays(spec["eye"], spec["target"], spec["up"], 32, 32, fov_y=60.0)
+    hit = fragments.mask[0, 0].numpy()
+    off_ray = np.linalg.norm(np.cross(position - origins, directions), axis=-1)[hit]
+    assert off_ray.max() < 1e-5
+    # The same corners with screen-space (affine) weights miss the rays by far more.
+    clip, _ = camera.project(meshes.vertices, meshes.vertex_batch)
+    w = clip[:, 3][meshes.faces[fragments.face_id[0, 0].clamp(min=0)]].numpy()
+    bary = fragments.bary[0].permute(1, 2, 0).numpy().astype(np.float64)
+    affine = bary / w
+    affine /= np.where(hit[..., None], affine.sum(-1, keepdims=True), 1.0)
+    corners = vertices[np.asarray(faces)][fragments.face_id[0, 0].clamp(min=0).numpy()]
+    affine_position = (affine[..., None] * corners).sum(-2)
+    assert np.linalg.norm(np.cross(affine_position - origins, directions), axis=-1)[hit].max() > 1e-2
+
+
+def test_heterogeneous_batch_matches_separate_renders():
+    """Two images with different meshes and cameras in one call equal two separate calls."""
+    sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=2))
+    box = Mesh.from_trimesh(trimesh.creation.box(extents=[1, 2, 0.5]))
+    cameras = [_camera(CAMERAS[0], 24, 32), _camera(CAMERAS[1], 24, 32)]
+    together = rasterize_meshes(MeshBatch.pack([[(sphere, {})], [(box, {}), (sphere, {})]]), Camera.cat(cameras),
+                                24, 32)
+    first = rasterize_meshes(MeshBatch.pack([[(sphere, {})]]), cameras[0], 24, 32)
+    second = rasterize_meshes(MeshBatch.pack([[(box, {}), (sphere, {})]]), cameras[1], 24, 32)
+    offset = len(sphere.faces)  # the packed face ids of image 1 start after image 0's faces
+    assert torch.equal(together.face_id[0], first.face_id[0])
+    assert torch.equal(together.face_id[1], torch.where(second.face_id[0] >= 0, second.face_id[0] + offset, -1))
+    torch.testing.assert_close(together.bary[1], second.bary[0])
+
+
+def test_chunk_size_changes_nothing_and_bounds_work():
+    """A triangle larger than the image, with tiny chunks, gives the same fragments."""
+    vertices = np.array([[-50.0, -50.0, 0.0], [50.0, -50.0, 0.0], [0.0, 60.0, 0.0], [-0.5, -0.5, 0.5],
+                         [0.5, -0.4, 0.5], [0.0, 0.6, 0.5]])
+    meshes = _batch(vertices, [[0, 1, 2], [3, 4, 5]])
+    camera = _camera(CAMERAS[0], 33, 47)
+    big = rasterize_meshes(meshes, camera, 33, 47)
+    small = rasterize_meshes(meshes, camera, 33, 47, chunk_pixels=47)
+    assert torch.equal(big.face_id, small.face_id) and torch.equal(big.bary, small.bary)
+    assert big.mask.all() and (big.face_id == 1).any()
+
+
+def test_depth_ties_go_to_the_lower_face():
+    vertices = np.array([[-1.0, -1, 0], [1, -1, 0], [0, 1, 0]])
+    meshes = _batch(np.concatenate([vertices, vertices]), [[3, 4, 5], [0, 1, 2]])
+    fragments = rasterize_meshes(meshes, _camera(CAMERAS[0], 16, 16), 16, 16)
+    assert set(fragments.face_id[fragments.mask].tolist()) == {0}
+
+
+def test_backface_culling_and_far_plane():
+    vertices = np.array([[-1.0, -1, 0], [1, -1, 0], [0, 1, 0]])
+    camera = _camera(CAMERAS[0], 16, 16)
+    front = rasterize_meshes(_batch(vertices, [[0, 1, 2]]), camera, 16, 16, cull_backfaces=True)
+    back = rasterize_meshes(_batch(vertices, [[0, 2, 1]]), camera, 16, 16, cull_backfaces=True)
+    assert front.mask.any() and not back.mask.any()
+    far = rasterize_meshes(_batch(vertices, [[0, 1, 2]]), _camera(CAMERAS[0], 16, 16, near=0.5, far=3.0), 16, 16)
+    assert not far.mask.any()  # the triangle is 4 units away
+
+
+def test_gradients_through_interpolated_attributes():
+    """float64 gradcheck of the Phong image w.r.t. vertex positions, normals and kd (coverage fixed)."""
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    meshes = _batch(sphere.vertices, sphere.faces, {"kd": [0.7, 0.5, 0.3], "ks": 0.5, "shininess": 8.0})
+    camera = _camera(CAMERAS[0], 6, 7)
+    fragments = rasterize_meshes(meshes, camera, 6, 7)
+    lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
+    shading = tp.PhongShading(lights).double()
+
+    def image(vertices, normals, kd):
+        batch = MeshBatch(vertices, meshes.faces, normals, meshes.vertex_batch, meshes.face_batch,
+                          dict(meshes.materials, kd=kd), 1)
+        return shading(gbuffer_from_fragments(fragments, batch, camera, shading.requires))
+
+    inputs = [meshes.vertices.clone().requires_grad_(), meshes.vertex_normals.clone().requires_grad_(),
+              meshes.materials["kd"].clone().requires_grad_()]
+    assert torch.autograd.gradcheck(image, inputs)
+
+
+def test_rasterize_raises_on_tiny_chunks():
+    with pytest.raises(tp.InputError, match="chunk_pixels"):
+        rasterize(torch.zeros(3, 4), torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), batch_size=1,
+                  height=4, width=16, near=torch.tensor([0.1]), far=torch.tensor([9.0]), chunk_pixels=8)

@@ -1,0 +1,52 @@
+"""``tp.render``: a scene to an image, and the G-buffer behind it (CONTRACT sections 5, 8)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ._checks import InputError
+from .gbuffer import GBuffer
+from .mesh import MeshBatch
+from .renderer import GBUFFER_FIELDS, SHADING_MODES, Renderer, gbuffer_from_fragments
+from .scene import Scene
+
+
+def _setup(scene: Scene, shading: str | None, device: torch.device | str | None, dtype: torch.dtype | None):
+    shading = shading or scene.shading
+    if shading not in SHADING_MODES:
+        raise InputError(f"shading must be one of {', '.join(SHADING_MODES)}, got {shading!r}")
+    dtype = dtype or torch.float32
+    device = torch.device(device or "cpu")
+    meshes = MeshBatch.pack([scene.meshes]).to(device, dtype)
+    renderer = Renderer(scene.lights, shading=shading, convention=scene.convention, two_sided=scene.two_sided,
+                        background=scene.background).to(device)
+    return renderer, meshes
+
+
+def render(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
+           dtype: torch.dtype | None = None) -> Tensor:
+    """The scene's image, ``(1, 3, H, W)`` linear RGB (float32 unless ``dtype``).
+
+    Args:
+        scene: from :func:`~torchphong.scene.load_scene`.
+        shading: overrides the scene's ``"flat"`` / ``"gouraud"`` / ``"phong"``.
+        device, dtype: where and in what precision to render (default cpu, float32).
+    """
+    renderer, meshes = _setup(scene, shading, device, dtype)
+    return renderer(meshes, scene.camera, scene.height, scene.width)
+
+
+def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
+                        dtype: torch.dtype | None = None) -> tuple[Tensor, GBuffer]:
+    """The image and the full G-buffer of the same rasterization (CONTRACT section 6).
+
+    The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
+    shading, the renormalised interpolated vertex normal otherwise.
+    """
+    renderer, meshes = _setup(scene, shading, device, dtype)
+    fragments = renderer.fragments(meshes, scene.camera, scene.height, scene.width)
+    image = renderer.shade(fragments, meshes, scene.camera)
+    gbuffer = gbuffer_from_fragments(fragments, meshes, scene.camera, GBUFFER_FIELDS,
+                                     face_normal=renderer.mode == "flat")
+    return image, gbuffer

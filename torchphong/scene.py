@@ -1,0 +1,207 @@
+"""The scene file (CONTRACT section 4): strict validation, then meshes, camera and lights.
+
+Every error names the key (``meshes[1].material.kd``) or the file, and is raised before
+anything is rendered or written.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from ._checks import InputError
+from ._json_values import check_object, json_type, number, rgb, vector3
+from .camera import PROJECTIONS, Camera
+from .lights import Lights
+from .lights_file import parse_lights
+from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
+from .reflection import CONVENTIONS
+
+SHADING = ("flat", "gouraud", "phong")
+SPECULAR_POWERS = ("exact",)
+#: trimesh.creation functions a scene may name, with their keyword arguments.
+PRIMITIVES = ("annulus", "box", "capsule", "cone", "cylinder", "icosahedron", "icosphere", "torus", "uv_sphere")
+MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
+IMAGE_DEFAULTS = {"width": 256, "height": 256, "background": [0.0, 0.0, 0.0]}
+CAMERA_DEFAULTS = {"eye": [0.0, 0.0, 3.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y": 45.0,
+                   "near": 0.01, "far": 100.0, "projection": "perspective", "ortho_height": 2.0}
+_MESH_KEYS = ("path", "primitive", "transform", "material", "vertex_normals")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene: everything ``render`` needs, meshes already loaded.
+
+    Attributes:
+        width, height: image size; background: linear RGB.
+        camera: one :class:`~torchphong.camera.Camera` (``B = 1``).
+        shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
+        meshes: ``[(mesh, material)]`` with every material key resolved.
+        lights: the :class:`~torchphong.lights.Lights`.
+        convention, two_sided, specular_power: as in CONTRACT section 1 and 4.
+    """
+
+    width: int
+    height: int
+    background: tuple[float, float, float]
+    camera: Camera
+    shading: str
+    meshes: list[tuple[Mesh, dict[str, Any]]]
+    lights: Lights
+    convention: str = "lecture"
+    two_sided: bool = False
+    specular_power: str = "exact"
+
+
+def _integer(value: Any, where: str, *, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InputError(f"{where}: expected an integer, got {json_type(value)}")
+    if value < minimum:
+        raise InputError(f"{where}: must be >= {minimum}, got {value}")
+    return value
+
+
+def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise InputError(f"{where}: must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def _boolean(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise InputError(f"{where}: expected true or false, got {json_type(value)}")
+    return value
+
+
+def _transform(value: Any, where: str) -> np.ndarray:
+    if not (isinstance(value, list) and len(value) == 4 and all(isinstance(r, list) and len(r) == 4 for r in value)):
+        raise InputError(f"{where}: expected a 4x4 list of rows")
+    matrix = np.array([[number(v, f"{where}[{i}][{j}]") for j, v in enumerate(row)] for i, row in enumerate(value)])
+    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+        raise InputError(f"{where}: the 3x3 part is singular")
+    return matrix
+
+
+def _material(value: Any, where: str) -> dict[str, Any]:
+    check_object(value, where, allowed=MATERIAL_DEFAULTS)
+    material = dict(MATERIAL_DEFAULTS, **value)
+    resolved = {}
+    for name in ("ka", "kd", "ks"):
+        resolved[name] = rgb(material[name], f"{where}.{name}")
+        if max(resolved[name]) > 1.0:
+            raise InputError(f"{where}.{name}: coefficients must be in [0, 1], got {material[name]}")
+    resolved["shininess"] = number(material["shininess"], f"{where}.shininess", minimum=0.0)
+    return resolved
+
+
+def _primitive(entry: dict, where: str) -> trimesh.Trimesh:
+    name = entry["primitive"]
+    if name not in PRIMITIVES:
+        raise InputError(f"{where}.primitive: unknown primitive {name!r} (one of {', '.join(PRIMITIVES)})")
+    create = getattr(trimesh.creation, name)
+    parameters = [p for p, spec in inspect.signature(create).parameters.items()
+                  if spec.kind not in (spec.VAR_KEYWORD, spec.VAR_POSITIONAL) and p != "transform"]
+    arguments = {k: v for k, v in entry.items() if k not in _MESH_KEYS}
+    check_object(arguments, where, allowed=set(parameters) | set(_MESH_KEYS))
+    try:
+        mesh = create(**arguments)
+    except Exception as error:  # trimesh raises many kinds for bad arguments
+        raise InputError(f"{where}: trimesh.creation.{name}({arguments}) failed: {error}") from None
+    if len(mesh.faces) == 0:
+        raise InputError(f"{where}: trimesh.creation.{name}({arguments}) made no faces")
+    return mesh
+
+
+def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
+    if not isinstance(value, list) or not value:
+        raise InputError("meshes: expected a non-empty list of meshes")
+    loaded = []
+    for i, entry in enumerate(value):
+        where = f"meshes[{i}]"
+        if not isinstance(entry, dict):
+            raise InputError(f"{where}: expected an object, got {json_type(entry)}")
+        if ("path" in entry) == ("primitive" in entry):
+            raise InputError(f"{where}: give exactly one of 'path' and 'primitive'")
+        transform = _transform(entry["transform"], f"{where}.transform") if "transform" in entry else None
+        normals = _choice(entry.get("vertex_normals", "average"), f"{where}.vertex_normals", NORMAL_SOURCES)
+        material = _material(entry.get("material", {}), f"{where}.material")
+        if "path" in entry:
+            check_object(entry, where, allowed=_MESH_KEYS)
+            if not isinstance(entry["path"], str):
+                raise InputError(f"{where}.path: expected a string, got {json_type(entry['path'])}")
+            path = base / entry["path"]
+            if not path.is_file():
+                raise InputError(f"{where}.path: mesh file {path} does not exist")
+            meshes = load_mesh_file(path, transform=transform, vertex_normals=normals, name=where)
+        else:
+            meshes = [Mesh.from_trimesh(_primitive(entry, where), transform=transform, vertex_normals=normals,
+                                        name=where)]
+        loaded += [(mesh, material) for mesh in meshes]
+    return loaded
+
+
+def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
+    """A :class:`Scene` from a parsed scene JSON; mesh paths are relative to ``base``."""
+    check_object(document, "scene", allowed=("image", "camera", "shading", "meshes", "lights", "convention",
+                                             "two_sided", "specular_power"), required=("meshes",))
+    convention = _choice(document.get("convention", "lecture"), "convention", CONVENTIONS)
+    image = dict(IMAGE_DEFAULTS, **check_object(document.get("image", {}), "image", allowed=IMAGE_DEFAULTS))
+    width = _integer(image["width"], "image.width", minimum=1)
+    height = _integer(image["height"], "image.height", minimum=1)
+    background = tuple(rgb(image["background"], "image.background"))
+    camera = dict(CAMERA_DEFAULTS, **check_object(document.get("camera", {}), "camera", allowed=CAMERA_DEFAULTS))
+    eye, target = vector3(camera["eye"], "camera.eye"), vector3(camera["target"], "camera.target")
+    up = vector3(camera["up"], "camera.up", nonzero=True)
+    if eye == target:
+        raise InputError("camera: eye and target coincide")
+    near = number(camera["near"], "camera.near", minimum=0.0)
+    far = number(camera["far"], "camera.far", minimum=0.0)
+    if not 0.0 < near < far:
+        raise InputError(f"camera: need 0 < near < far, got near={near:g}, far={far:g}")
+    fov_y = number(camera["fov_y"], "camera.fov_y")
+    if not 0.0 < fov_y < 180.0:
+        raise InputError(f"camera.fov_y: must be in (0, 180) degrees, got {fov_y:g}")
+    projection = _choice(camera["projection"], "camera.projection", PROJECTIONS)
+    ortho_height = number(camera["ortho_height"], "camera.ortho_height")
+    if ortho_height <= 0:
+        raise InputError(f"camera.ortho_height: must be positive, got {ortho_height:g}")
+    camera_t = Camera.look_at(eye, target, up, aspect=width / height, fov_y=fov_y, near=near, far=far,
+                              projection=projection, ortho_height=ortho_height)
+    return Scene(
+        width=width,
+        height=height,
+        background=background,
+        camera=camera_t,
+        shading=_choice(document.get("shading", "phong"), "shading", SHADING),
+        meshes=_meshes(document["meshes"], base),
+        lights=parse_lights(document.get("lights", []), convention=convention),
+        convention=convention,
+        two_sided=_boolean(document.get("two_sided", False), "two_sided"),
+        specular_power=_choice(document.get("specular_power", "exact"), "specular_power", SPECULAR_POWERS),
+    )
+
+
+def load_scene(source: str | os.PathLike | dict) -> Scene:
+    """Read and validate a scene file (or a parsed scene); mesh paths are relative to the file.
+
+    Raises:
+        InputError (a ValueError): naming the key or file that is wrong.
+    """
+    if isinstance(source, dict):
+        return parse_scene(source)
+    path = Path(source)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InputError(f"{path}: cannot read scene JSON ({error})") from None
+    try:
+        return parse_scene(document, base=path.parent)
+    except InputError as error:
+        raise InputError(f"{path}: {error}") from None
