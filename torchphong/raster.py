@@ -7,9 +7,9 @@ It reads top to bottom as the classic steps:
 2. **Project** to screen space: ``x_screen = (x_ndc + 1) / 2 * W``,
    ``y_screen = (1 - y_ndc) / 2 * H`` (row 0 at the top), snapped to 1/256 pixel as GL
    implementations do. The snap makes the edge functions below exact in float64.
-3. **Candidates**: each triangle's bounding box of pixel centres, cut into bands of rows,
-   grouped into chunks of about ``chunk_pixels`` candidates, so memory is bounded
-   whatever the size of a triangle or an image.
+3. **Candidates**: for each row of pixel centres a triangle spans, the centres between its
+   edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
+   so memory is bounded whatever the size of a triangle or an image.
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
@@ -151,16 +151,43 @@ def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor
     return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
-def _owns_tie(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, orientation: Tensor) -> Tensor:
-    """Top-left rule: whether a centre exactly on edge a -> b belongs to the triangle.
+def _edge_coefficients(x: Tensor, y: Tensor, scale: Tensor | float) -> Tensor:
+    """``(T, 3, 3)``: for edge ``i`` (corners ``i+1 -> i+2``) the ``(A, B, C)`` of
+    ``scale * _edge(a, b, p) = A p_x + B p_y + C``, for corners ``x, y`` ``(T, 3)``."""
+    a, b = [1, 2, 0], [2, 0, 1]
+    ax, ay, bx, by = x[:, a], y[:, a], x[:, b], y[:, b]
+    scale = torch.as_tensor(scale, dtype=x.dtype, device=x.device)
+    scale = scale if scale.ndim == 0 else scale.reshape(-1, 1)
+    coef_x, coef_y = -(by - ay), bx - ax
+    return torch.stack([coef_x, coef_y, -(coef_x * ax + coef_y * ay)], dim=2) * scale[..., None]
 
-    The edge's inward normal is ``orientation * (-(by - ay), bx - ax)``; the centre belongs
-    if the interior lies to the right of the edge (a left edge: normal x > 0) or below a
-    horizontal edge (a top edge: normal x = 0, y > 0). The triangle on the other side of
-    the edge has the opposite normal, so exactly one of the two owns the centre.
+
+def _owns_tie(normal_x: Tensor, normal_y: Tensor) -> Tensor:
+    """Top-left rule: whether a centre exactly on an edge belongs to the triangle.
+
+    ``(normal_x, normal_y)`` is the edge's inward normal (the ``A, B`` of its oriented edge
+    function). The centre belongs if the interior lies to the right of the edge (a left
+    edge: normal x > 0) or below a horizontal edge (a top edge: normal x = 0, y > 0). The
+    triangle on the other side of the edge has the opposite normal, so exactly one of the
+    two owns the centre.
     """
-    nx, ny = -(by - ay) * orientation, (bx - ax) * orientation
-    return (nx > 0) | ((nx == 0) & (ny > 0))
+    return (normal_x > 0) | ((normal_x == 0) & (normal_y > 0))
+
+
+def _row_spans(x: Tensor, y: Tensor, row_y: Tensor) -> tuple[Tensor, Tensor]:
+    """The x extent ``(lo, hi)`` of triangles ``(N, 3)`` on the horizontal lines ``row_y`` ``(N,)``
+    (empty, ``lo > hi``, where a line misses its triangle)."""
+    lo = torch.full_like(row_y, float("inf"))
+    hi = torch.full_like(row_y, float("-inf"))
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        ya, yb, xa, xb = y[:, a], y[:, b], x[:, a], x[:, b]
+        crosses = (torch.minimum(ya, yb) <= row_y) & (row_y <= torch.maximum(ya, yb))
+        flat = ya == yb
+        t = torch.where(flat, torch.zeros_like(ya), (row_y - ya) / torch.where(flat, torch.ones_like(ya), yb - ya))
+        at = xa + t * (xb - xa)
+        lo = torch.where(crosses, torch.minimum(lo, torch.where(flat, torch.minimum(xa, xb), at)), lo)
+        hi = torch.where(crosses, torch.maximum(hi, torch.where(flat, torch.maximum(xa, xb), at)), hi)
+    return lo, hi
 
 
 def rasterize(
@@ -228,83 +255,97 @@ def rasterize(
         clip_w, depth, source, corner_bary, image = clip[order, :, 3], depth[order], source[order], \
             corner_bary[order], image[order]
 
-        # 3. Candidate pixels: bounding boxes of pixel centres, in bands of rows.
-        x0 = torch.ceil(x.min(dim=1).values - 0.5).clamp(min=0).to(torch.int64)
-        x1 = torch.floor(x.max(dim=1).values - 0.5).clamp(max=width - 1).to(torch.int64)
+
+        # Each edge function as A x + B y + C per triangle, times the orientation (so that it is
+        # positive inside); exact for snapped coordinates. Edge i is opposite corner i.
+        edge_coef = _edge_coefficients(x, y, orientation)  # (T, 3, 3)
+        owns_tie = _owns_tie(edge_coef[..., 0], edge_coef[..., 1])  # (T, 3)
+        bary_coef = _edge_coefficients(exact_x, exact_y, 1.0 / exact_area[:, None])  # screen barycentrics
+
+        # 3. Candidate pixels: for every row of pixel centres a triangle spans, the centres
+        #    between its edges on that row (widened by 1e-6 px: the exact test decides).
         y0 = torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0).to(torch.int64)
         y1 = torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1).to(torch.int64)
-        box_w, box_h = (x1 - x0 + 1).clamp(min=0), (y1 - y0 + 1).clamp(min=0)
-        band_rows = (chunk_pixels // box_w.clamp(min=1)).clamp(min=1)
-        bands = torch.where(box_w > 0, (box_h + band_rows - 1) // band_rows, torch.zeros_like(box_h))
-        item_tri = torch.repeat_interleave(torch.arange(len(bands), device=device), bands)
-        first_band = torch.cumsum(bands, 0) - bands
-        band = torch.arange(len(item_tri), device=device) - first_band[item_tri]
-        item_y0 = y0[item_tri] + band * band_rows[item_tri]
-        item_rows = torch.minimum(band_rows[item_tri], y1[item_tri] - item_y0 + 1)
-        item_count = item_rows * box_w[item_tri]
+        rows = (y1 - y0 + 1).clamp(min=0)
+        item_tri = torch.repeat_interleave(torch.arange(len(rows), device=device), rows)
+        item_y = y0.index_select(0, item_tri) + torch.arange(len(item_tri), device=device) \
+            - (torch.cumsum(rows, 0) - rows).index_select(0, item_tri)
+        item_x0, item_x1 = _row_spans(x.index_select(0, item_tri), y.index_select(0, item_tri), item_y.double() + 0.5)
+        spanned = item_x0 <= item_x1  # a row can miss its triangle by rounding: no candidates
+        item_x0 = torch.where(spanned, torch.ceil(item_x0 - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
+        item_x1 = torch.where(spanned, torch.floor(item_x1 - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
+        item_count = (item_x1 - item_x0 + 1).clamp(min=0)
         item_start = torch.cumsum(item_count, 0) - item_count
         item_chunk = item_start // chunk_pixels
 
+        # Per-row tables, so that each candidate needs one row of one table. Along a row the
+        # edge function is A x + K with K = B y + C (still exact). Columns of ``test_table``:
+        # A (3), K (3), tie-ownership (3), and the row's x0 minus its start in the chunk.
+        row_y = item_y.double() + 0.5
+        row_coef = edge_coef.index_select(0, item_tri)
+        row_owns_tie = owns_tie.index_select(0, item_tri).double()
+        test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y[:, None] + row_coef[..., 2], row_owns_tie,
+                                item_x0.double()[:, None]], dim=1)
+        # For the hits: screen-barycentric A (3) and K (3), clip w (3), view depth (3).
+        row_bary = bary_coef.index_select(0, item_tri)
+        hit_table = torch.cat([row_bary[..., 0], row_bary[..., 1] * row_y[:, None] + row_bary[..., 2],
+                               clip_w.index_select(0, item_tri), depth.index_select(0, item_tri)], dim=1)
+
         pixels = batch_size * height * width
         key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
-        winner_bary = torch.zeros(pixels, 3, dtype=torch.float64, device=device)
+        winner_bary = torch.zeros(3, pixels, dtype=torch.float64, device=device)
         winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
         boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                     device=device)).tolist()
+        never = torch.iinfo(torch.int64).max
         for lo, hi in zip(boundaries[:-1], boundaries[1:]):
             if lo == hi:
                 continue
-            items = torch.arange(lo, hi, device=device)
-            counts = item_count[items]
-            item = torch.repeat_interleave(items, counts)
-            offset = torch.arange(len(item), device=device) - (torch.cumsum(counts, 0) - counts).repeat_interleave(counts)
-            tri = item_tri[item]
-            row_width = box_w[tri]
-            px = x0[tri] + offset % row_width
-            py = item_y0[item] + offset // row_width
+            counts = item_count[lo:hi]
+            row = torch.repeat_interleave(test_table[lo:hi], counts, dim=0)  # (N, 10)
+            first = torch.cumsum(counts, 0) - counts
+            # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
+            row[:, 9] -= torch.repeat_interleave(first.double(), counts)
+            px = row[:, 9] + torch.arange(len(row), device=device, dtype=torch.float64)
 
             # 4. Inside test at pixel centres, top-left rule on ties.
-            cx, cy = px.double() + 0.5, py.double() + 0.5
-            tx, ty, o = x[tri], y[tri], orientation[tri]
-            inside = torch.ones_like(cx, dtype=torch.bool)
-            for i in range(3):  # edge i is opposite corner i: corners (i+1) -> (i+2)
-                a, b = (i + 1) % 3, (i + 2) % 3
-                e = _edge(tx[:, a], ty[:, a], tx[:, b], ty[:, b], cx, cy) * o
-                inside &= (e > 0) | ((e == 0) & _owns_tie(tx[:, a], ty[:, a], tx[:, b], ty[:, b], o))
+            e = row[:, 0:3] * (px + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
+            inside = ((e > 0) | ((e == 0) & (row[:, 6:9] > 0))).all(dim=1)
             hit = torch.nonzero(inside).squeeze(1)
-            tri, px, py, cx, cy = tri[hit], px[hit], py[hit], cx[hit], cy[hit]
+            item = lo + torch.searchsorted(torch.cumsum(counts, 0), hit, right=True)  # the row of each hit
+            px = px.index_select(0, hit).to(torch.int64)
+            tri = item_tri.index_select(0, item)
+            img = image.index_select(0, tri)
+            pixel = (img * height + item_y.index_select(0, item)) * width + px
             if coverage is not None:
-                coverage.index_add_(0, (image[tri] * height + py) * width + px, torch.ones_like(px))
-            ex, ey = exact_x[tri], exact_y[tri]
-            screen_bary = torch.stack(
-                [_edge(ex[:, (i + 1) % 3], ey[:, (i + 1) % 3], ex[:, (i + 2) % 3], ey[:, (i + 2) % 3], cx, cy)
-                 for i in range(3)], dim=1) / exact_area[tri][:, None]
+                coverage.index_add_(0, pixel, torch.ones_like(px))
+            row = hit_table.index_select(0, item)  # (N_hit, 12)
+            screen_bary = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]
 
             # 5. Perspective-correct barycentrics and depth.
-            bary = perspective_correct(screen_bary, clip_w[tri])
-            frag_depth = (bary * depth[tri]).sum(dim=1)
-            face_bary = torch.bmm(bary[:, None, :], corner_bary[tri]).squeeze(1)
+            bary = perspective_correct(screen_bary, row[:, 6:9])
+            frag_depth = (bary * row[:, 9:12]).sum(dim=1)
 
-            # 6. Depth test: nearest wins, ties to the lower face index.
-            img = image[tri]
-            visible = (frag_depth >= near[img]) & (frag_depth <= far[img])
-            tri, px, py, img = tri[visible], px[visible], py[visible], img[visible]
-            frag_depth, face_bary = frag_depth[visible], face_bary[visible]
+            # 6. Depth test: nearest wins, ties to the lower face index; outside [near, far] never.
+            visible = (frag_depth >= near.index_select(0, img)) & (frag_depth <= far.index_select(0, img))
             depth_bits = frag_depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as ints
-            frag_key = (depth_bits << 32) | source[tri]
-            pixel = (img * height + py) * width + px
+            frag_face = source.index_select(0, tri)
+            frag_key = torch.where(visible, (depth_bits << 32) | frag_face, never)
             key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
-            won = frag_key == key[pixel]
-            winner_face[pixel[won]] = source[tri[won]]
-            winner_bary[pixel[won]] = face_bary[won]
+            won = torch.nonzero((frag_key == key.index_select(0, pixel)) & visible).squeeze(1)
+            won_pixel = pixel.index_select(0, won)
+            winner_face[won_pixel] = frag_face.index_select(0, won)
+            face_bary = torch.bmm(bary.index_select(0, won)[:, None, :],
+                                  corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
+            winner_bary[:, won_pixel] = face_bary.T
 
         mask = winner_face >= 0
         depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
         shape = (batch_size, height, width)
         return Fragments(
             face_id=winner_face.view(shape).unsqueeze(1),
-            bary=winner_bary.float().view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
+            bary=winner_bary.float().view(3, *shape).transpose(0, 1).contiguous(),
             depth=depth_image.view(shape).unsqueeze(1),
             mask=mask.view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
@@ -314,13 +355,18 @@ def rasterize(
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     """Per-pixel values from per-vertex ``values`` ``(V, C)``: ``sum_i bary_i * values[face_i]``.
 
-    Differentiable with respect to ``values`` (not through coverage). Background pixels are 0.
+    Only covered pixels are computed, channels first throughout (no image-sized
+    transposes); background pixels are 0. Differentiable with respect to ``values`` (not
+    through coverage).
 
     Returns:
         ``(B, C, H, W)``.
     """
-    face = fragments.face_id.clamp(min=0)  # (B, 1, H, W)
-    corners = values[faces[face.squeeze(1)]]  # (B, H, W, 3, C)
-    bary = fragments.bary.permute(0, 2, 3, 1).to(values.dtype)  # (B, H, W, 3)
-    out = (bary.unsqueeze(-1) * corners).sum(dim=-2).permute(0, 3, 1, 2)
-    return torch.where(fragments.mask, out, torch.zeros((), dtype=values.dtype, device=values.device))
+    batch, _, height, width = fragments.face_id.shape
+    hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
+    corners = faces.index_select(0, fragments.face_id.reshape(-1).index_select(0, hit))  # (N, 3)
+    bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
+    table = values.t()  # (C, V)
+    on_hits = sum(bary[i] * table.index_select(1, corners[:, i]) for i in range(3))  # (C, N)
+    out = values.new_zeros(values.shape[1], batch * height * width).index_copy(1, hit, on_hits)
+    return out.view(-1, batch, height, width).transpose(0, 1).contiguous()

@@ -19,6 +19,7 @@ from .gbuffer import GBuffer
 from .lights import Lights
 from .mesh import MeshBatch, face_normals
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, interpolate, rasterize
+from .relight import shade_in_tiles
 from .shading import FlatShading, GouraudShading, PhongShading
 
 SHADING_MODES = ("flat", "gouraud", "phong")
@@ -46,22 +47,29 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     fields = set(fields)
     mask = fragments.mask
     dtype = meshes.vertices.dtype
-    out: dict[str, Tensor] = {}
+    # Every per-vertex attribute asked for, interpolated in one pass, then split by channels.
+    per_vertex = {}
     if "position" in fields:
-        out["position"] = interpolate(meshes.vertices, meshes.faces, fragments)
+        per_vertex["position"] = meshes.vertices
+    if "normal" in fields and not face_normal:
+        per_vertex["normal"] = meshes.vertex_normals
+    for name in ("ka", "kd", "ks", "shininess"):
+        if name in fields:
+            values = meshes.materials.get(name)
+            per_vertex[name] = meshes.vertices.new_zeros(len(meshes.vertices), 1 if name == "shininess" else 3) \
+                if values is None else values
+    out: dict[str, Tensor] = {}
+    if per_vertex:
+        interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
+        sizes = [v.shape[1] for v in per_vertex.values()]
+        out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
     if "normal" in fields:
         if face_normal:
             per_face = face_normals(meshes.vertices, meshes.faces)
             normal = per_face[fragments.face_id.clamp(min=0).squeeze(1)].permute(0, 3, 1, 2)
             out["normal"] = torch.where(mask, normal, torch.zeros((), dtype=dtype))
         else:
-            out["normal"] = unit(interpolate(meshes.vertex_normals, meshes.faces, fragments))
-    for name in ("ka", "kd", "ks", "shininess"):
-        if name in fields:
-            values = meshes.materials.get(name)
-            if values is None:
-                values = meshes.vertices.new_zeros(len(meshes.vertices), 1 if name == "shininess" else 3)
-            out[name] = interpolate(values, meshes.faces, fragments)
+            out["normal"] = unit(out["normal"])
     if "mask" in fields:
         out["mask"] = mask.to(dtype)
     if "depth" in fields:
@@ -109,7 +117,7 @@ class Renderer(nn.Module):
     def shade(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
         """The image of rasterized ``fragments``; each mode reads only the fields it needs."""
         if self.mode == "phong":
-            return self.shading(gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
+            return shade_in_tiles(self.shading, gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices.dtype))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
