@@ -278,19 +278,6 @@ def rasterize(
         item_start = torch.cumsum(item_count, 0) - item_count
         item_chunk = item_start // chunk_pixels
 
-        # Per-row tables, so that each candidate needs one row of one table. Along a row the
-        # edge function is A x + K with K = B y + C (still exact). Columns of ``test_table``:
-        # A (3), K (3), tie-ownership (3), and the row's x0 minus its start in the chunk.
-        row_y = item_y.double() + 0.5
-        row_coef = edge_coef.index_select(0, item_tri)
-        row_owns_tie = owns_tie.index_select(0, item_tri).double()
-        test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y[:, None] + row_coef[..., 2], row_owns_tie,
-                                item_x0.double()[:, None]], dim=1)
-        # For the hits: screen-barycentric A (3) and K (3), clip w (3), view depth (3).
-        row_bary = bary_coef.index_select(0, item_tri)
-        hit_table = torch.cat([row_bary[..., 0], row_bary[..., 1] * row_y[:, None] + row_bary[..., 2],
-                               clip_w.index_select(0, item_tri), depth.index_select(0, item_tri)], dim=1)
-
         pixels = batch_size * height * width
         key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
         winner_bary = torch.zeros(3, pixels, dtype=torch.float64, device=device)
@@ -302,8 +289,18 @@ def rasterize(
         for lo, hi in zip(boundaries[:-1], boundaries[1:]):
             if lo == hi:
                 continue
+            # Per-row tables of this chunk, so that each candidate needs one row of one table.
+            # Along a row the edge function is A x + K with K = B y + C (still exact).
+            # ``test_table``: A (3), K (3), tie ownership (3), and the row's first x.
+            # ``hit_table``: screen-barycentric A (3) and K (3), clip w (3), view depth (3).
+            rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi].double()[:, None] + 0.5
+            row_coef, row_bary = edge_coef.index_select(0, rows_tri), bary_coef.index_select(0, rows_tri)
+            test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y + row_coef[..., 2],
+                                    owns_tie.index_select(0, rows_tri).double(), item_x0[lo:hi].double()[:, None]], 1)
+            hit_table = torch.cat([row_bary[..., 0], row_bary[..., 1] * row_y + row_bary[..., 2],
+                                   clip_w.index_select(0, rows_tri), depth.index_select(0, rows_tri)], 1)
             counts = item_count[lo:hi]
-            row = torch.repeat_interleave(test_table[lo:hi], counts, dim=0)  # (N, 10)
+            row = torch.repeat_interleave(test_table, counts, dim=0)  # (N, 10)
             first = torch.cumsum(counts, 0) - counts
             # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
             row[:, 9] -= torch.repeat_interleave(first.double(), counts)
@@ -313,14 +310,14 @@ def rasterize(
             e = row[:, 0:3] * (px + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
             inside = ((e > 0) | ((e == 0) & (row[:, 6:9] > 0))).all(dim=1)
             hit = torch.nonzero(inside).squeeze(1)
-            item = lo + torch.searchsorted(torch.cumsum(counts, 0), hit, right=True)  # the row of each hit
+            local = torch.searchsorted(torch.cumsum(counts, 0), hit, right=True)  # the row of each hit
             px = px.index_select(0, hit).to(torch.int64)
-            tri = item_tri.index_select(0, item)
+            tri = rows_tri.index_select(0, local)
             img = image.index_select(0, tri)
-            pixel = (img * height + item_y.index_select(0, item)) * width + px
+            pixel = (img * height + item_y[lo:hi].index_select(0, local)) * width + px
             if coverage is not None:
                 coverage.index_add_(0, pixel, torch.ones_like(px))
-            row = hit_table.index_select(0, item)  # (N_hit, 12)
+            row = hit_table.index_select(0, local)  # (N_hit, 12)
             screen_bary = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]
 
             # 5. Perspective-correct barycentrics and depth.

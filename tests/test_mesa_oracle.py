@@ -1,0 +1,67 @@
+"""Mesa's software OpenGL (llvmpipe, through moderngl's EGL backend) as an oracle for
+coverage and depth. Skipped where moderngl or Mesa's EGL libraries are absent (Debian:
+libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1; PyPI: moderngl)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torchphong.camera import Camera
+from torchphong.mesh import Mesh, MeshBatch
+from torchphong.renderer import rasterize_meshes
+
+VERTEX = """#version 330
+uniform mat4 clip_from_world; uniform mat4 view_from_world;
+in vec3 position; out float depth;
+void main() { depth = -(view_from_world * vec4(position, 1.0)).z; gl_Position = clip_from_world * vec4(position, 1.0); }"""
+FRAGMENT = """#version 330
+in float depth; out vec4 color;
+void main() { color = vec4(depth, 1.0, 0.0, 1.0); }"""
+
+
+@pytest.fixture(scope="module")
+def gl():
+    moderngl = pytest.importorskip("moderngl")
+    try:
+        return moderngl, moderngl.create_standalone_context(backend="egl")
+    except Exception as error:  # no EGL/Mesa on this machine
+        pytest.skip(f"no headless OpenGL context: {error}")
+
+
+def _mesa(gl, mesh, camera, height, width):
+    moderngl, context = gl
+    program = context.program(vertex_shader=VERTEX, fragment_shader=FRAGMENT)
+    clip_from_world = camera.clip_from_view[0] @ camera.view_from_world[0]
+    program["clip_from_world"].write(clip_from_world.T.float().numpy().tobytes())
+    program["view_from_world"].write(camera.view_from_world[0].T.float().numpy().tobytes())
+    vbo = context.buffer(np.asarray(mesh.vertices, dtype="f4").tobytes())
+    ibo = context.buffer(np.asarray(mesh.faces, dtype="i4").tobytes())
+    vao = context.vertex_array(program, [(vbo, "3f", "position")], ibo)
+    color = context.texture((width, height), 4, dtype="f4")
+    target = context.framebuffer([color], context.depth_renderbuffer((width, height)))
+    target.use()
+    target.clear(0, 0, 0, 0)
+    context.enable(moderngl.DEPTH_TEST)
+    vao.render()
+    pixels = np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4)
+    return np.flipud(pixels)  # OpenGL rows start at the bottom
+
+
+@pytest.mark.parametrize("eye, size", [([0.4, 0.8, 3.0], (48, 64)), ([-2.5, 0.5, 1.2], (61, 37))])
+def test_coverage_and_depth_match_mesa(gl, eye, size):
+    rng = np.random.default_rng(3)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    sphere.vertices *= rng.uniform(0.85, 1.15, (len(sphere.vertices), 1))
+    height, width = size
+    camera = Camera.look_at(eye, [0, 0, 0], [0, 1, 0], aspect=width / height, fov_y=50.0, near=0.1, far=20.0)
+    mesh = Mesh.from_trimesh(sphere)
+    fragments = rasterize_meshes(MeshBatch.pack([[(mesh, {})]]), camera, height, width)
+    mesa = _mesa(gl, sphere, camera, height, width)
+    covered = mesa[..., 1] > 0
+    ours = fragments.mask[0, 0].numpy()
+    assert (ours == covered).mean() > 0.999
+    both = ours & covered
+    np.testing.assert_allclose(fragments.depth[0, 0].numpy()[both], mesa[..., 0][both], rtol=1e-4)
