@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import runpy
 import sys
 
@@ -75,3 +76,26 @@ def test_specular_precision_smoke(capsys, monkeypatch):
     namespace["main"]()
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 1e+06")]
     assert len(rows) == 1
+
+
+def test_render_benchmark_smoke(capsys):
+    """The render benchmark runs at a tiny size (fresh processes included) and prints its table."""
+    namespace = runpy.run_path("examples/benchmark_render.py")
+    namespace["main"](["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"])
+    out = capsys.readouterr().out
+    assert "| 1280 | 16 | 1 |" in out and "brute force" in out
+
+
+def test_readme_figures(tmp_path):
+    namespace = runpy.run_path("examples/readme_figures.py")
+    scene = tmp_path / "scene.json"
+    document = json.loads(open("examples/scene.json").read())
+    document["image"].update(width=24, height=16)
+    document["meshes"] = [m for m in document["meshes"] if "primitive" in m]
+    scene.write_text(json.dumps(document))
+    namespace["main"](["--scene", str(scene), "--out", str(tmp_path / "docs")])
+    import kornia
+
+    modes = kornia.io.load_image(tmp_path / "docs" / "modes.png", kornia.io.ImageLoadType.RGB8)
+    views = kornia.io.load_image(tmp_path / "docs" / "gbuffer.png", kornia.io.ImageLoadType.RGB8)
+    assert modes.shape == (3, 16, 72) and views.shape == (3, 16, 72)
