@@ -170,3 +170,43 @@ def edge_distance(vertices, faces, eye, target, up, height, width, *, near, fov_
         t = np.clip(((centres - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
         best = np.minimum(best, np.linalg.norm(centres - (a + t[..., None] * ab), axis=-1).min(axis=1))
     return best.reshape(height, width)
+
+
+def rasterize_loops(screen, depth, height, width):
+    """The slow, obvious rasterizer: every face against every pixel centre, in Python loops.
+
+    ``screen`` ``(F, 3, 2)`` pixel coordinates (x right, y down), ``depth`` ``(F, 3)``.
+    The top-left rule in its textbook form: a centre on an edge counts if the edge is a
+    *top* edge (horizontal, the triangle below it) or a *left* edge (the triangle to its
+    right). Returns face ids ``(H, W)``: nearest (affine depth), ties to the lower index.
+    """
+    face_id = np.full((height, width), -1)
+    best = np.full((height, width), np.inf)
+    for f, ((x0, y0), (x1, y1), (x2, y2)) in enumerate(np.asarray(screen, np.float64)):
+        area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+        if area == 0:
+            continue
+        # Order the corners so that every edge function is positive inside.
+        corners = [(x0, y0), (x1, y1), (x2, y2)] if area > 0 else [(x0, y0), (x2, y2), (x1, y1)]
+        z = list(depth[f]) if area > 0 else [depth[f][0], depth[f][2], depth[f][1]]
+        for py in range(height):
+            for px in range(width):
+                cx, cy = px + 0.5, py + 0.5
+                inside, weights = True, []
+                for i in range(3):
+                    (ax, ay), (bx, by) = corners[(i + 1) % 3], corners[(i + 2) % 3]
+                    e = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)  # > 0 on the interior side
+                    ox, oy = corners[i]  # the third corner tells where the interior is
+                    interior_below = oy > ay if ay == by else None
+                    interior_right = None if ay == by else (ox - (ax + (oy - ay) * (bx - ax) / (by - ay))) > 0
+                    top = ay == by and interior_below
+                    left = ay != by and interior_right
+                    if e < 0 or (e == 0 and not (top or left)):
+                        inside = False
+                        break
+                    weights.append(e / abs(area))
+                if inside:
+                    d = sum(w * zi for w, zi in zip(weights, z))
+                    if d < best[py, px]:  # strictly nearer: ties keep the lower face index
+                        best[py, px], face_id[py, px] = d, f
+    return face_id

@@ -237,3 +237,25 @@ def test_rasterize_raises_on_tiny_chunks():
     with pytest.raises(tp.InputError, match="chunk_pixels"):
         rasterize(torch.zeros(3, 4), torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), batch_size=1,
                   height=4, width=16, near=torch.tensor([0.1]), far=torch.tensor([9.0]), chunk_pixels=8)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_the_loop_reference_exactly_on_ties(seed):
+    """Against tests/reference.rasterize_loops, face id for face id, on tiny scenes full of
+    exact ties: vertices on a half-pixel grid, shared edges, and each triangle at its own
+    depth, seen by an orthographic camera that maps world (x, y) to pixels one to one."""
+    rng = np.random.default_rng(seed)
+    height, width = 9, 11
+    count = 8
+    screen = rng.integers(0, 2 * width + 1, (count, 3, 2)) / 2.0
+    screen[..., 1] = rng.integers(0, 2 * height + 1, (count, 3)) / 2.0
+    screen[1, :2] = screen[0, 1::-1]  # face 1 shares an edge with face 0, the other way round
+    layer = rng.permutation(count).astype(np.float64)  # a distinct constant depth per face
+    vertices = np.concatenate([screen[..., 0:1] - width / 2, height / 2 - screen[..., 1:2],
+                               -np.broadcast_to(layer[:, None, None], (count, 3, 1))], axis=2).reshape(-1, 3)
+    faces = np.arange(3 * count).reshape(count, 3)
+    camera = Camera.look_at([0, 0, 5], [0, 0, 0], [0, 1, 0], aspect=width / height, near=1.0, far=20.0,
+                            projection="orthographic", ortho_height=float(height))
+    ours = rasterize_meshes(_batch(vertices, faces), camera, height, width).face_id[0, 0].numpy()
+    expected = reference.rasterize_loops(screen, np.broadcast_to(5.0 + layer[:, None], (count, 3)), height, width)
+    np.testing.assert_array_equal(ours, expected)

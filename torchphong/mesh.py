@@ -90,10 +90,17 @@ class Mesh:
 
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,
                    vertex_normals: str = "average", name: str = "mesh") -> list[Mesh]:
-    """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``)."""
+    """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``).
+
+    With averaged normals the file is loaded with trimesh's default processing (duplicated
+    vertices merged, so a seam does not split a normal); with ``"file"`` normals exactly
+    as written.
+    """
     path = Path(path)
     try:
-        loaded = trimesh.load(path, process=False)
+        # Averaged normals: trimesh's default processing merges duplicated (seam) vertices,
+        # as its users expect; the file's own normals: its vertices exactly as written.
+        loaded = trimesh.load(path, process=vertex_normals != "file")
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
     if isinstance(loaded, trimesh.Scene):
