@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -55,6 +56,19 @@ def _parser() -> argparse.ArgumentParser:
     draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer (section 6)")
     draw.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     draw.add_argument("--dtype", choices=DTYPES, default="float32", help="precision (default float32)")
+    export = commands.add_parser(
+        "export", help="write the ONNX model of a scene's shading stage, checked in onnxruntime",
+        description="Write the ONNX model of SCENE.json's shading stage (CONTRACT section 7): G-buffer tensors "
+        "in, rgb out, dynamic batch/height/width. It is checked in onnxruntime against PyTorch on the scene's own "
+        "G-buffer and on a synthetic batch; the largest difference is printed, and a failed check exits 1 "
+        "without leaving the model behind.",
+    )
+    export.add_argument("scene", metavar="SCENE.json")
+    export.add_argument("-o", "--output", required=True, metavar="SHADE.onnx")
+    export.add_argument("--dynamic-lights", action="store_true",
+                        help="make the lights inputs (names and shapes in the model's metadata)")
+    export.add_argument("--dtype", choices=("float32", "float16"), default="float32",
+                        help="precision of the G-buffer inputs and the output (default float32)")
     relight = commands.add_parser(
         "relight",
         help="relight G-buffer files under one or more light variants",
@@ -98,6 +112,28 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from .export.export_shading import CHECK_TOLERANCE, check_onnxruntime, export_shading, synthetic_gbuffer
+
+    if not args.output.endswith(".onnx"):
+        raise InputError(f"-o: expected a .onnx path, got {args.output!r}")
+    scene = load_scene(args.scene)
+    dtype = DTYPES[args.dtype]
+    model = export_shading(scene, args.output, dynamic_lights=args.dynamic_lights, dtype=dtype)
+    _, gbuffer = render_with_gbuffer(scene, shading="phong")
+    checks = [gbuffer.to(dtype=dtype), synthetic_gbuffer(2, 9, 13, seed=1, dtype=dtype)]
+    difference = max(check_onnxruntime(args.output, model, g) for g in checks)
+    tolerance = CHECK_TOLERANCE if dtype == torch.float32 else 1e-2
+    print(f"export: wrote {args.output} ({', '.join(model.input_names)}); onnxruntime vs PyTorch: "
+          f"largest difference {difference:.3g} (bound {tolerance:g})")
+    if difference > tolerance:
+        os.unlink(args.output)
+        print(f"torchphong export: error: onnxruntime disagrees with PyTorch by {difference:.3g}; model removed",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def _relight(args: argparse.Namespace) -> int:
     _, options, _ = read_lights_json(args.lights)
     convention = args.convention or options.get("convention", "lecture")
@@ -126,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (2 for bad input)."""
     args = _parser().parse_args(argv)
     try:
-        return {"render": _render, "relight": _relight}[args.command](args)
+        return {"render": _render, "export": _export, "relight": _relight}[args.command](args)
     except InputError as error:
         print(f"torchphong {args.command}: error: {error}", file=sys.stderr)
         return 2

@@ -330,9 +330,10 @@ class Lights(nn.Module):
         self.directional = directional
         self.point = point
         self.spot = spot
-        sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
-        if len(sizes - {1}) > 1:
-            raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
+        if not torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
+            sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
+            if len(sizes - {1}) > 1:
+                raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

@@ -31,12 +31,71 @@ def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
 
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
     """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
+    if torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
+        return
     device, batch = gbuffer.mask.device, gbuffer.mask.shape[0]
     for name, value in list(lights.named_buffers()) + list(lights.named_parameters()):
         if value.device != device:
             raise InputError(f"lights.{name} is on {value.device}, the G-buffer on {device}: move one with .to()")
         if value.shape[0] not in (1, batch):
             raise InputError(f"lights.{name} has batch size {value.shape[0]}, the G-buffer {batch}")
+
+
+MATERIAL_TERMS = ("ka", "kd", "ks")
+
+
+def required_fields(lights: Lights, *, two_sided: bool = False,
+                    material_terms: Sequence[str] = MATERIAL_TERMS) -> tuple[str, ...]:
+    """The G-buffer fields shading under ``lights`` reads: exactly an exported model's inputs.
+
+    ``normal`` and ``mask`` always; ``position`` for positional lights or highlights;
+    ``eye`` for highlights or two-sided shading; a material map for each term that some
+    light has *and* some material has (``material_terms``): ``ka`` for ambient, ``kd``
+    diffuse, ``ks`` and ``shininess`` specular.
+    """
+    emitters = lights.emitters()
+    has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
+    materials = []
+    if "ka" in material_terms and (lights.ambient is not None or has("ambient")):
+        materials.append("ka")
+    if "kd" in material_terms and has("diffuse"):
+        materials.append("kd")
+    if "ks" in material_terms and has("specular"):
+        materials += ["ks", "shininess"]
+    view = uses_view(lights, specular="ks" in materials, two_sided=two_sided)
+    geometry = ["position"] if uses_position(lights, view=view) else []
+    geometry += ["normal", "mask"] + (["eye"] if view else [])
+    return (*geometry, *materials)
+
+
+def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], convention: str = "lecture",
+                  two_sided: bool = False, background: Tensor | None = None) -> Tensor:
+    """Phong shading of the ``required`` fields of ``gbuffer`` (see :func:`required_fields`).
+
+    Returns:
+        ``(B, 3, H, W)``: the reflection model on hit pixels, ``background`` (``(3,)``,
+        default black) elsewhere.
+    """
+    for name in ("position", "normal", "mask", "eye"):
+        if name in required and getattr(gbuffer, name) is None:
+            raise InputError(f"G-buffer has no {name!r}, which shading needs")
+    check_lights_fit(lights, gbuffer)
+    mask = gbuffer.mask > 0.5
+    material = PhongMaterial(
+        **{name: _hit(getattr(gbuffer, name), mask) for name in ("ka", "kd", "ks", "shininess") if name in required}
+    )
+    rgb = phong_illumination(
+        _hit(gbuffer.position, mask) if "position" in required else None,
+        _hit(gbuffer.normal, mask),
+        gbuffer.eye if "eye" in required else None,
+        material,
+        lights,
+        convention=convention,
+        two_sided=two_sided,
+    )
+    if background is None:
+        return torch.where(mask, rgb, torch.zeros((), dtype=rgb.dtype, device=rgb.device))
+    return torch.where(mask, rgb, background.to(rgb.dtype).view(1, 3, 1, 1))
 
 
 class PhongShading(nn.Module):
@@ -47,6 +106,8 @@ class PhongShading(nn.Module):
         convention: ``"lecture"`` or ``"opengl"`` (CONTRACT section 1).
         two_sided: flip normals facing away from the eye.
         background: linear RGB of the background, 3 numbers (default black).
+        material_terms: the material terms the scene's materials have (default all); a
+            term left out is not read or computed (see :func:`required_fields`).
 
     Shape:
         - Input: a :class:`GBuffer` with ``(B, C, H, W)`` fields and ``eye`` ``(B, 3)``;
@@ -68,6 +129,7 @@ class PhongShading(nn.Module):
         convention: str = "lecture",
         two_sided: bool = False,
         background: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
+        material_terms: Sequence[str] = MATERIAL_TERMS,
     ) -> None:
         super().__init__()
         check_choice("convention", convention, CONVENTIONS)
@@ -77,52 +139,17 @@ class PhongShading(nn.Module):
         self.lights = lights
         self.convention = convention
         self.two_sided = two_sided
+        self.material_terms = tuple(material_terms)
         self.register_buffer("background", background)
 
     @property
     def requires(self) -> tuple[str, ...]:
-        """The G-buffer fields this scene can use: exactly the inputs of its exported model.
-
-        ``normal`` and ``mask`` always; ``position`` for positional lights or highlights;
-        ``eye`` for highlights or two-sided shading; a material map for each term that some
-        light has (``ka`` for ambient, ``kd`` diffuse, ``ks`` and ``shininess`` specular).
-        """
-        emitters = self.lights.emitters()
-        has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
-        view = uses_view(self.lights, specular=True, two_sided=self.two_sided)
-        geometry = ["position"] if uses_position(self.lights, view=view) else []
-        geometry += ["normal", "mask"] + (["eye"] if view else [])
-        materials = []
-        if self.lights.ambient is not None or has("ambient"):
-            materials.append("ka")
-        if has("diffuse"):
-            materials.append("kd")
-        if has("specular"):
-            materials += ["ks", "shininess"]
-        return (*geometry, *materials)
+        """The G-buffer fields this module reads (:func:`required_fields`)."""
+        return required_fields(self.lights, two_sided=self.two_sided, material_terms=self.material_terms)
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
-        required = self.requires
-        for name in ("position", "normal", "mask", "eye"):
-            if name in required and getattr(gbuffer, name) is None:
-                raise InputError(f"G-buffer has no {name!r}, which shading needs")
-        check_lights_fit(self.lights, gbuffer)
-        mask = gbuffer.mask > 0.5
-        material = PhongMaterial(
-            **{name: _hit(getattr(gbuffer, name), mask) for name in ("ka", "kd", "ks", "shininess")
-               if name in required}
-        )
-        rgb = phong_illumination(
-            _hit(gbuffer.position, mask) if "position" in required else None,
-            _hit(gbuffer.normal, mask),
-            gbuffer.eye if "eye" in required else None,
-            material,
-            self.lights,
-            convention=self.convention,
-            two_sided=self.two_sided,
-        )
-        background = self.background.to(rgb.dtype).view(1, 3, 1, 1)
-        return torch.where(mask, rgb, background)
+        return shade_gbuffer(gbuffer, self.lights, required=self.requires, convention=self.convention,
+                             two_sided=self.two_sided, background=self.background)
 
 
 #: aten ops that only describe or re-view tensors; :func:`count_compute_ops` leaves them out.

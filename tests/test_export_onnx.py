@@ -1,0 +1,164 @@
+"""The ONNX shading stage, run in onnxruntime.
+
+Exporter: ``torch.onnx.export(..., dynamo=True)`` at opset 18 (pinned in
+``torchphong.export.export_shading``), dynamic batch, height and width. What is checked:
+the graph's inputs are exactly what the scene needs, and onnxruntime agrees with PyTorch
+and with the float64 reference of CONTRACT section 1, for every light kind, both
+conventions, extreme values, the dynamic-lights model and the float16 variant. Not tested
+here: the rasterizer, which is not exported.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import torchphong as tp
+from torchphong.cli import main
+
+from . import reference
+
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+from torchphong.export.export_shading import (  # noqa: E402
+    check_onnxruntime,
+    export_shading,
+    run_onnxruntime,
+    scene_shading,
+    synthetic_gbuffer,
+)
+from torchphong.export.shading_model import ShadingModel  # noqa: E402
+
+LIGHTS = [
+    {"type": "ambient", "color": [0.05, 0.04, 0.03]},
+    {"type": "point", "position": [0.3, 0.2, 1.5], "color": 1, "ambient": 0.1, "attenuation": [0.2, 0.1, 0.5]},
+    {"type": "point", "position": [0.1, 0.1, 0.05], "diffuse": 0.5, "specular": 1},  # very near the surface
+    {"type": "spot", "position": [-1, 2, 2], "direction": [0.5, -1, -1], "cutoff": 40, "exponent": 6, "color": 0.8},
+    {"type": "directional", "direction": [1, -1, -0.5], "diffuse": [0.3, 0.2, 0.1], "specular": 0.5},
+]
+MESH = {"primitive": "icosphere", "subdivisions": 2,
+        "material": {"ka": 0.2, "kd": [0.7, 0.5, 0.3], "ks": 0.6, "shininess": 40}}
+
+
+def _scene(lights=LIGHTS, mesh=MESH, **options):
+    return tp.load_scene({"image": {"width": 24, "height": 20}, "meshes": [mesh], "lights": lights, **options})
+
+
+def _extreme(gbuffer: tp.GBuffer) -> tp.GBuffer:
+    """Shininess up to 1e4 on a quarter of the pixels, points next to the near light on another."""
+    shininess = gbuffer.shininess.clone()
+    shininess[..., ::2, ::2] = 1e4
+    position = gbuffer.position.clone()
+    position[..., 1::2, 1::2] = torch.tensor([0.1, 0.1, 0.0499]).view(1, 3, 1, 1)
+    return gbuffer.replace(shininess=shininess * gbuffer.mask, position=position * gbuffer.mask)
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    path = tmp_path_factory.mktemp("onnx") / "full.onnx"
+    return path, export_shading(_scene(), path)
+
+
+def test_inputs_are_what_the_scene_needs(full):
+    path, model = full
+    graph_inputs = [i.name for i in onnx.load(str(path)).graph.input]
+    assert graph_inputs == list(scene_shading(_scene()).requires) == model.input_names
+    metadata = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert json.loads(metadata["lights"]) == {"ambient": 1, "directional": 1, "point": 2, "spot": 1}
+    assert json.loads(metadata["inputs"])["position"] == ["B", "3", "H", "W"] and metadata["convention"] == "lecture"
+
+
+@pytest.mark.parametrize("batch, height, width", [(1, 4, 6), (3, 17, 9)])
+def test_matches_pytorch_and_the_float64_reference(full, batch, height, width):
+    path, model = full
+    gbuffer = _extreme(synthetic_gbuffer(batch, height, width, seed=batch))
+    assert check_onnxruntime(path, model, gbuffer) < 1e-4
+    got = run_onnxruntime(path, {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))})
+    for b in range(batch):
+        fields = {name: value[b].permute(1, 2, 0).double().numpy() for name, value in gbuffer.fields().items()
+                  if name != "eye"}
+        fields["eye"] = gbuffer.eye[b].double().numpy()
+        expected = reference.shade_gbuffer(fields, LIGHTS)
+        relative = np.abs(got[b].transpose(1, 2, 0) - expected) / np.maximum(np.abs(expected), 1e-3)
+        assert np.quantile(relative, 0.999) < 1e-4 and np.isfinite(got).all()
+
+
+def test_opengl_two_sided_and_the_rendered_gbuffer(tmp_path):
+    """The model, run on the G-buffer ``render --gbuffer`` wrote, reproduces the image to 1e-4."""
+    scene_json = {"image": {"width": 24, "height": 20, "background": [0.1, 0.2, 0.3]}, "meshes": [MESH],
+                  "lights": LIGHTS, "convention": "opengl", "two_sided": True}
+    (tmp_path / "scene.json").write_text(json.dumps(scene_json))
+    assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / "image.npy"), "--shading", "phong",
+                 "--gbuffer", str(tmp_path / "g.npz")]) == 0
+    model = export_shading(tp.load_scene(tmp_path / "scene.json"), tmp_path / "shade.onnx")
+    with np.load(tmp_path / "g.npz") as arrays:
+        inputs = {name: (arrays[name] if name == "eye" else arrays[name].transpose(2, 0, 1))[None].astype(np.float32)
+                  for name in model.input_names}
+    rgb = run_onnxruntime(tmp_path / "shade.onnx", inputs)[0].transpose(1, 2, 0)
+    np.testing.assert_allclose(rgb, np.load(tmp_path / "image.npy"), rtol=0, atol=1e-4)
+
+
+def test_dynamic_lights_relight_with_other_lights(tmp_path):
+    scene = _scene()
+    model = export_shading(scene, tmp_path / "dynamic.onnx", dynamic_lights=True)
+    gbuffer = synthetic_gbuffer(2, 6, 8, seed=3)
+    other = json.loads(json.dumps(LIGHTS))
+    for light in other[1:]:
+        for key in ("position", "direction"):
+            if key in light:
+                light[key] = (np.asarray(light[key]) * [1.3, -0.7, 1.1]).tolist()
+        light["diffuse"] = 0.25
+    other_lights = tp.parse_lights(other, dtype=torch.float32)
+    inputs = {name: t.numpy() for name, t in zip(model.gbuffer_names, model.example_inputs(gbuffer))}
+    for name, kind, field, _ in model.light_specs:
+        value = getattr(getattr(other_lights, kind), field)
+        inputs[name] = value.expand(2, *value.shape[1:]).contiguous().numpy()
+    got = run_onnxruntime(tmp_path / "dynamic.onnx", inputs)
+    expected = tp.PhongShading(other_lights, material_terms=model.shading.material_terms)(gbuffer)
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-6)
+    assert "point_position" in model.input_names and "spot_cutoff" in model.input_names
+
+
+def test_a_simpler_scene_gives_a_smaller_graph(full, tmp_path):
+    diffuse = {"primitive": "icosphere", "material": {"kd": 0.8}}
+    model = export_shading(_scene([{"type": "directional", "direction": [0, -1, -1], "color": 1}], diffuse),
+                           tmp_path / "diffuse.onnx")
+    assert model.input_names == ["normal", "mask", "kd"]  # no ks/shininess/ka, no position or eye
+    simple_nodes = len(onnx.load(str(tmp_path / "diffuse.onnx")).graph.node)
+    full_nodes = len(onnx.load(str(full[0])).graph.node)
+    assert simple_nodes * 5 < full_nodes
+    assert check_onnxruntime(tmp_path / "diffuse.onnx", model, synthetic_gbuffer(2, 5, 4)) < 1e-5
+
+
+def test_float16_model(full, tmp_path):
+    model16 = export_shading(_scene(), tmp_path / "half.onnx", dtype=torch.float16)
+    gbuffer = synthetic_gbuffer(2, 8, 8, seed=5)
+    inputs32 = {n: t.numpy() for n, t in zip(full[1].input_names, full[1].example_inputs(gbuffer))}
+    inputs16 = {n: t.astype(np.float16) for n, t in inputs32.items()}
+    got16 = run_onnxruntime(tmp_path / "half.onnx", inputs16)
+    got32 = run_onnxruntime(full[0], inputs32)
+    assert got16.dtype == np.float16
+    assert np.abs(got16.astype(np.float32) - got32).max() < 2e-2  # float16 inputs and output (README)
+    assert check_onnxruntime(tmp_path / "half.onnx", model16, gbuffer.to(dtype=torch.float16)) < 1e-2
+
+
+def test_cli_export(tmp_path, capsys):
+    (tmp_path / "scene.json").write_text(json.dumps({"meshes": [MESH], "lights": LIGHTS[:2]}))
+    assert main(["export", str(tmp_path / "scene.json"), "-o", str(tmp_path / "m.onnx")]) == 0
+    assert "largest difference" in capsys.readouterr().out and (tmp_path / "m.onnx").exists()
+    (tmp_path / "bad.json").write_text(json.dumps({"meshes": [MESH], "lights": [{"type": "laser"}]}))
+    assert main(["export", str(tmp_path / "bad.json"), "-o", str(tmp_path / "bad.onnx")]) == 2
+    assert main(["export", str(tmp_path / "scene.json"), "-o", str(tmp_path / "m.txt")]) == 2
+    assert not (tmp_path / "bad.onnx").exists() and not (tmp_path / "m.txt").exists()
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_model_matches_phong_shading():
+    scene = _scene()
+    model = ShadingModel(scene_shading(scene))
+    gbuffer = synthetic_gbuffer(2, 5, 6)
+    torch.testing.assert_close(model(*model.example_inputs(gbuffer)), scene_shading(scene)(gbuffer))
