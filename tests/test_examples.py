@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import runpy
+import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 import torchphong as tp
@@ -99,3 +101,46 @@ def test_readme_figures(tmp_path):
     modes = kornia.io.load_image(tmp_path / "docs" / "modes.png", kornia.io.ImageLoadType.RGB8)
     views = kornia.io.load_image(tmp_path / "docs" / "gbuffer.png", kornia.io.ImageLoadType.RGB8)
     assert modes.shape == (3, 16, 72) and views.shape == (3, 16, 72)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A small scene's ONNX model and its rendered G-buffer and image."""
+    pytest.importorskip("onnxruntime")
+    from torchphong.export.export_shading import export_shading
+
+    folder = tmp_path_factory.mktemp("onnx_examples")
+    document = json.loads(open("examples/scene.json").read())
+    document["image"].update(width=40, height=30)
+    document["meshes"] = [m for m in document["meshes"] if "primitive" in m]
+    scene = tp.load_scene(document)
+    export_shading(scene, folder / "shade.onnx")
+    image, gbuffer = tp.render_with_gbuffer(scene)
+    gbuffer.save(folder / "g.npz")
+    return folder, image
+
+
+def test_onnx_relight_example_needs_no_torch(exported):
+    folder, image = exported
+    script = ("import runpy, sys; sys.argv = ['onnx_relight.py', sys.argv[1], sys.argv[2], '-o', sys.argv[3]]; "
+              "runpy.run_path('examples/onnx_relight.py', run_name='__main__'); "
+              "assert 'torch' not in sys.modules, 'torch was imported'")
+    done = subprocess.run([sys.executable, "-c", script, str(folder / "shade.onnx"), str(folder / "g.npz"),
+                           str(folder / "relit.png")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    import kornia
+
+    png = kornia.io.load_image(folder / "relit.png", kornia.io.ImageLoadType.RGB8)
+    from torchphong.image_io import srgb8
+
+    assert (png.int() - srgb8(image[0]).int()).abs().max() <= 1
+
+
+def test_onnx_srgb_chain_example(exported):
+    folder, image = exported
+    namespace = runpy.run_path("examples/onnx_srgb_chain.py")
+    chained = namespace["main"]([str(folder / "shade.onnx"), str(folder / "g.npz"), "-o", str(folder / "c.npy")])
+    import kornia
+
+    expected = kornia.color.linear_rgb_to_rgb(image)[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(chained, expected, atol=1e-4)
