@@ -1,6 +1,15 @@
-"""torchphong.export: the ONNX export of the shading stage (CONTRACT section 7).
+"""torchphong.export: the ONNX model of the shading stage (CONTRACT section 7).
 
-Shipped as ``torchphong.export`` (see ``package-dir`` in pyproject.toml). The export stage
-itself is not written yet (issue 4); today the shading stage exports with ``torch.export``
-(see tests/test_citizenship.py).
+Shipped as ``torchphong.export`` (see ``package-dir`` in pyproject.toml).
+
+- :mod:`torchphong.export.shading_model`: :class:`ShadingModel`, the shading stage over
+  plain tensors (static or dynamic lights).
+- :mod:`torchphong.export.export_shading`: :func:`export_shading` (pinned exporter and
+  opset, dynamic batch/height/width, metadata) and the onnxruntime check.
 """
+
+from .export_shading import OPSET, check_onnxruntime, export_shading, run_onnxruntime, scene_shading, synthetic_gbuffer
+from .shading_model import ShadingModel
+
+__all__ = ["OPSET", "ShadingModel", "check_onnxruntime", "export_shading", "run_onnxruntime", "scene_shading",
+           "synthetic_gbuffer"]
