@@ -23,7 +23,7 @@ from kornia.onnx import ONNXSequential
 def export_srgb(path: Path) -> None:
     """kornia's linear -> sRGB as an ONNX model with input ``input`` and output ``output``."""
     batch, height, width = torch.export.Dim("B"), torch.export.Dim("H"), torch.export.Dim("W")
-    program = torch.onnx.export(kornia.color.LinearRgbToRgb(), (torch.rand(2, 3, 5, 7),), dynamo=True,
+    program = torch.onnx.export(kornia.color.LinearRgbToRgb().eval(), (torch.rand(2, 3, 5, 7),), dynamo=True,
                                 opset_version=18, input_names=["input"], output_names=["output"],
                                 dynamic_shapes=({0: batch, 2: height, 3: width},), verbose=False)
     program.save(str(path))
