@@ -11,10 +11,8 @@ node counts for a few scenes, and the float16 model's error against the float32 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,25 +23,17 @@ import torchphong as tp
 from torchphong.export.export_shading import export_shading, run_onnxruntime, synthetic_gbuffer
 from torchphong.relight import drop_absent_terms
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+from _timing import median_seconds, point_lights  # noqa: E402
+
 
 def scene(lights: list[dict], material: dict | None = None) -> tp.Scene:
     material = material or {"ka": 0.2, "kd": [0.8, 0.3, 0.2], "ks": 0.6, "shininess": 32}
     return tp.load_scene({"meshes": [{"primitive": "icosahedron", "material": material}], "lights": lights})
 
 
-def point_lights(count: int) -> list[dict]:
-    return [{"type": "point", "position": [3 * (i % 4) - 4.5, 2.0, 3.0 + i // 4], "diffuse": 0.5, "specular": 0.5,
-             "attenuation": [1, 0, 0.02]} for i in range(count)]
 
 
-def median_seconds(run, repeats: int) -> float:
-    run()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main(argv: list[str] | None = None) -> None:

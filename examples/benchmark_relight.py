@@ -10,7 +10,6 @@ G-buffer (every pixel-material map present; about 60 % of pixels covered).
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time
@@ -23,10 +22,10 @@ from torchphong.relight import drop_absent_terms
 from torchphong.relight_job import run_relight
 from torchphong.shading import count_compute_ops
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+from _timing import median_seconds, point_lights  # noqa: E402
 
-def point_lights(count: int) -> list[dict]:
-    return [{"type": "point", "position": [3 * (i % 4) - 4.5, 2.0, 3.0 + i // 4], "diffuse": 0.5, "specular": 0.5,
-             "attenuation": [1, 0, 0.02]} for i in range(count)]
+
 
 
 FULL = [{"type": "ambient", "color": 0.05},
@@ -36,14 +35,6 @@ FULL = [{"type": "ambient", "color": 0.05},
 DIFFUSE_DIRECTIONAL = [{"type": "directional", "direction": [1, 0.2, -1], "diffuse": 1}]
 
 
-def median_seconds(run, repeats: int) -> float:
-    run()  # warm-up (and, when compiled, the compilation)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main(argv: list[str] | None = None) -> None:

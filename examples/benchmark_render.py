@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+from _timing import median_seconds  # noqa: E402
 
 SUBDIVISIONS = {1280: 3, 20480: 5, 81920: 6}
 
@@ -42,14 +45,9 @@ def run_one(faces: int, size: int, batch: int, repeats: int) -> dict:
     renderer = Renderer(tp.load_lights([{"type": "point", "position": [2, 2, 3], "color": 1}]))
     setup = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with torch.inference_mode():
-        renderer(meshes, camera, size, size)
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            renderer(meshes, camera, size, size)
-            times.append(time.perf_counter() - start)
+        seconds = median_seconds(lambda: renderer(meshes, camera, size, size), repeats)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"seconds_per_frame": statistics.median(times) / batch, "setup_mb": setup / 1024, "peak_mb": peak / 1024}
+    return {"seconds_per_frame": seconds / batch, "setup_mb": setup / 1024, "peak_mb": peak / 1024}
 
 
 def mesa_seconds(faces: int, size: int, repeats: int) -> float | None:
@@ -95,13 +93,7 @@ def mesa_seconds(faces: int, size: int, repeats: int) -> float | None:
         vao.render()
         target.read(components=3, dtype="f4")  # include the read-back, as render returns an image
 
-    frame()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        frame()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return median_seconds(frame, repeats)
 
 
 def brute_force_seconds(faces: int, size: int) -> float:
