@@ -29,6 +29,14 @@ def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
     return None if value is None else torch.where(mask, value, torch.zeros((), dtype=value.dtype, device=value.device))
 
 
+def background_buffer(background: Sequence[float] | Tensor) -> Tensor:
+    """The background colour as a ``(3,)`` tensor, or a clear error."""
+    background = torch.as_tensor(background, dtype=torch.get_default_dtype())
+    if background.shape != (3,):
+        raise InputError(f"background must be 3 numbers, got shape {tuple(background.shape)}")
+    return background
+
+
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
     """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
     if torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
@@ -133,14 +141,11 @@ class PhongShading(nn.Module):
     ) -> None:
         super().__init__()
         check_choice("convention", convention, CONVENTIONS)
-        background = torch.as_tensor(background, dtype=torch.get_default_dtype())
-        if background.shape != (3,):
-            raise InputError(f"background must be 3 numbers, got shape {tuple(background.shape)}")
         self.lights = lights
         self.convention = convention
         self.two_sided = two_sided
         self.material_terms = tuple(material_terms)
-        self.register_buffer("background", background)
+        self.register_buffer("background", background_buffer(background))
 
     @property
     def requires(self) -> tuple[str, ...]:
@@ -182,7 +187,7 @@ class _MeshShading(nn.Module):
         self.lights = lights
         self.convention = convention
         self.two_sided = two_sided
-        self.register_buffer("background", torch.as_tensor(background, dtype=torch.get_default_dtype()))
+        self.register_buffer("background", background_buffer(background))
 
     def _illuminate(self, points: Tensor, normals: Tensor, eye: Tensor, material: PhongMaterial) -> Tensor:
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
