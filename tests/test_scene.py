@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 import torchphong as tp
@@ -72,7 +73,7 @@ def _broken(change):
         (lambda s: s["meshes"][0].update(vertex_normals="smooth"), r"meshes\[0\].vertex_normals: must be one of"),
         (lambda s: s["meshes"][0].update(path="x.obj"), r"meshes\[0\]: give exactly one of 'path' and 'primitive'"),
         (lambda s: s.update(meshes=[{"path": "missing.obj"}]), r"meshes\[0\].path: mesh file .*missing.obj does not exist"),
-        (lambda s: s.update(meshes=[]), r"meshes: expected a non-empty list"),
+        (lambda s: s.update(meshes={}), r"meshes: expected a list of meshes, got an object"),
         (lambda s: s["lights"].append({"type": "point"}), r"lights\[2\]: missing key 'position'"),
     ],
 )
@@ -101,3 +102,10 @@ def test_transform_is_row_major_on_column_vectors():
     scene = tp.load_scene(_broken(lambda s: s["meshes"][0].update(
         transform=[[1, 0, 0, 5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])))
     assert np.isclose(scene.meshes[0][0].vertices[:, 0].mean().item(), 5.0)
+
+
+def test_empty_scene_renders_its_background():
+    scene = tp.load_scene({"image": {"width": 5, "height": 4, "background": [0.25, 0.5, 1.0]}, "meshes": []})
+    for mode in ("flat", "gouraud", "phong"):
+        image = tp.render(scene, shading=mode)
+        assert (image == torch.tensor([0.25, 0.5, 1.0]).view(1, 3, 1, 1)).all()

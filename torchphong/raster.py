@@ -349,6 +349,24 @@ def rasterize(
         )
 
 
+def _scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
+    """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
+    batch, _, height, width = fragments.face_id.shape
+    out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy(1, hit, on_hits)
+    return out.view(-1, batch, height, width).transpose(0, 1).contiguous()
+
+
+def face_values(values: Tensor, fragments: Fragments) -> Tensor:
+    """Per-pixel values from per-face ``values`` ``(F, C)``: the value of the face hit.
+
+    Returns:
+        ``(B, C, H, W)``, 0 on the background. Differentiable with respect to ``values``.
+    """
+    hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
+    face = fragments.face_id.reshape(-1).index_select(0, hit)
+    return _scatter_hits(values.index_select(0, face).t(), hit, fragments)
+
+
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     """Per-pixel values from per-vertex ``values`` ``(V, C)``: ``sum_i bary_i * values[face_i]``.
 
@@ -359,11 +377,9 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     Returns:
         ``(B, C, H, W)``.
     """
-    batch, _, height, width = fragments.face_id.shape
     hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
     corners = faces.index_select(0, fragments.face_id.reshape(-1).index_select(0, hit))  # (N, 3)
     bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
     table = values.t()  # (C, V)
     on_hits = sum(bary[i] * table.index_select(1, corners[:, i]) for i in range(3))  # (C, N)
-    out = values.new_zeros(values.shape[1], batch * height * width).index_copy(1, hit, on_hits)
-    return out.view(-1, batch, height, width).transpose(0, 1).contiguous()
+    return _scatter_hits(on_hits, hit, fragments)

@@ -18,7 +18,7 @@ from .camera import Camera
 from .gbuffer import GBuffer
 from .lights import Lights
 from .mesh import MeshBatch, face_normals
-from .raster import DEFAULT_CHUNK_PIXELS, Fragments, interpolate, rasterize
+from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
 from .relight import shade_in_tiles
 from .shading import FlatShading, GouraudShading, PhongShading
 
@@ -45,7 +45,6 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     zeros. Differentiable with respect to the meshes' vertex attributes.
     """
     fields = set(fields)
-    mask = fragments.mask
     dtype = meshes.vertices.dtype
     # Every per-vertex attribute asked for, interpolated in one pass, then split by channels.
     per_vertex = {}
@@ -65,13 +64,11 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
     if "normal" in fields:
         if face_normal:
-            per_face = face_normals(meshes.vertices, meshes.faces)
-            normal = per_face[fragments.face_id.clamp(min=0).squeeze(1)].permute(0, 3, 1, 2)
-            out["normal"] = torch.where(mask, normal, torch.zeros((), dtype=dtype))
+            out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)
         else:
             out["normal"] = unit(out["normal"])
     if "mask" in fields:
-        out["mask"] = mask.to(dtype)
+        out["mask"] = fragments.mask.to(dtype)
     if "depth" in fields:
         out["depth"] = fragments.depth.to(dtype)
     if "face_id" in fields:

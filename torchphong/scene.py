@@ -120,8 +120,8 @@ def _primitive(entry: dict, where: str) -> trimesh.Trimesh:
 
 
 def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
-    if not isinstance(value, list) or not value:
-        raise InputError("meshes: expected a non-empty list of meshes")
+    if not isinstance(value, list):
+        raise InputError(f"meshes: expected a list of meshes, got {json_type(value)}")
     loaded = []
     for i, entry in enumerate(value):
         where = f"meshes[{i}]"

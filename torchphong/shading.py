@@ -19,7 +19,7 @@ from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
 from .mesh import MeshBatch, face_normals
-from .raster import Fragments, interpolate
+from .raster import Fragments, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 
 
@@ -230,6 +230,4 @@ class FlatShading(_MeshShading):
         rgb = self._illuminate(meshes.padded(corners.mean(dim=1), batch),
                                meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
                                eye, _material(materials, meshes, batch))
-        per_face = meshes.packed(rgb, batch)  # (F, 3)
-        image = per_face[fragments.face_id.clamp(min=0).squeeze(1)].permute(0, 3, 1, 2)
-        return self._finish(image, fragments.mask)
+        return self._finish(face_values(meshes.packed(rgb, batch), fragments), fragments.mask)
