@@ -280,7 +280,7 @@ class SpotLights(PointLights):
     ) -> None:
         cutoff = torch.as_tensor(cutoff)
         if exponent is None:
-            exponent = torch.zeros(cutoff.shape, dtype=torch.as_tensor(direction).dtype)
+            exponent = torch.zeros(cutoff.shape, dtype=torch.as_tensor(direction).dtype, device=cutoff.device)
         # The point-light fields plus the cone's, validated together by LightGroup.
         LightGroup.__init__(
             self,

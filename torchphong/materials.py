@@ -42,7 +42,8 @@ class PhongMaterial(nn.Module):
     ) -> None:
         super().__init__()
         if ks is not None and shininess is None:
-            shininess = torch.full((1, 1), DEFAULT_SHININESS, dtype=torch.as_tensor(ks).dtype)
+            ks = torch.as_tensor(ks)
+            shininess = torch.full((1, 1), DEFAULT_SHININESS, dtype=ks.dtype, device=ks.device)
         for name, value, channels in (("ka", ka, 3), ("kd", kd, 3), ("ks", ks, 3), ("shininess", shininess, 1)):
             if value is not None:
                 value = torch.as_tensor(value)

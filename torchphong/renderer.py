@@ -76,7 +76,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     if "bary" in fields:
         out["bary"] = fragments.bary.to(dtype)
     if "eye" in fields:
-        out["eye"] = camera.eye.to(dtype)
+        out["eye"] = camera.eye.to(device=meshes.vertices.device, dtype=dtype)
     return GBuffer(**out)
 
 
@@ -115,7 +115,7 @@ class Renderer(nn.Module):
         """The image of rasterized ``fragments``; each mode reads only the fields it needs."""
         if self.mode == "phong":
             return shade_in_tiles(self.shading, gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
-        return self.shading(fragments, meshes, camera.eye.to(meshes.vertices.dtype))
+        return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
         return self.shade(self.fragments(meshes, camera, height, width), meshes, camera)
