@@ -64,3 +64,59 @@ def test_coverage_and_depth_match_mesa(gl, eye, size):
     assert (ours == covered).mean() > 0.999
     both = ours & covered
     np.testing.assert_allclose(fragments.depth[0, 0].numpy()[both], mesa[..., 0][both], rtol=1e-4)
+
+
+PHONG_VERTEX = """#version 330
+uniform mat4 clip_from_world;
+in vec3 position; in vec3 normal; out vec3 p; out vec3 n;
+void main() { p = position; n = normal; gl_Position = clip_from_world * vec4(position, 1.0); }"""
+PHONG_FRAGMENT = """#version 330
+uniform vec3 eye; uniform vec3 light; uniform vec3 kd; uniform vec3 ks; uniform float shininess;
+in vec3 p; in vec3 n; out vec4 color;
+void main() {  // CONTRACT section 1, lecture convention, one point light (att = 1/d^2, white)
+    vec3 N = normalize(n), to_light = light - p, L = normalize(to_light), V = normalize(eye - p);
+    float d2 = dot(to_light, to_light), nl = dot(N, L);
+    float spec = nl > 0.0 ? pow(max(dot(2.0 * nl * N - L, V), 0.0), shininess) : 0.0;
+    color = vec4((kd * max(nl, 0.0) + ks * spec) / d2, 1.0);
+}"""
+
+
+def test_phong_colours_match_mesa(gl):
+    """Per-pixel Phong colours agree with a GLSL implementation of the contract on 99.5 % of
+    interior pixels within 2e-4 (both interpolate vertex normals perspective-correctly)."""
+    import torchphong as tp
+
+    moderngl, context = gl
+    height, width = 60, 80
+    eye, light = [0.3, 0.6, 2.6], [1.5, 1.5, 2.0]
+    scene = tp.load_scene({
+        "image": {"width": width, "height": height},
+        "camera": {"eye": eye, "target": [0, 0, 0], "fov_y": 50.0, "near": 0.1, "far": 20.0},
+        "meshes": [{"primitive": "icosphere", "subdivisions": 3,
+                    "material": {"kd": [0.7, 0.5, 0.3], "ks": 0.5, "shininess": 20}}],
+        "lights": [{"type": "point", "position": light, "color": 1}],
+    })
+    ours = tp.render(scene)[0].permute(1, 2, 0).numpy()
+    mesh = scene.meshes[0][0]
+    program = context.program(vertex_shader=PHONG_VERTEX, fragment_shader=PHONG_FRAGMENT)
+    camera = scene.camera
+    program["clip_from_world"].write((camera.clip_from_view[0] @ camera.view_from_world[0]).T.float().numpy().tobytes())
+    program["eye"].value, program["light"].value = tuple(eye), tuple(light)
+    program["kd"].value, program["ks"].value, program["shininess"].value = (0.7, 0.5, 0.3), (0.5, 0.5, 0.5), 20.0
+    data = np.hstack([mesh.vertices.numpy(), mesh.vertex_normals.numpy()]).astype("f4")
+    vao = context.vertex_array(program, [(context.buffer(data.tobytes()), "3f 3f", "position", "normal")],
+                               context.buffer(mesh.faces.numpy().astype("i4").tobytes()))
+    target = context.framebuffer([context.texture((width, height), 4, dtype="f4")],
+                                 context.depth_renderbuffer((width, height)))
+    target.use()
+    target.clear(0, 0, 0, 0)
+    context.enable(moderngl.DEPTH_TEST)
+    vao.render()
+    mesa = np.flipud(np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4))
+    covered = mesa[..., 3] > 0
+    interior = covered.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            interior &= np.roll(covered, shift, axis=axis)
+    difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
+    assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995
