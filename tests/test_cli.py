@@ -160,3 +160,34 @@ def test_tp_relight_matches_cli_and_reference(dataset):
     np.testing.assert_allclose(image[0].permute(1, 2, 0).numpy(), reference.shade_gbuffer(frames["a"], lights),
                                rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(gbuffer_from_arrays(frames["a"]).position, gbuffer.position)
+
+
+def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
+    """SIGTERM mid-run leaves only whole images; the next run removes stale partials and finishes."""
+    import signal
+    import time
+
+    root, frames, lights = dataset
+    many = root / "many"
+    many.mkdir()
+    big = random_gbuffer_arrays(np.random.default_rng(8), 300, 300)  # slow enough to be stopped mid-run
+    for i in range(40):
+        np.savez(many / f"f{i:02d}.npz", **big)
+    out = root / "out"
+    out.mkdir()
+    (out / ".f00.99999.partial.npy").write_bytes(b"left by a killed run")
+    command = [sys.executable, "-m", "torchphong", "relight", *sorted(str(p) for p in many.iterdir()), "--lights",
+               str(root / "lights.json"), "-o", str(out), "--format", "npy", "--batch-size", "1", "--quiet"]
+    process = subprocess.Popen(command, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("f*.npy"))) < 3:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=60) == 128 + signal.SIGTERM  # stopped mid-run, by the signal
+    assert not list(out.glob(".*partial*"))
+    done = list(out.glob("f*.npy"))
+    assert 3 <= len(done) < 40
+    for written in done:
+        assert np.load(written).shape == (300, 300, 3)  # whole files only
+    assert subprocess.run(command, capture_output=True, timeout=300).returncode == 0
+    assert len(list(out.glob("f*.npy"))) == 40 and not list(out.glob(".*"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -158,9 +159,16 @@ def _relight(args: argparse.Namespace) -> int:
     return 0
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM as SystemExit, so that clean-up (of partly written files) runs."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (2 for bad input)."""
     args = _parser().parse_args(argv)
+    if argv is None:  # the real command line, not a call from Python
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         return {"render": _render, "export": _export, "relight": _relight}[args.command](args)
     except InputError as error:

@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from ._atomic import remove_stale_partials
 from ._checks import InputError
 from .gbuffer import GBuffer, inspect_gbuffer, load_gbuffer
 from .image_io import check_format, write_image
@@ -89,6 +90,9 @@ def run_relight(
     todo = sum(1 for f in pending for p in f.outputs if overwrite or not p.exists())
     skipped = sum(len(f.outputs) for f in frames) - todo
     outdir.mkdir(parents=True, exist_ok=True)
+    for frame in pending:
+        for output in frame.outputs:
+            remove_stale_partials(output)
 
     stages = []
     for lights in variants:
