@@ -144,3 +144,16 @@ def test_onnx_srgb_chain_example(exported):
 
     expected = kornia.color.linear_rgb_to_rgb(image)[0].permute(1, 2, 0).numpy()
     np.testing.assert_allclose(chained, expected, atol=1e-4)
+
+
+def test_speed_accuracy_smoke(capsys):
+    """The speed/accuracy sweep runs tiny, and its Pareto front is non-dominated."""
+    namespace = runpy.run_path("examples/speed_accuracy.py")
+    rows = namespace["main"](["--size", "16", "--repeats", "1", "--subdivisions", "1", "2", "--dtypes", "float32",
+                              "--samples", "1", "4", "--shininess", "8"])
+    assert len(rows) == 3 * 2 * 2 and "Pareto front" in capsys.readouterr().out
+    front = namespace["pareto"](rows)
+    for row in rows:  # every configuration is matched or beaten on both axes by the front
+        assert any(f["seconds"] <= row["seconds"] and f["interior_max"] <= row["interior_max"] for f in front)
+    assert [f["seconds"] for f in front] == sorted(f["seconds"] for f in front)
+    assert [f["interior_max"] for f in front] == sorted((f["interior_max"] for f in front), reverse=True)

@@ -115,3 +115,12 @@ def test_cli_render_bad_input_writes_nothing(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "good.json"]
+
+
+def test_supersampling_is_a_box_filter_of_a_finer_render():
+    scene = _scene()
+    fine = tp.load_scene(dict(copy.deepcopy(SCENE), image={"width": 64, "height": 48, "background": [0.1, 0.2, 0.3]}))
+    expected = torch.nn.functional.avg_pool2d(tp.render(fine), 2)
+    torch.testing.assert_close(tp.render(scene, samples_per_pixel=4), expected)
+    with pytest.raises(ValueError, match="must be a square"):
+        tp.render(scene, samples_per_pixel=3)

@@ -13,7 +13,7 @@ import torch
 from ._checks import InputError
 from .image_io import FORMATS, check_format, write_image
 from .lights_file import load_light_variants, read_lights_json
-from .render import render, render_with_gbuffer
+from .render import render, render_with_gbuffer, samples_per_side
 from .renderer import SHADING_MODES
 from .scene import load_scene
 from .reflection import CONVENTIONS
@@ -57,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer (section 6)")
     draw.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     draw.add_argument("--dtype", choices=DTYPES, default="float32", help="precision (default float32)")
+    draw.add_argument("--samples-per-pixel", type=int, default=1, metavar="N",
+                      help="N = s*s samples per pixel, box-filtered (default 1; not with --gbuffer)")
     export = commands.add_parser(
         "export", help="write the ONNX model of a scene's shading stage, checked in onnxruntime",
         description="Write the ONNX model of SCENE.json's shading stage (CONTRACT section 7): G-buffer tensors "
@@ -99,13 +101,16 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _render(args: argparse.Namespace) -> int:
+    samples_per_side(args.samples_per_pixel)
     check_format(args.output.rsplit(".", 1)[-1].lower() if "." in args.output else "")
     if args.gbuffer is not None and not args.gbuffer.endswith(".npz"):
         raise InputError(f"--gbuffer: expected a .npz path, got {args.gbuffer!r}")
     scene = load_scene(args.scene)
     options = dict(shading=args.shading, device=_device(args.device), dtype=DTYPES[args.dtype])
     if args.gbuffer is None:
-        image = render(scene, **options)
+        image = render(scene, samples_per_pixel=args.samples_per_pixel, **options)
+    elif args.samples_per_pixel != 1:
+        raise InputError("--gbuffer holds one sample per pixel; leave out --samples-per-pixel")
     else:
         image, gbuffer = render_with_gbuffer(scene, **options)
         gbuffer.save(args.gbuffer)

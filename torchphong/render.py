@@ -24,17 +24,29 @@ def _setup(scene: Scene, shading: str | None, device: torch.device | str | None,
     return renderer, meshes
 
 
+def samples_per_side(samples_per_pixel: int) -> int:
+    """``s`` for ``s * s`` samples per pixel, or a clear error if it is not a square."""
+    side = round(samples_per_pixel ** 0.5)
+    if samples_per_pixel < 1 or side * side != samples_per_pixel:
+        raise InputError(f"samples_per_pixel must be a square (1, 4, 9, 16, ...), got {samples_per_pixel}")
+    return side
+
+
 def render(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
-           dtype: torch.dtype | None = None) -> Tensor:
+           dtype: torch.dtype | None = None, samples_per_pixel: int = 1) -> Tensor:
     """The scene's image, ``(1, 3, H, W)`` linear RGB (float32 unless ``dtype``).
 
     Args:
         scene: from :func:`~torchphong.scene.load_scene`.
         shading: overrides the scene's ``"flat"`` / ``"gouraud"`` / ``"phong"``.
         device, dtype: where and in what precision to render (default cpu, float32).
+        samples_per_pixel: ``s * s`` samples on a regular grid in each pixel, averaged (a
+            box filter): the image is rendered ``s`` times larger and average-pooled.
     """
+    side = samples_per_side(samples_per_pixel)
     renderer, meshes = _setup(scene, shading, device, dtype)
-    return renderer(meshes, scene.camera, scene.height, scene.width)
+    image = renderer(meshes, scene.camera, scene.height * side, scene.width * side)
+    return image if side == 1 else torch.nn.functional.avg_pool2d(image, side)
 
 
 def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
