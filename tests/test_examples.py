@@ -157,3 +157,10 @@ def test_speed_accuracy_smoke(capsys):
         assert any(f["seconds"] <= row["seconds"] and f["interior_max"] <= row["interior_max"] for f in front)
     assert [f["seconds"] for f in front] == sorted(f["seconds"] for f in front)
     assert [f["interior_max"] for f in front] == sorted((f["interior_max"] for f in front), reverse=True)
+
+
+def test_memory_bounds_smoke(capsys):
+    namespace = runpy.run_path("examples/memory_bounds.py")
+    namespace["main"](["--render-size", "32", "--frames", "3", "--frame-size", "16", "--batch-sizes", "1", "2"])
+    out = capsys.readouterr().out
+    assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2 |" in out

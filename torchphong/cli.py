@@ -89,7 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     relight.add_argument("--two-sided", action="store_true", default=None, help="flip normals facing away")
     relight.add_argument("--background", type=_background, default=(0.0, 0.0, 0.0), metavar="R,G,B",
                          help="linear background colour (default 0,0,0)")
-    relight.add_argument("--batch-size", type=int, default=8, help="frames shaded together (default 8)")
+    relight.add_argument("--batch-size", type=int, default=1,
+                         help="frames shaded together (default 1: on a CPU batching adds memory, not speed; "
+                         "raise it on a GPU)")
     relight.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     relight.add_argument("--dtype", choices=DTYPES, default="float32", help="G-buffer precision (default float32)")
     relight.add_argument("--compile", action="store_true", help="torch.compile the shading stage")

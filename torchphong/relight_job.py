@@ -61,7 +61,7 @@ def run_relight(
     outdir: os.PathLike | str,
     *,
     fmt: str = "png",
-    batch_size: int = 8,
+    batch_size: int = 1,
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float32,
     convention: str = "lecture",
