@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> None:
         for path in inputs:
             gbuffer.save(path)
         variants = [tp.load_lights(point_lights(4))]
-        print(f"\n`torchphong relight` end to end ({frames} frames, 4 point lights, load + shade + write):\n")
+        print(f"\n`torchphong relight` end to end ({frames} frames, 4 point lights, batch size 1, "
+              "load + shade + write):\n")
         print("| output | eager frames/s |")
         print("|---|---|")
         for fmt in ("npy", "png"):
