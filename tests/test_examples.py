@@ -164,3 +164,11 @@ def test_memory_bounds_smoke(capsys):
     namespace["main"](["--render-size", "32", "--frames", "3", "--frame-size", "16", "--batch-sizes", "1", "2"])
     out = capsys.readouterr().out
     assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2 |" in out
+
+
+def test_scaling_smoke(capsys):
+    namespace = runpy.run_path("examples/scaling.py")
+    series = namespace["main"](["--repeats", "1", "--sizes", "16", "32", "--lights", "1", "2", "--subdivisions",
+                                "1", "2"])
+    assert len(series) == 4 and all(len(points) == 2 for points in series.values())
+    assert "shading vs lights" in capsys.readouterr().out
