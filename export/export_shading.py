@@ -20,8 +20,9 @@ import torchphong
 from torchphong._atomic import atomic_output
 from torchphong._checks import InputError
 from torchphong.gbuffer import GBuffer
+from torchphong.mesh import MeshBatch
 from torchphong.scene import Scene
-from torchphong.shading import MATERIAL_TERMS, PhongShading
+from torchphong.shading import PhongShading
 
 from .shading_model import ShadingModel
 
@@ -32,10 +33,8 @@ CHECK_TOLERANCE = 1e-4
 
 def scene_shading(scene: Scene) -> PhongShading:
     """The scene's shading stage, reading only the material terms its meshes have."""
-    terms = [t for t in MATERIAL_TERMS if any(max(material[t]) > 0 or (t == "kd" and mesh.vertex_colors is not None)
-                                              for mesh, material in scene.meshes)]
     return PhongShading(scene.lights, convention=scene.convention, two_sided=scene.two_sided,
-                        background=scene.background, material_terms=terms)
+                        background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms)
 
 
 def synthetic_gbuffer(batch: int = 2, height: int = 5, width: int = 7, *, seed: int = 0,

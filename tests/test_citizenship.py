@@ -105,3 +105,14 @@ def test_export_and_op_counts_follow_the_scene():
     _, specular_ops = _call_ops(tp.PhongShading(with_specular), gbuffer)
     assert simple_ops < specular_ops < full_ops
     assert simple_ops * 10 < full_ops
+
+
+def test_light_with_only_global_ambient_does_no_per_point_work():
+    """Under the lecture convention a point light's ambient is global: no direction, no attenuation."""
+    gbuffer = _scene(np.random.default_rng(6))[0]
+    point = tp.parse_lights([{"type": "point", "position": [1, 2, 3], "ambient": 0.2}])
+    ambient = tp.parse_lights([{"type": "ambient", "color": 0.2}])
+    _, point_ops = _call_ops(tp.PhongShading(point), gbuffer.replace(kd=None, ks=None, shininess=None))
+    _, ambient_ops = _call_ops(tp.PhongShading(ambient), gbuffer.replace(kd=None, ks=None, shininess=None))
+    assert point_ops == ambient_ops
+    torch.testing.assert_close(tp.PhongShading(point)(gbuffer), tp.PhongShading(ambient)(gbuffer))

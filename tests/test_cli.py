@@ -13,10 +13,10 @@ import pytest
 import torch
 
 import torchphong as tp
-from torchphong.cli import main
+from torchphong.cli import DTYPES, main
 
 from . import reference
-from .conftest import gbuffer_from_arrays, random_gbuffer_arrays, random_lights_json
+from .conftest import TOLERANCE, gbuffer_from_arrays, random_gbuffer_arrays, random_lights_json
 
 
 @pytest.fixture
@@ -93,9 +93,12 @@ def test_dtypes(dataset, dtype):
     out = root / dtype
     assert main(["relight", str(root / "in" / "a.npz"), "--lights", str(root / "lights.json"), "-o", str(out),
                  "--format", "npy", "--dtype", dtype, "--quiet"]) == 0
-    expected = reference.shade_gbuffer(frames["a"], lights)
-    tolerance = {"float16": 5e-2, "bfloat16": 2e-1, "float64": 1e-5}[dtype]  # inputs rounded to the dtype
-    np.testing.assert_allclose(np.load(out / "a.npy"), expected, rtol=tolerance, atol=tolerance)
+    # The reference sees the G-buffer as the dtype holds it; what is left is the output's rounding.
+    rounded = {name: torch.from_numpy(np.asarray(value)).to(DTYPES[dtype]).double().numpy()
+               if name != "face_id" else value for name, value in frames["a"].items()}
+    expected = reference.shade_gbuffer(rounded, lights)
+    rtol, atol = TOLERANCE[DTYPES[dtype]]
+    np.testing.assert_allclose(np.load(out / "a.npy"), expected, rtol=rtol, atol=atol)
 
 
 def test_exr_output(dataset):

@@ -142,7 +142,7 @@ def test_float16_model(full, tmp_path):
     got16 = run_onnxruntime(tmp_path / "half.onnx", inputs16)
     got32 = run_onnxruntime(full[0], inputs32)
     assert got16.dtype == np.float16
-    assert np.abs(got16.astype(np.float32) - got32).max() < 2e-2  # float16 inputs and output (README)
+    assert np.abs(got16.astype(np.float32) - got32).max() < 5e-3  # float16 inputs and output (README: 8.4e-4)
     assert check_onnxruntime(tmp_path / "half.onnx", model16, gbuffer.to(dtype=torch.float16)) < 1e-2
 
 

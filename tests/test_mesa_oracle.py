@@ -119,4 +119,5 @@ def test_phong_colours_match_mesa(gl):
         for shift in (1, -1):
             interior &= np.roll(covered, shift, axis=axis)
     difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
-    assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995
+    assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995  # the contract's bound
+    assert difference.max() < 1e-5  # measured: 9.8e-7

@@ -124,3 +124,14 @@ def test_supersampling_is_a_box_filter_of_a_finer_render():
     torch.testing.assert_close(tp.render(scene, samples_per_pixel=4), expected)
     with pytest.raises(ValueError, match="must be a square"):
         tp.render(scene, samples_per_pixel=3)
+
+
+def test_phong_render_reads_no_maps_for_terms_no_mesh_has():
+    """A diffuse-only scene under a specular light: the stage needs no ks, shininess or eye."""
+    scene = _scene(meshes=[{"primitive": "icosphere", "material": {"kd": 0.7}}],
+                   lights=[{"type": "point", "position": [2, 2, 3], "color": 1}])
+    renderer = tp.renderer.Renderer(scene.lights)
+    meshes = tp.mesh.MeshBatch.pack([scene.meshes])
+    assert renderer.shading.for_materials(meshes.material_terms).requires == ("position", "normal", "mask", "kd")
+    image, gbuffer = tp.render_with_gbuffer(scene)
+    torch.testing.assert_close(image, tp.relight(gbuffer, scene.lights, background=scene.background))

@@ -8,7 +8,7 @@ formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 """
 
 from ._checks import InputError
-from . import camera
+from . import camera, mesh, raster, renderer
 from .analytic import sphere_gbuffer
 from .gbuffer import GBuffer, load_gbuffer
 from .lights import (
@@ -49,11 +49,14 @@ __all__ = [
     "load_light_variants",
     "load_lights",
     "load_scene",
+    "mesh",
     "parse_lights",
     "phong_illumination",
+    "raster",
     "relight",
     "render",
     "render_with_gbuffer",
+    "renderer",
     "sphere_gbuffer",
     "spot_falloff",
 ]

@@ -137,6 +137,8 @@ class Camera:
                 raise InputError(f"camera.fov_y must be in (0, 180) degrees, got {fov_y}")
             clip_from_view = perspective(fov_y, aspect, near, far)
         elif projection == "orthographic":
+            if not ortho_height > 0.0:
+                raise InputError(f"camera.ortho_height must be positive, got {ortho_height}")
             clip_from_view = orthographic(ortho_height, aspect, near, far)
         else:
             raise InputError(f"camera.projection must be one of {PROJECTIONS}, got {projection!r}")

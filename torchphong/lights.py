@@ -339,6 +339,12 @@ class Lights(nn.Module):
         """The groups with a direction (directional, point, spot), in that order."""
         return [g for g in (self.directional, self.point, self.spot) if g is not None]
 
+    @staticmethod
+    def ambient_per_point(group: LightGroup, *, attenuated_ambient: bool) -> bool:
+        """Whether ``group``'s ambient term varies per point: under a convention that
+        attenuates it (OpenGL), for positional lights; directional ones have no attenuation."""
+        return attenuated_ambient and not isinstance(group, DirectionalLights)
+
     def global_ambient(self, *, attenuated_ambient: bool) -> Tensor | None:
         """The ambient intensity that needs no per-point work, :math:`(B, 3)`, or None if zero.
 
@@ -348,12 +354,6 @@ class Lights(nn.Module):
         """
         terms = [self.ambient.total()] if self.ambient is not None else []
         for group in self.emitters():
-            per_point_ambient = attenuated_ambient and not isinstance(group, DirectionalLights)
-            if group.ambient is not None and not per_point_ambient:
+            if group.ambient is not None and not self.ambient_per_point(group, attenuated_ambient=attenuated_ambient):
                 terms.append(group.ambient.sum(dim=1))
-        if not terms:
-            return None
-        total = terms[0]
-        for term in terms[1:]:
-            total = total + term
-        return total
+        return sum(terms[1:], terms[0]) if terms else None

@@ -177,6 +177,11 @@ class MeshBatch:
         return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),
                          torch.cat(face_batch), materials, len(images))
 
+    @property
+    def material_terms(self) -> tuple[str, ...]:
+        """The reflectances some mesh has (``ka``, ``kd``, ``ks``): the terms shading computes."""
+        return tuple(name for name in ("ka", "kd", "ks") if name in self.materials)
+
     def _slots(self, batch: Tensor) -> tuple[Tensor, int]:
         """Each element's position within its image, and the largest count per image."""
         counts = torch.bincount(batch, minlength=self.batch_size)

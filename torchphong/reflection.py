@@ -16,12 +16,14 @@ The ``kd``/``ks`` products are taken once after the loop over lights, not per li
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, check_vectors
 from ._numerics import compute_dtype, dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
-from .lights import Lights, per_point
+from .lights import DirectionalLights, LightGroup, Lights, per_point
 from .materials import PhongMaterial
 
 CONVENTIONS = ("lecture", "opengl")
@@ -73,9 +75,24 @@ def uses_view(lights: Lights, *, specular: bool, two_sided: bool) -> bool:
     return two_sided or (specular and any(group.specular is not None for group in lights.emitters()))
 
 
-def uses_position(lights: Lights, *, view: bool) -> bool:
-    """Whether shading needs the points' positions: for the view vector or positional lights."""
-    return view or lights.point is not None or lights.spot is not None
+def per_point_terms(group: LightGroup, *, terms: Collection[str], opengl: bool) -> tuple[bool, bool, bool]:
+    """Which of ``group``'s diffuse, specular and ambient terms need work at every point,
+    given the material ``terms`` present (``ka``, ``kd``, ``ks``) and the convention.
+
+    A light term counts where the light has the intensity and the material the matching
+    reflectance; an ambient term only where the convention attenuates it (OpenGL's
+    positional lights); everywhere else it is part of the global ambient, summed once.
+    """
+    ambient = "ka" in terms and group.ambient is not None and Lights.ambient_per_point(group, attenuated_ambient=opengl)
+    return "kd" in terms and group.diffuse is not None, "ks" in terms and group.specular is not None, ambient
+
+
+def uses_position(lights: Lights, *, view: bool, terms: Collection[str], opengl: bool) -> bool:
+    """Whether shading needs the points' positions: for the view vector, or for a
+    positional light that does per-point work (see :func:`per_point_terms`)."""
+    return view or any(not isinstance(group, DirectionalLights) and any(per_point_terms(group, terms=terms,
+                                                                                       opengl=opengl))
+                       for group in lights.emitters())
 
 
 def phong_illumination(
@@ -122,8 +139,9 @@ def phong_illumination(
     n = unit(normal.to(compute_dtype(out_dtype)))
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None
+    terms = [name for name, value in (("ka", ka), ("kd", kd), ("ks", ks)) if value is not None]
     view = uses_view(lights, specular=ks is not None, two_sided=two_sided)
-    if uses_position(lights, view=view):
+    if uses_position(lights, view=view, terms=terms, opengl=opengl):
         if position is None:
             raise InputError("position is needed for positional lights and highlights, got None")
         check_vectors("position", position)
@@ -141,18 +159,20 @@ def phong_illumination(
 
     diffuse = specular = local_ambient = None
     for group in lights.emitters():
+        lit_diffuse, lit_specular, lit_ambient = per_point_terms(group, terms=terms, opengl=opengl)
+        if not (lit_diffuse or lit_specular or lit_ambient):
+            continue  # nothing of this group needs per-point work (its ambient is global)
         for k in range(group.count):
             # Directional lights read only the points' shape, which the normals have too.
             to_light, falloff = group.incident(n if position is None else position, k)
-            n_dot_l = dot(n, to_light)
-            light_diffuse = group.intensity("diffuse", k, n) if kd is not None else None
-            light_specular = group.intensity("specular", k, n) if ks is not None else None
-            if light_diffuse is not None:
+            n_dot_l = dot(n, to_light) if lit_diffuse or lit_specular else None
+            if lit_diffuse:
+                light_diffuse = group.intensity("diffuse", k, n)
                 # Below the horizon (n.l <= 0) a light gives no diffuse light.
                 weight = n_dot_l.clamp_min(0.0)
                 weight = weight if falloff is None else weight * falloff
                 diffuse = _add(diffuse, light_diffuse * weight)
-            if light_specular is not None:
+            if lit_specular:
                 one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl)
                 # No highlight from a light below the horizon; none behind the mirror direction
                 # (power_of_cosine gives 0 where the cosine is <= 0).
@@ -160,9 +180,8 @@ def phong_illumination(
                     n_dot_l > 0, power_of_cosine(one_minus_cos, shininess), torch.zeros_like(n_dot_l)
                 )
                 highlight = highlight if falloff is None else highlight * falloff
-                specular = _add(specular, light_specular * highlight)
-            if opengl and ka is not None and falloff is not None and group.ambient is not None:
-                # OpenGL attenuates each positional light's ambient term too.
+                specular = _add(specular, group.intensity("specular", k, n) * highlight)
+            if lit_ambient:  # OpenGL attenuates a positional light's ambient term too
                 local_ambient = _add(local_ambient, group.intensity("ambient", k, n) * falloff)
 
     rgb = None

@@ -86,13 +86,12 @@ def run_relight(
     if outdir.exists() and not outdir.is_dir():
         raise InputError(f"{outdir}: output path exists and is not a directory")
     frames = plan_outputs(inputs, len(variants), outdir, fmt)
-    pending = [f for f in frames if overwrite or not all(p.exists() for p in f.outputs)]
-    todo = sum(1 for f in pending for p in f.outputs if overwrite or not p.exists())
-    skipped = sum(len(f.outputs) for f in frames) - todo
+    # Decided once: the outputs to write (all with --overwrite, else those not there yet).
+    wanted = {path for frame in frames for path in frame.outputs if overwrite or not path.exists()}
+    pending = [frame for frame in frames if wanted.intersection(frame.outputs)]
     outdir.mkdir(parents=True, exist_ok=True)
-    for frame in pending:
-        for output in frame.outputs:
-            remove_stale_partials(output)
+    for path in wanted:
+        remove_stale_partials(path)
 
     stages = []
     for lights in variants:
@@ -102,17 +101,17 @@ def run_relight(
         stages.append(torch.compile(stage, fullgraph=True) if compile else stage)
 
     written = 0
-    with tqdm(total=todo, unit="image", disable=not progress, desc="relight") as bar, torch.inference_mode():
+    with tqdm(total=len(wanted), unit="image", disable=not progress, desc="relight") as bar, torch.inference_mode():
         for batch in _batches(pending, batch_size):
             gbuffer = drop_absent_terms(GBuffer.cat([load_gbuffer(f.source) for f in batch]).to(device, dtype))
             for k, stage in enumerate(stages):
                 targets = [f.outputs[k] for f in batch]
-                if not overwrite and all(t.exists() for t in targets):
+                if wanted.isdisjoint(targets):
                     continue
                 images = stage(gbuffer) if compile else shade_in_tiles(stage, gbuffer, tile_pixels)
                 for target, image in zip(targets, images):
-                    if overwrite or not target.exists():
+                    if target in wanted:
                         write_image(target, image)
                         written += 1
                         bar.update(1)
-    return {"written": written, "skipped": skipped}
+    return {"written": written, "skipped": sum(len(f.outputs) for f in frames) - len(wanted)}

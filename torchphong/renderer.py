@@ -113,8 +113,9 @@ class Renderer(nn.Module):
 
     def shade(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
         """The image of rasterized ``fragments``; each mode reads only the fields it needs."""
-        if self.mode == "phong":
-            return shade_in_tiles(self.shading, gbuffer_from_fragments(fragments, meshes, camera, self.shading.requires))
+        if self.mode == "phong":  # no maps (and no work) for material terms no mesh has
+            stage = self.shading.for_materials(meshes.material_terms)
+            return shade_in_tiles(stage, gbuffer_from_fragments(fragments, meshes, camera, stage.requires))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:

@@ -157,23 +157,14 @@ def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
     height = _integer(image["height"], "image.height", minimum=1)
     background = tuple(rgb(image["background"], "image.background"))
     camera = dict(CAMERA_DEFAULTS, **check_object(document.get("camera", {}), "camera", allowed=CAMERA_DEFAULTS))
-    eye, target = vector3(camera["eye"], "camera.eye"), vector3(camera["target"], "camera.target")
-    up = vector3(camera["up"], "camera.up", nonzero=True)
-    if eye == target:
-        raise InputError("camera: eye and target coincide")
-    near = number(camera["near"], "camera.near", minimum=0.0)
-    far = number(camera["far"], "camera.far", minimum=0.0)
-    if not 0.0 < near < far:
-        raise InputError(f"camera: need 0 < near < far, got near={near:g}, far={far:g}")
-    fov_y = number(camera["fov_y"], "camera.fov_y")
-    if not 0.0 < fov_y < 180.0:
-        raise InputError(f"camera.fov_y: must be in (0, 180) degrees, got {fov_y:g}")
-    projection = _choice(camera["projection"], "camera.projection", PROJECTIONS)
-    ortho_height = number(camera["ortho_height"], "camera.ortho_height")
-    if ortho_height <= 0:
-        raise InputError(f"camera.ortho_height: must be positive, got {ortho_height:g}")
-    camera_t = Camera.look_at(eye, target, up, aspect=width / height, fov_y=fov_y, near=near, far=far,
-                              projection=projection, ortho_height=ortho_height)
+    # Types here; ranges (near < far, fov_y, eye != target, ...) in Camera.look_at.
+    camera_t = Camera.look_at(
+        vector3(camera["eye"], "camera.eye"), vector3(camera["target"], "camera.target"),
+        vector3(camera["up"], "camera.up", nonzero=True), aspect=width / height,
+        fov_y=number(camera["fov_y"], "camera.fov_y"), near=number(camera["near"], "camera.near"),
+        far=number(camera["far"], "camera.far"),
+        projection=_choice(camera["projection"], "camera.projection", PROJECTIONS),
+        ortho_height=number(camera["ortho_height"], "camera.ortho_height"))
     return Scene(
         width=width,
         height=height,

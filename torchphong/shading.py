@@ -37,6 +37,13 @@ def background_buffer(background: Sequence[float] | Tensor) -> Tensor:
     return background
 
 
+def over_background(rgb: Tensor, mask: Tensor, background: Tensor | None) -> Tensor:
+    """``rgb`` ``(B, 3, H, W)`` where ``mask`` (bool) is set, ``background`` ``(3,)`` (or black) elsewhere."""
+    if background is None:
+        return torch.where(mask, rgb, torch.zeros((), dtype=rgb.dtype, device=rgb.device))
+    return torch.where(mask, rgb, background.to(rgb.dtype).view(1, 3, 1, 1))
+
+
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
     """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
     if torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
@@ -52,14 +59,14 @@ def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
 MATERIAL_TERMS = ("ka", "kd", "ks")
 
 
-def required_fields(lights: Lights, *, two_sided: bool = False,
+def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
                     material_terms: Sequence[str] = MATERIAL_TERMS) -> tuple[str, ...]:
     """The G-buffer fields shading under ``lights`` reads: exactly an exported model's inputs.
 
-    ``normal`` and ``mask`` always; ``position`` for positional lights or highlights;
-    ``eye`` for highlights or two-sided shading; a material map for each term that some
-    light has *and* some material has (``material_terms``): ``ka`` for ambient, ``kd``
-    diffuse, ``ks`` and ``shininess`` specular.
+    ``normal`` and ``mask`` always; a material map for each term that some light has *and*
+    some material has (``material_terms``): ``ka`` for ambient, ``kd`` diffuse, ``ks`` and
+    ``shininess`` specular; ``eye`` for highlights or two-sided shading; ``position`` for
+    those, or for a positional light that does per-point work.
     """
     emitters = lights.emitters()
     has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
@@ -71,8 +78,8 @@ def required_fields(lights: Lights, *, two_sided: bool = False,
     if "ks" in material_terms and has("specular"):
         materials += ["ks", "shininess"]
     view = uses_view(lights, specular="ks" in materials, two_sided=two_sided)
-    geometry = ["position"] if uses_position(lights, view=view) else []
-    geometry += ["normal", "mask"] + (["eye"] if view else [])
+    positions = uses_position(lights, view=view, terms=materials, opengl=convention == "opengl")
+    geometry = (["position"] if positions else []) + ["normal", "mask"] + (["eye"] if view else [])
     return (*geometry, *materials)
 
 
@@ -101,12 +108,23 @@ def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], 
         convention=convention,
         two_sided=two_sided,
     )
-    if background is None:
-        return torch.where(mask, rgb, torch.zeros((), dtype=rgb.dtype, device=rgb.device))
-    return torch.where(mask, rgb, background.to(rgb.dtype).view(1, 3, 1, 1))
+    return over_background(rgb, mask, background)
 
 
-class PhongShading(nn.Module):
+class _Shading(nn.Module):
+    """What every shading mode stores: the lights, the convention, two-sidedness, the background."""
+
+    def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
+                 background: Sequence[float] | Tensor = (0.0, 0.0, 0.0)) -> None:
+        super().__init__()
+        check_choice("convention", convention, CONVENTIONS)
+        self.lights = lights
+        self.convention = convention
+        self.two_sided = two_sided
+        self.register_buffer("background", background_buffer(background))
+
+
+class PhongShading(_Shading):
     """Shade a G-buffer per pixel; background pixels (``mask`` 0) get ``background``.
 
     Args:
@@ -139,18 +157,21 @@ class PhongShading(nn.Module):
         background: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
         material_terms: Sequence[str] = MATERIAL_TERMS,
     ) -> None:
-        super().__init__()
-        check_choice("convention", convention, CONVENTIONS)
-        self.lights = lights
-        self.convention = convention
-        self.two_sided = two_sided
+        super().__init__(lights, convention=convention, two_sided=two_sided, background=background)
         self.material_terms = tuple(material_terms)
-        self.register_buffer("background", background_buffer(background))
 
     @property
     def requires(self) -> tuple[str, ...]:
         """The G-buffer fields this module reads (:func:`required_fields`)."""
-        return required_fields(self.lights, two_sided=self.two_sided, material_terms=self.material_terms)
+        return required_fields(self.lights, convention=self.convention, two_sided=self.two_sided,
+                               material_terms=self.material_terms)
+
+    def for_materials(self, material_terms: Sequence[str]) -> PhongShading:
+        """This stage reading only ``material_terms`` (the same lights and buffers, shared)."""
+        if tuple(material_terms) == self.material_terms:
+            return self
+        return PhongShading(self.lights, convention=self.convention, two_sided=self.two_sided,
+                            background=self.background, material_terms=material_terms)
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
         return shade_gbuffer(gbuffer, self.lights, required=self.requires, convention=self.convention,
@@ -174,27 +195,16 @@ def _material(values: dict[str, Tensor], meshes: MeshBatch, batch: Tensor) -> Ph
     return PhongMaterial(**{name: meshes.padded(value, batch) for name, value in values.items()})
 
 
-class _MeshShading(nn.Module):
-    """Shared storage of the modes that evaluate the model on mesh elements, not pixels."""
+class _MeshShading(_Shading):
+    """The modes that evaluate the model on mesh elements (vertices, faces), not pixels."""
 
     #: The fragment fields these modes read.
     requires = ("face_id", "bary", "mask")
-
-    def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
-                 background: Sequence[float] | Tensor = (0.0, 0.0, 0.0)) -> None:
-        super().__init__()
-        check_choice("convention", convention, CONVENTIONS)
-        self.lights = lights
-        self.convention = convention
-        self.two_sided = two_sided
-        self.register_buffer("background", background_buffer(background))
 
     def _illuminate(self, points: Tensor, normals: Tensor, eye: Tensor, material: PhongMaterial) -> Tensor:
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
                                   two_sided=self.two_sided)
 
-    def _finish(self, rgb: Tensor, mask: Tensor) -> Tensor:
-        return torch.where(mask, rgb, self.background.to(rgb.dtype).view(1, 3, 1, 1))
 
 
 class GouraudShading(_MeshShading):
@@ -211,7 +221,8 @@ class GouraudShading(_MeshShading):
         batch = meshes.vertex_batch
         rgb = self._illuminate(meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch),
                                eye, _material(meshes.materials, meshes, batch))
-        return self._finish(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments.mask)
+        return over_background(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments.mask,
+                               self.background)
 
 
 class FlatShading(_MeshShading):
@@ -230,4 +241,4 @@ class FlatShading(_MeshShading):
         rgb = self._illuminate(meshes.padded(corners.mean(dim=1), batch),
                                meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
                                eye, _material(materials, meshes, batch))
-        return self._finish(face_values(meshes.packed(rgb, batch), fragments), fragments.mask)
+        return over_background(face_values(meshes.packed(rgb, batch), fragments), fragments.mask, self.background)
