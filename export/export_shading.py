@@ -34,7 +34,8 @@ CHECK_TOLERANCE = 1e-4
 def scene_shading(scene: Scene) -> PhongShading:
     """The scene's shading stage, reading only the material terms its meshes have."""
     return PhongShading(scene.lights, convention=scene.convention, two_sided=scene.two_sided,
-                        background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms)
+                        background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms,
+                        specular_power=scene.specular_power)
 
 
 def synthetic_gbuffer(batch: int = 2, height: int = 5, width: int = 7, *, seed: int = 0,

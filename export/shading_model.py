@@ -85,7 +85,7 @@ class ShadingModel(nn.Module):
         gbuffer = GBuffer(**dict(zip(self.gbuffer_names, inputs[:count])))
         return shade_gbuffer(gbuffer, self._lights(inputs[count:]), required=self.gbuffer_names,
                              convention=self.shading.convention, two_sided=self.shading.two_sided,
-                             background=self.shading.background)
+                             background=self.shading.background, specular_power=self.shading.specular_power)
 
     def example_inputs(self, gbuffer: GBuffer) -> tuple[Tensor, ...]:
         """The model's inputs for ``gbuffer`` (and the scene's own lights, batched like it)."""

@@ -181,7 +181,8 @@ def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
     (out / ".f00.99999.partial.npy").write_bytes(b"left by a killed run")
     command = [sys.executable, "-m", "torchphong", "relight", *sorted(str(p) for p in many.iterdir()), "--lights",
                str(root / "lights.json"), "-o", str(out), "--format", "npy", "--batch-size", "1", "--quiet"]
-    process = subprocess.Popen(command, stderr=subprocess.PIPE)
+    eager = dict(os.environ, TORCHPHONG_COMPILE="0")  # eager frames are slow enough to stop mid-run
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, env=eager)
     deadline = time.time() + 120
     while time.time() < deadline and len(list(out.glob("f*.npy"))) < 3:
         time.sleep(0.05)
@@ -192,5 +193,5 @@ def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
     assert 3 <= len(done) < 40
     for written in done:
         assert np.load(written).shape == (300, 300, 3)  # whole files only
-    assert subprocess.run(command, capture_output=True, timeout=300).returncode == 0
+    assert subprocess.run(command, capture_output=True, timeout=300, env=eager).returncode == 0
     assert len(list(out.glob("f*.npy"))) == 40 and not list(out.glob(".*"))

@@ -132,6 +132,6 @@ def test_phong_render_reads_no_maps_for_terms_no_mesh_has():
                    lights=[{"type": "point", "position": [2, 2, 3], "color": 1}])
     renderer = tp.renderer.Renderer(scene.lights)
     meshes = tp.mesh.MeshBatch.pack([scene.meshes])
-    assert renderer.shading.for_materials(meshes.material_terms).requires == ("position", "normal", "mask", "kd")
+    assert renderer.shading.specialized(material_terms=meshes.material_terms).requires == ("position", "normal", "mask", "kd")
     image, gbuffer = tp.render_with_gbuffer(scene)
     torch.testing.assert_close(image, tp.relight(gbuffer, scene.lights, background=scene.background))

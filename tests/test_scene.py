@@ -62,7 +62,7 @@ def _broken(change):
         (lambda s: s.update(shading="toon"), r"shading: must be one of"),
         (lambda s: s.update(convention="directx"), r"convention: must be one of"),
         (lambda s: s.update(two_sided="yes"), r"two_sided: expected true or false"),
-        (lambda s: s.update(specular_power="schlick"), r"specular_power: must be one of 'exact'"),
+        (lambda s: s.update(specular_power="fastest"), r"specular_power: must be one of 'exact', 'schlick'"),
         (lambda s: s["meshes"][0].update(primitive="teapot"), r"meshes\[0\].primitive: unknown primitive 'teapot'"),
         (lambda s: s["meshes"][0].update(radius_x=2), r"meshes\[0\]: unknown key 'radius_x'"),
         (lambda s: s["meshes"][0].update(subdivisions="many"), r"meshes\[0\]: trimesh.creation.icosphere"),

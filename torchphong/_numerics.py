@@ -9,6 +9,8 @@ pass of the branch not taken multiplies zero by a finite number, never by ``inf`
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import torch
 from torch import Tensor
 
@@ -29,6 +31,28 @@ def compute_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
+def gradients_needed(tensors: Iterable[Tensor | None]) -> bool:
+    """Whether autograd will differentiate through any of ``tensors``.
+
+    When it will not, the functions here take their *fast* form (``safe_gradients=False``):
+    clamps and arithmetic in place of the double where. Both forms give the same values;
+    only the fast one's backward would be huge or NaN at the singular points. The fast form
+    matters in eager mode, where a ``where`` or comparison on CPU costs 10-25 elementwise
+    multiplies (boolean tensors are not vectorised), and makes the shading stage ~2x faster.
+    """
+    return torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in tensors)
+
+
+def step(x: Tensor) -> Tensor:
+    """``1`` where ``x > 0``, ``0`` where ``x <= 0``, in ``x``'s dtype; its gradient is 0.
+
+    An arithmetic mask: multiplying by it costs two elementwise ops, where a comparison
+    and a ``where`` cost ~20x more on CPU (see :func:`gradients_needed`). Multiply only
+    finite values by it (``inf * 0`` is NaN).
+    """
+    return torch.sign(x).clamp_min(0.0)
+
+
 def dot(a: Tensor, b: Tensor) -> Tensor:
     """Dot product along dim 1 (the vector axis), kept: ``(B, 3, *S) -> (B, 1, *S)``.
 
@@ -38,7 +62,7 @@ def dot(a: Tensor, b: Tensor) -> Tensor:
     return (a * b).sum(dim=1, keepdim=True)
 
 
-def unit_and_length(v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def unit_and_length(v: Tensor, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor, Tensor]:
     """Unit vector, length and squared length of ``v`` along dim 1.
 
     A vector whose squared length underflows (``<= finfo.tiny``) is treated as zero: its
@@ -47,6 +71,9 @@ def unit_and_length(v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
     Args:
         v: vectors, shape :math:`(B, 3, *S)`.
+        safe_gradients: False for the fast form (see :func:`gradients_needed`): the squared
+            length is clamped at ``finfo.tiny`` instead, so a zero vector still gives exact
+            zeros (a vector shorter than ``sqrt(tiny)`` is not exactly zeroed).
 
     Returns:
         ``(unit, length, length_sq)`` of shapes :math:`(B, 3, *S)`, :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
@@ -57,6 +84,9 @@ def unit_and_length(v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         (torch.Size([1, 3, 2]), [[[5.0, 0.0]]])
     """
     length_sq = dot(v, v)
+    if not safe_gradients:
+        inv_length = torch.rsqrt(length_sq.clamp_min(_tiny(v)))
+        return v * inv_length, length_sq * inv_length, length_sq
     nonzero = length_sq > _tiny(v)
     safe_sq = torch.where(nonzero, length_sq, torch.ones_like(length_sq))
     inv_length = torch.rsqrt(safe_sq)
@@ -66,9 +96,9 @@ def unit_and_length(v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     return unit, length, torch.where(nonzero, length_sq, zero)
 
 
-def unit(v: Tensor) -> Tensor:
+def unit(v: Tensor, *, safe_gradients: bool = True) -> Tensor:
     """Unit vectors along dim 1, zero-length vectors mapped to 0 (see :func:`unit_and_length`)."""
-    return unit_and_length(v)[0]
+    return unit_and_length(v, safe_gradients=safe_gradients)[0]
 
 
 def one_minus_cosine(a: Tensor, b: Tensor) -> Tensor:
@@ -86,7 +116,7 @@ def one_minus_cosine(a: Tensor, b: Tensor) -> Tensor:
     return 0.5 * dot(chord, chord)
 
 
-def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor) -> Tensor:
+def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gradients: bool = True) -> Tensor:
     """``max(cos, 0) ^ exponent`` from ``u = 1 - cos``, with ``0^0 = 1``; exponents 0 to 1e6 and more.
 
     Evaluated as ``exp(exponent * log1p(-u))`` where ``cos > 0``: no base above 1 can
@@ -96,15 +126,27 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor) -> Tensor:
 
     Args:
         one_minus_cos: ``1 - cos`` (see :func:`one_minus_cosine`), any shape.
-        exponent: broadcastable to it, ``>= 0``.
+        exponent: broadcastable to it, ``>= 0`` (a tensor or a number).
+        safe_gradients: False for the fast form (see :func:`gradients_needed`): ``log1p``
+            of ``-1`` is let through and the ``0 * -inf`` NaN of ``0^0`` mapped to 1.
 
     Example:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
         [1.0, 0.0, 0.25, 1.0]
     """
+    if not safe_gradients:
+        power = torch.exp(exponent * torch.log1p(-one_minus_cos.clamp_max(1.0)))
+        return torch.nan_to_num(power, nan=1.0) if _may_be_zero(exponent) else power
+    if not isinstance(exponent, Tensor):
+        exponent = torch.tensor(exponent, dtype=one_minus_cos.dtype, device=one_minus_cos.device)
     lit = one_minus_cos < 1.0
     u = torch.where(lit, one_minus_cos, torch.zeros_like(one_minus_cos))
     at_zero = (exponent == 0).to(u.dtype)  # 0^0 = 1, 0^e = 0 for e > 0
     # An infinite exponent (float16 turns 65520 into inf) would make inf * 0 = NaN at u = 0.
     exponent = exponent.clamp(max=torch.finfo(exponent.dtype).max)
     return torch.where(lit, torch.exp(exponent * torch.log1p(-u)), at_zero)
+
+
+def _may_be_zero(exponent: Tensor | float) -> bool:
+    """Whether ``exponent`` (a tensor, or a number known now) can be 0 (or NaN)."""
+    return isinstance(exponent, Tensor) or not exponent > 0

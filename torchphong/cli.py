@@ -19,6 +19,7 @@ from .scene import load_scene
 from .reflection import CONVENTIONS
 from .relight import DEFAULT_TILE_PIXELS
 from .relight_job import run_relight
+from .specular_power import SPECULAR_POWERS
 
 DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32, "float64": torch.float64}
 
@@ -94,7 +95,12 @@ def _parser() -> argparse.ArgumentParser:
                          "raise it on a GPU)")
     relight.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     relight.add_argument("--dtype", choices=DTYPES, default="float32", help="G-buffer precision (default float32)")
-    relight.add_argument("--compile", action="store_true", help="torch.compile the shading stage")
+    relight.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                         help="torch.compile the shading stage, or not (default: when the job is big enough "
+                         "to pay back the compilation, see torchphong.compiled)")
+    relight.add_argument("--specular-power", choices=SPECULAR_POWERS, default="exact",
+                         help="how max(cos, 0)^shininess is evaluated (default exact; approximations "
+                         "trade accuracy for speed, see the README)")
     relight.add_argument("--tile-pixels", type=int, default=DEFAULT_TILE_PIXELS,
                          help=f"pixels per eager shading step, bounds memory (default {DEFAULT_TILE_PIXELS})")
     relight.add_argument("--overwrite", action="store_true", help="redo outputs that exist")
@@ -159,6 +165,7 @@ def _relight(args: argparse.Namespace) -> int:
         background=args.background,
         overwrite=args.overwrite,
         compile=args.compile,
+        specular_power=args.specular_power,
         tile_pixels=args.tile_pixels,
         progress=not args.quiet,
     )

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_lights
-from ._numerics import dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
+from ._numerics import dot, one_minus_cosine, power_of_cosine, step, unit, unit_and_length
 
 #: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
 #: law of a point source (the lecture), and OpenGL's "no attenuation".
@@ -72,7 +72,8 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> 
     return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
 
 
-def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: Tensor) -> Tensor:
+def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: Tensor, *,
+                 safe_gradients: bool = True) -> Tensor:
     """The lecture's spotlight cone: ``max(-l . s, 0)^e`` within the cutoff angle, else 0.
 
     Args:
@@ -80,6 +81,7 @@ def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: T
         axis: the unit spot axis ``s``, broadcastable to ``to_light``.
         exponent: ``e >= 0``, broadcastable to :math:`(B, 1, *S)` (``0^0 = 1``).
         cos_cutoff: cosine of the cutoff angle, broadcastable likewise.
+        safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
 
     Returns:
         :math:`(B, 1, *S)`.
@@ -90,10 +92,10 @@ def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: T
         >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).tolist()  # 45 deg, axis, 54.7 deg
         [[[0.5, 1.0, 0.0]]]
     """
-    inside = -dot(to_light, axis) >= cos_cutoff
     # cos(angle) = -l.s, and 1 - cos = |l + s|^2 / 2 (see one_minus_cosine).
-    cone = power_of_cosine(one_minus_cosine(to_light, -axis), exponent)
-    return torch.where(inside, cone, torch.zeros_like(cone))
+    cone = power_of_cosine(one_minus_cosine(to_light, -axis), exponent, safe_gradients=safe_gradients)
+    outside = cos_cutoff + dot(to_light, axis)  # > 0 outside the cone, <= 0 inside (cutoff included)
+    return cone * (1.0 - step(outside))
 
 
 def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -> Tensor:
@@ -202,9 +204,9 @@ class DirectionalLights(LightGroup):
     ) -> None:
         super().__init__(direction=direction, ambient=ambient, diffuse=diffuse, specular=specular)
 
-    def incident(self, points: Tensor, k: int) -> tuple[Tensor, None]:
+    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, None]:
         """``(to_light, None)``: ``to_light = -normalize(direction_k)``, :math:`(B, 3, 1, ...)`."""
-        return -unit(per_point(self.direction[:, k], points)), None
+        return -unit(per_point(self.direction[:, k], points), safe_gradients=safe_gradients), None
 
 
 class PointLights(LightGroup):
@@ -243,14 +245,15 @@ class PointLights(LightGroup):
             specular=specular,
         )
 
-    def _towards(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    def _towards(self, points: Tensor, k: int, safe_gradients: bool) -> tuple[Tensor, Tensor]:
         """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
-        to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points))
+        to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points),
+                                                          safe_gradients=safe_gradients)
         return to_light, attenuation(distance, distance_sq, self.attenuation[:, k])
 
-    def incident(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor]:
         """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
-        return self._towards(points, k)
+        return self._towards(points, k, safe_gradients)
 
 
 class SpotLights(PointLights):
@@ -294,13 +297,14 @@ class SpotLights(PointLights):
             exponent=exponent,
         )
 
-    def incident(self, points: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor]:
         """``(to_light, att * spot)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
-        to_light, att = self._towards(points, k)
+        to_light, att = self._towards(points, k, safe_gradients)
         axis = unit(per_point(self.direction[:, k], points))
         cos_cutoff = torch.cos(self.cutoff[:, k : k + 1] * (math.pi / 180.0))
         falloff = spot_falloff(
-            to_light, axis, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points)
+            to_light, axis, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points),
+            safe_gradients=safe_gradients,
         )
         return to_light, att * falloff
 

@@ -23,8 +23,10 @@ class PhongMaterial(nn.Module):
 
     Args:
         ka, kd, ks: RGB reflectances, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
-        shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`; only
-            used with ``ks``; :data:`DEFAULT_SHININESS` when None.
+        shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`, or a
+            number when every point shares it (which lets the reflection model choose an
+            exact fast path, see :mod:`torchphong.specular_power`); only used with ``ks``;
+            :data:`DEFAULT_SHININESS` when None.
 
     Example:
         >>> m = PhongMaterial(kd=torch.tensor([[0.8, 0.2, 0.2]]))
@@ -38,12 +40,17 @@ class PhongMaterial(nn.Module):
         ka: Tensor | None = None,
         kd: Tensor | None = None,
         ks: Tensor | None = None,
-        shininess: Tensor | None = None,
+        shininess: Tensor | float | None = None,
     ) -> None:
         super().__init__()
         if ks is not None and shininess is None:
-            ks = torch.as_tensor(ks)
-            shininess = torch.full((1, 1), DEFAULT_SHININESS, dtype=ks.dtype, device=ks.device)
+            shininess = DEFAULT_SHININESS
+        #: The shininess as a number, or None when it is a tensor (a buffer).
+        self.shared_shininess = None
+        if isinstance(shininess, (int, float)):
+            if not shininess >= 0:
+                raise InputError(f"material shininess must be >= 0, got {shininess}")
+            self.shared_shininess, shininess = float(shininess), None
         for name, value, channels in (("ka", ka, 3), ("kd", kd, 3), ("ks", ks, 3), ("shininess", shininess, 1)):
             if value is not None:
                 value = torch.as_tensor(value)
@@ -54,8 +61,11 @@ class PhongMaterial(nn.Module):
                     )
             self.register_buffer(name, value)
 
-    def field(self, name: str, like: Tensor) -> Tensor | None:
-        """The field ``name`` in ``like``'s dtype, shaped to broadcast over its points, or None."""
+    def field(self, name: str, like: Tensor) -> Tensor | float | None:
+        """The field ``name`` in ``like``'s dtype, shaped to broadcast over its points, or None
+        (the shininess: a number when it was given as one)."""
+        if name == "shininess" and self.shared_shininess is not None:
+            return self.shared_shininess
         value = getattr(self, name)
         if value is None:
             return None

@@ -22,9 +22,11 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, check_vectors
-from ._numerics import compute_dtype, dot, one_minus_cosine, power_of_cosine, unit, unit_and_length
+from ._numerics import compute_dtype, dot, gradients_needed, one_minus_cosine, step, unit, unit_and_length
 from .lights import DirectionalLights, LightGroup, Lights, per_point
 from .materials import PhongMaterial
+from .specular_power import SPECULAR_POWERS
+from .specular_power import specular_power as power_of_highlight
 
 CONVENTIONS = ("lecture", "opengl")
 
@@ -44,7 +46,8 @@ def reflect(to_light: Tensor, normal: Tensor, n_dot_l: Tensor | None = None) -> 
 
 
 def specular_one_minus_cosine(
-    normal: Tensor, to_light: Tensor, to_eye: Tensor, n_dot_l: Tensor, *, half_vector: bool
+    normal: Tensor, to_light: Tensor, to_eye: Tensor, n_dot_l: Tensor, *, half_vector: bool,
+    safe_gradients: bool = True,
 ) -> Tensor:
     """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
 
@@ -54,14 +57,16 @@ def specular_one_minus_cosine(
     Args:
         normal, to_light, to_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
         n_dot_l: :math:`(B, 1, *S)`.
+        safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
 
     Returns:
         :math:`(B, 1, *S)`.
     """
     if not half_vector:
         return one_minus_cosine(reflect(to_light, normal, n_dot_l), to_eye)
-    half, length, _ = unit_and_length(to_light + to_eye)
-    return torch.where(length > 0, one_minus_cosine(normal, half), torch.ones_like(length))
+    half, length, _ = unit_and_length(to_light + to_eye, safe_gradients=safe_gradients)
+    # No half vector (length 0, so half = 0): 1 - cos must be 1, and |n - 0|^2 / 2 is 1/2.
+    return one_minus_cosine(normal, half) + 0.5 * (1.0 - step(length))
 
 
 def _add(total: Tensor | None, term: Tensor) -> Tensor:
@@ -104,6 +109,7 @@ def phong_illumination(
     *,
     convention: str = "lecture",
     two_sided: bool = False,
+    specular_power: str = "exact",
 ) -> Tensor:
     """Linear RGB radiance of points under ``lights`` (CONTRACT section 1), unclamped.
 
@@ -119,9 +125,14 @@ def phong_illumination(
             (``n.h``, per-light ambient times ``att * spot``). Default attenuation
             coefficients are a property of the lights (see :mod:`torchphong.lights_file`).
         two_sided: flip normals that face away from the eye.
+        specular_power: how ``max(cos, 0)^alpha`` is evaluated: ``"exact"`` or an
+            approximation (see :mod:`torchphong.specular_power`). A shininess given to
+            ``material`` as a number takes the exact fast paths.
 
     Returns:
         :math:`(B, 3, *S)`, in ``normal.dtype``; float16/bfloat16 inputs are evaluated in float32.
+        Without gradients to keep (see :func:`~torchphong._numerics.gradients_needed`)
+        the maths takes its fast form, with the same values.
 
     Example:
         >>> from torchphong.lights import DirectionalLights
@@ -133,10 +144,12 @@ def phong_illumination(
         (torch.Size([2, 3, 4, 4]), [1.0, 1.0, 1.0])
     """
     check_choice("convention", convention, CONVENTIONS)
+    check_choice("specular_power", specular_power, SPECULAR_POWERS)
     check_vectors("normal", normal)
     opengl = convention == "opengl"
     out_dtype = normal.dtype
-    n = unit(normal.to(compute_dtype(out_dtype)))
+    safe = gradients_needed([position, normal, eye, *material.buffers(), *lights.buffers(), *lights.parameters()])
+    n = unit(normal.to(compute_dtype(out_dtype)), safe_gradients=safe)
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None
     terms = [name for name, value in (("ka", ka), ("kd", kd), ("ks", ks)) if value is not None]
@@ -152,10 +165,10 @@ def phong_illumination(
         if eye is None:
             raise InputError("eye is needed for highlights and two-sided shading, got None")
         check_vectors("eye", eye)
-        to_eye = unit(per_point(eye, n) - position)
+        to_eye = unit(per_point(eye, n) - position, safe_gradients=safe)
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
-        n = torch.where(dot(n, to_eye) < 0, -n, n)
+        n = n * (1.0 - 2.0 * step(-dot(n, to_eye)))
 
     diffuse = specular = local_ambient = None
     for group in lights.emitters():
@@ -164,7 +177,7 @@ def phong_illumination(
             continue  # nothing of this group needs per-point work (its ambient is global)
         for k in range(group.count):
             # Directional lights read only the points' shape, which the normals have too.
-            to_light, falloff = group.incident(n if position is None else position, k)
+            to_light, falloff = group.incident(n if position is None else position, k, safe_gradients=safe)
             n_dot_l = dot(n, to_light) if lit_diffuse or lit_specular else None
             if lit_diffuse:
                 light_diffuse = group.intensity("diffuse", k, n)
@@ -173,12 +186,12 @@ def phong_illumination(
                 weight = weight if falloff is None else weight * falloff
                 diffuse = _add(diffuse, light_diffuse * weight)
             if lit_specular:
-                one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl)
+                one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl,
+                                                          safe_gradients=safe)
                 # No highlight from a light below the horizon; none behind the mirror direction
-                # (power_of_cosine gives 0 where the cosine is <= 0).
-                highlight = torch.where(
-                    n_dot_l > 0, power_of_cosine(one_minus_cos, shininess), torch.zeros_like(n_dot_l)
-                )
+                # (the power is 0 where the cosine is <= 0).
+                highlight = step(n_dot_l) * power_of_highlight(one_minus_cos, shininess, method=specular_power,
+                                                               safe_gradients=safe)
                 highlight = highlight if falloff is None else highlight * falloff
                 specular = _add(specular, group.intensity("specular", k, n) * highlight)
             if lit_ambient:  # OpenGL attenuates a positional light's ambient term too

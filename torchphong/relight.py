@@ -1,4 +1,11 @@
-"""``relight``: the shading stage alone, G-buffer in, image out (CONTRACT section 8)."""
+"""``relight``: the shading stage alone, G-buffer in, image out (CONTRACT section 8).
+
+Before shading, the stage is fitted to the data, eagerly (:func:`specialize`): material
+maps that are zero everywhere are dropped (no specular work without a specular pixel),
+and a shininess every specular pixel shares becomes a number (the exact fast paths of
+:mod:`torchphong.specular_power`). Then the stage runs compiled or in eager tiles, as
+:mod:`torchphong.compiled` decides.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +15,12 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._numerics import step
+from .compiled import run_stage
 from .gbuffer import GBuffer
 from .lights import Lights
 from .shading import PhongShading, check_lights_fit
+from .specular_power import shared_shininess
 
 #: Pixels shaded per step in eager mode. Working in row tiles of about this size keeps the
 #: temporaries in cache and avoids page faults on fresh allocations (measured ~4x faster
@@ -26,11 +36,31 @@ def drop_absent_terms(gbuffer: GBuffer) -> GBuffer:
     the data, so it runs eagerly, before any compiled shading.
     """
     changes = {}
-    if gbuffer.ka is not None and not bool((gbuffer.ka != 0).any()):
+    if gbuffer.ka is not None and _zero_everywhere(gbuffer.ka):
         changes["ka"] = None
-    if gbuffer.ks is not None and not bool((gbuffer.ks != 0).any()):
+    if gbuffer.ks is not None and _zero_everywhere(gbuffer.ks):
         changes.update(ks=None, shininess=None)
     return gbuffer.replace(**changes)
+
+
+def _zero_everywhere(values: Tensor) -> bool:
+    """Whether every element is 0 (one fused min/max pass: comparisons and ``any`` on
+    boolean tensors are ~7x slower on CPU)."""
+    low, high = torch.aminmax(values)
+    return bool(low == 0) and bool(high == 0)
+
+
+def specialize(shading: PhongShading, gbuffer: GBuffer) -> tuple[PhongShading, GBuffer]:
+    """``shading`` and ``gbuffer`` fitted to the data: absent terms dropped
+    (:func:`drop_absent_terms`), and a shininess shared by every hit pixel given
+    to the stage as a number (its map then not read). The result shades equally."""
+    gbuffer = drop_absent_terms(gbuffer)
+    if gbuffer.ks is None or gbuffer.shininess is None or gbuffer.shininess.requires_grad:
+        return shading, gbuffer
+    shininess = shared_shininess(gbuffer.shininess, step(gbuffer.mask - 0.5))
+    if shininess is None:
+        return shading, gbuffer
+    return shading.specialized(shininess=shininess), gbuffer.replace(shininess=None)
 
 
 def shade_in_tiles(shading: PhongShading, gbuffer: GBuffer, tile_pixels: int = DEFAULT_TILE_PIXELS) -> Tensor:
@@ -55,29 +85,34 @@ def relight(
     convention: str = "lecture",
     two_sided: bool = False,
     background: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
+    specular_power: str = "exact",
+    compile: bool | None = None,
     tile_pixels: int = DEFAULT_TILE_PIXELS,
 ) -> Tensor:
-    """Shade every pixel of ``gbuffer`` under ``lights`` (Phong shading), eagerly.
+    """Shade every pixel of ``gbuffer`` under ``lights`` (Phong shading).
 
     Args:
         gbuffer: :class:`GBuffer` with ``(B, C, H, W)`` fields.
         lights: :class:`Lights` with ``(B, L, ...)`` fields (``B`` = 1 broadcasts), on the
             G-buffer's device; their dtype may differ (they are cast per use).
+        convention, two_sided, background, specular_power: as :class:`PhongShading`.
+        compile: True to run the stage compiled (``torch.compile``), False for eager
+            tiles, None (default) to let :func:`torchphong.compiled.run_stage` decide:
+            compiled for calls big enough to pay back the compilation or whose
+            configuration is compiled already, eager otherwise and as the fallback.
+        tile_pixels: pixels shaded per eager step (see :data:`DEFAULT_TILE_PIXELS`).
 
     Raises:
         InputError: a field the shading needs is missing, or the lights do not fit the
             G-buffer (device, batch size).
-        convention, two_sided, background: as :class:`PhongShading`.
-        tile_pixels: pixels shaded per step (see :data:`DEFAULT_TILE_PIXELS`).
 
     Returns:
         ``(B, 3, H, W)`` linear RGB, unclamped, in the G-buffer's dtype.
-
-    For a compiled stage, use ``torch.compile(PhongShading(lights, ...))`` on
-    ``drop_absent_terms(gbuffer)`` (what ``torchphong relight --compile`` does).
     """
     if gbuffer.mask is None:
         raise InputError("G-buffer has no 'mask', which shading needs")
-    check_lights_fit(lights, gbuffer)  # before drop_absent_terms reads the data
-    shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background)
-    return shade_in_tiles(shading.to(gbuffer.mask.device), drop_absent_terms(gbuffer), tile_pixels)
+    check_lights_fit(lights, gbuffer)  # before specialize reads the data
+    shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
+                           specular_power=specular_power).to(gbuffer.mask.device)
+    shading, gbuffer = specialize(shading, gbuffer)
+    return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))

@@ -18,10 +18,11 @@ from tqdm import tqdm
 
 from ._atomic import remove_stale_partials
 from ._checks import InputError
+from .compiled import light_count, run_stage
 from .gbuffer import GBuffer, inspect_gbuffer, load_gbuffer
 from .image_io import check_format, write_image
 from .lights import Lights
-from .relight import DEFAULT_TILE_PIXELS, drop_absent_terms, shade_in_tiles
+from .relight import DEFAULT_TILE_PIXELS, shade_in_tiles, specialize
 from .shading import PhongShading
 
 
@@ -68,7 +69,8 @@ def run_relight(
     two_sided: bool = False,
     background: Sequence[float] = (0.0, 0.0, 0.0),
     overwrite: bool = False,
-    compile: bool = False,
+    compile: bool | None = None,
+    specular_power: str = "exact",
     tile_pixels: int = DEFAULT_TILE_PIXELS,
     progress: bool = True,
 ) -> dict[str, int]:
@@ -93,22 +95,23 @@ def run_relight(
     for path in wanted:
         remove_stale_partials(path)
 
-    stages = []
-    for lights in variants:
-        # Lights keep their own (float64) dtype: they are cast per use, see lights.offset_to.
-        stage = PhongShading(lights, convention=convention, two_sided=two_sided, background=background)
-        stage = stage.to(device=device)
-        stages.append(torch.compile(stage, fullgraph=True) if compile else stage)
+    # Lights keep their own (float64) dtype: they are cast per use, see lights.offset_to.
+    stages = [PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
+                           specular_power=specular_power).to(device=device) for lights in variants]
+    # The whole job's pixel-lights, for the compile-or-not decision (an upper bound: array headers).
+    work = sum(len(wanted.intersection(f.outputs)) * f.size[0] * f.size[1] for f in pending) * max(map(light_count, stages))
 
     written = 0
     with tqdm(total=len(wanted), unit="image", disable=not progress, desc="relight") as bar, torch.inference_mode():
         for batch in _batches(pending, batch_size):
-            gbuffer = drop_absent_terms(GBuffer.cat([load_gbuffer(f.source) for f in batch]).to(device, dtype))
+            frames_read = GBuffer.cat([load_gbuffer(f.source) for f in batch]).to(device, dtype)
             for k, stage in enumerate(stages):
                 targets = [f.outputs[k] for f in batch]
                 if wanted.isdisjoint(targets):
                     continue
-                images = stage(gbuffer) if compile else shade_in_tiles(stage, gbuffer, tile_pixels)
+                fitted, gbuffer = specialize(stage, frames_read)
+                images = run_stage(fitted, gbuffer, compile=compile, work=work,
+                                   eager=lambda: shade_in_tiles(fitted, gbuffer, tile_pixels))  # noqa: B023
                 for target, image in zip(targets, images):
                     if target in wanted:
                         write_image(target, image)

@@ -20,7 +20,7 @@ def _setup(scene: Scene, shading: str | None, device: torch.device | str | None,
     device = torch.device(device or "cpu")
     meshes = MeshBatch.pack([scene.meshes]).to(device, dtype)
     renderer = Renderer(scene.lights, shading=shading, convention=scene.convention, two_sided=scene.two_sided,
-                        background=scene.background).to(device)
+                        background=scene.background, specular_power=scene.specular_power).to(device)
     return renderer, meshes
 
 

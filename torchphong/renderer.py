@@ -20,7 +20,7 @@ from .lights import Lights
 from .mesh import MeshBatch, face_normals
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
 from .relight import shade_in_tiles
-from .shading import FlatShading, GouraudShading, PhongShading
+from .shading import FlatShading, GouraudShading, PhongShading, known_shininess
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 #: Every field a rendered G-buffer can hold (what ``render --gbuffer`` writes).
@@ -86,7 +86,7 @@ class Renderer(nn.Module):
     Args:
         lights: the scene's :class:`~torchphong.lights.Lights`.
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
-        convention, two_sided, background: as :class:`~torchphong.shading.PhongShading`.
+        convention, two_sided, background, specular_power: as :class:`~torchphong.shading.PhongShading`.
         cull_backfaces: skip triangles facing away from the camera.
         chunk_pixels: the rasterizer's memory bound (see :mod:`torchphong.raster`).
 
@@ -98,11 +98,13 @@ class Renderer(nn.Module):
 
     def __init__(self, lights: Lights, *, shading: str = "phong", convention: str = "lecture",
                  two_sided: bool = False, background: Sequence[float] = (0.0, 0.0, 0.0),
-                 cull_backfaces: bool = False, chunk_pixels: int = DEFAULT_CHUNK_PIXELS) -> None:
+                 cull_backfaces: bool = False, chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+                 specular_power: str = "exact") -> None:
         super().__init__()
         check_choice("shading", shading, SHADING_MODES)
         mode = {"flat": FlatShading, "gouraud": GouraudShading, "phong": PhongShading}[shading]
-        self.shading = mode(lights, convention=convention, two_sided=two_sided, background=background)
+        self.shading = mode(lights, convention=convention, two_sided=two_sided, background=background,
+                            specular_power=specular_power)
         self.mode = shading
         self.cull_backfaces = cull_backfaces
         self.chunk_pixels = chunk_pixels
@@ -114,7 +116,8 @@ class Renderer(nn.Module):
     def shade(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
         """The image of rasterized ``fragments``; each mode reads only the fields it needs."""
         if self.mode == "phong":  # no maps (and no work) for material terms no mesh has
-            stage = self.shading.for_materials(meshes.material_terms)
+            stage = self.shading.specialized(material_terms=meshes.material_terms,
+                                             shininess=known_shininess(meshes.materials))
             return shade_in_tiles(stage, gbuffer_from_fragments(fragments, meshes, camera, stage.requires))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 

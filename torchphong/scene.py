@@ -23,9 +23,9 @@ from .lights import Lights
 from .lights_file import parse_lights
 from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
 from .reflection import CONVENTIONS
+from .specular_power import SPECULAR_POWERS
 
 SHADING = ("flat", "gouraud", "phong")
-SPECULAR_POWERS = ("exact",)
 #: trimesh.creation functions a scene may name, with their keyword arguments.
 PRIMITIVES = ("annulus", "box", "capsule", "cone", "cylinder", "icosahedron", "icosphere", "torus", "uv_sphere")
 MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}

@@ -15,18 +15,26 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_choice
+from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
 from .mesh import MeshBatch, face_normals
 from .raster import Fragments, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
+from .specular_power import SPECULAR_POWERS, shared_shininess
 
 
-def _hit(value: Tensor | None, mask: Tensor) -> Tensor | None:
+def _hit(value: Tensor | None, mask: Tensor, safe_gradients: bool) -> Tensor | None:
     """``value`` on hit pixels and 0 elsewhere, so background garbage (even NaN) never reaches
-    a normalisation or a power, and its gradient is exactly 0."""
-    return None if value is None else torch.where(mask, value, torch.zeros((), dtype=value.dtype, device=value.device))
+    a normalisation or a power, and its gradient is exactly 0.
+
+    Without gradients to keep the garbage is let through: every pixel is shaded on its own
+    and the background is composited over it at the end, so it never shows.
+    """
+    if value is None or not safe_gradients:
+        return value
+    return torch.where(mask, value, torch.zeros((), dtype=value.dtype, device=value.device))
 
 
 def background_buffer(background: Sequence[float] | Tensor) -> Tensor:
@@ -60,13 +68,14 @@ MATERIAL_TERMS = ("ka", "kd", "ks")
 
 
 def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
-                    material_terms: Sequence[str] = MATERIAL_TERMS) -> tuple[str, ...]:
+                    material_terms: Sequence[str] = MATERIAL_TERMS, shininess_known: bool = False) -> tuple[str, ...]:
     """The G-buffer fields shading under ``lights`` reads: exactly an exported model's inputs.
 
     ``normal`` and ``mask`` always; a material map for each term that some light has *and*
     some material has (``material_terms``): ``ka`` for ambient, ``kd`` diffuse, ``ks`` and
-    ``shininess`` specular; ``eye`` for highlights or two-sided shading; ``position`` for
-    those, or for a positional light that does per-point work.
+    ``shininess`` specular (not ``shininess`` when it is ``shininess_known`` as a number);
+    ``eye`` for highlights or two-sided shading; ``position`` for those, or for a
+    positional light that does per-point work.
     """
     emitters = lights.emitters()
     has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
@@ -76,7 +85,7 @@ def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: b
     if "kd" in material_terms and has("diffuse"):
         materials.append("kd")
     if "ks" in material_terms and has("specular"):
-        materials += ["ks", "shininess"]
+        materials += ["ks"] if shininess_known else ["ks", "shininess"]
     view = uses_view(lights, specular="ks" in materials, two_sided=two_sided)
     positions = uses_position(lights, view=view, terms=materials, opengl=convention == "opengl")
     geometry = (["position"] if positions else []) + ["normal", "mask"] + (["eye"] if view else [])
@@ -84,8 +93,12 @@ def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: b
 
 
 def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], convention: str = "lecture",
-                  two_sided: bool = False, background: Tensor | None = None) -> Tensor:
+                  two_sided: bool = False, background: Tensor | None = None, specular_power: str = "exact",
+                  shininess: float | None = None) -> Tensor:
     """Phong shading of the ``required`` fields of ``gbuffer`` (see :func:`required_fields`).
+
+    ``shininess``, a number, stands for the G-buffer's shininess map (which is then not
+    read); ``specular_power`` as :func:`~torchphong.reflection.phong_illumination`.
 
     Returns:
         ``(B, 3, H, W)``: the reflection model on hit pixels, ``background`` (``(3,)``,
@@ -96,31 +109,39 @@ def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], 
             raise InputError(f"G-buffer has no {name!r}, which shading needs")
     check_lights_fit(lights, gbuffer)
     mask = gbuffer.mask > 0.5
+    read = [getattr(gbuffer, name) for name in required if name != "mask"]
+    safe = gradients_needed([*read, *lights.buffers(), *lights.parameters()])
     material = PhongMaterial(
-        **{name: _hit(getattr(gbuffer, name), mask) for name in ("ka", "kd", "ks", "shininess") if name in required}
+        **{name: _hit(getattr(gbuffer, name), mask, safe) for name in ("ka", "kd", "ks", "shininess")
+           if name in required},
+        **({"shininess": shininess} if shininess is not None else {}),
     )
     rgb = phong_illumination(
-        _hit(gbuffer.position, mask) if "position" in required else None,
-        _hit(gbuffer.normal, mask),
+        _hit(gbuffer.position, mask, safe) if "position" in required else None,
+        _hit(gbuffer.normal, mask, safe),
         gbuffer.eye if "eye" in required else None,
         material,
         lights,
         convention=convention,
         two_sided=two_sided,
+        specular_power=specular_power,
     )
     return over_background(rgb, mask, background)
 
 
 class _Shading(nn.Module):
-    """What every shading mode stores: the lights, the convention, two-sidedness, the background."""
+    """What every shading mode stores: the lights, the convention, two-sidedness, the
+    background and how the specular power is evaluated."""
 
     def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
-                 background: Sequence[float] | Tensor = (0.0, 0.0, 0.0)) -> None:
+                 background: Sequence[float] | Tensor = (0.0, 0.0, 0.0), specular_power: str = "exact") -> None:
         super().__init__()
         check_choice("convention", convention, CONVENTIONS)
+        check_choice("specular_power", specular_power, SPECULAR_POWERS)
         self.lights = lights
         self.convention = convention
         self.two_sided = two_sided
+        self.specular_power = specular_power
         self.register_buffer("background", background_buffer(background))
 
 
@@ -134,6 +155,11 @@ class PhongShading(_Shading):
         background: linear RGB of the background, 3 numbers (default black).
         material_terms: the material terms the scene's materials have (default all); a
             term left out is not read or computed (see :func:`required_fields`).
+        specular_power: ``"exact"`` (default) or an approximation named in
+            :data:`torchphong.specular_power.ERROR_BOUNDS`.
+        shininess: the one shininess of every specular pixel, when known as a number:
+            the ``shininess`` map is then not read, and the exact power takes its fast
+            paths (see :func:`~torchphong.specular_power.shared_shininess`).
 
     Shape:
         - Input: a :class:`GBuffer` with ``(B, C, H, W)`` fields and ``eye`` ``(B, 3)``;
@@ -156,26 +182,35 @@ class PhongShading(_Shading):
         two_sided: bool = False,
         background: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
         material_terms: Sequence[str] = MATERIAL_TERMS,
+        specular_power: str = "exact",
+        shininess: float | None = None,
     ) -> None:
-        super().__init__(lights, convention=convention, two_sided=two_sided, background=background)
+        super().__init__(lights, convention=convention, two_sided=two_sided, background=background,
+                         specular_power=specular_power)
         self.material_terms = tuple(material_terms)
+        self.shininess = None if shininess is None else float(shininess)
 
     @property
     def requires(self) -> tuple[str, ...]:
         """The G-buffer fields this module reads (:func:`required_fields`)."""
         return required_fields(self.lights, convention=self.convention, two_sided=self.two_sided,
-                               material_terms=self.material_terms)
+                               material_terms=self.material_terms, shininess_known=self.shininess is not None)
 
-    def for_materials(self, material_terms: Sequence[str]) -> PhongShading:
-        """This stage reading only ``material_terms`` (the same lights and buffers, shared)."""
-        if tuple(material_terms) == self.material_terms:
+    def specialized(self, *, material_terms: Sequence[str] | None = None,
+                    shininess: float | None = None) -> PhongShading:
+        """This stage reading only ``material_terms`` and/or with a known ``shininess``
+        (the same lights and buffers, shared); itself when nothing changes."""
+        material_terms = self.material_terms if material_terms is None else tuple(material_terms)
+        if material_terms == self.material_terms and shininess == self.shininess:
             return self
         return PhongShading(self.lights, convention=self.convention, two_sided=self.two_sided,
-                            background=self.background, material_terms=material_terms)
+                            background=self.background, material_terms=material_terms,
+                            specular_power=self.specular_power, shininess=shininess)
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
         return shade_gbuffer(gbuffer, self.lights, required=self.requires, convention=self.convention,
-                             two_sided=self.two_sided, background=self.background)
+                             two_sided=self.two_sided, background=self.background,
+                             specular_power=self.specular_power, shininess=self.shininess)
 
 
 #: aten ops that only describe or re-view tensors; :func:`count_compute_ops` leaves them out.
@@ -190,9 +225,23 @@ def count_compute_ops(program: torch.export.ExportedProgram) -> int:
     return sum(1 for target in targets if not any(op in target for op in _METADATA_OPS))
 
 
+def known_shininess(values: dict[str, Tensor]) -> float | None:
+    """The shininess every mesh element of ``values`` (``name: (N, C)``) shares, as a number,
+    or None (also when it is being learned, or while compiling)."""
+    shininess = values.get("shininess")
+    if shininess is None or shininess.requires_grad or torch.compiler.is_compiling():
+        return None
+    return shared_shininess(shininess, 1.0)
+
+
 def _material(values: dict[str, Tensor], meshes: MeshBatch, batch: Tensor) -> PhongMaterial:
-    """A :class:`PhongMaterial` of ``(B, C, N_max)`` maps from per-element ``(N, C)`` values."""
-    return PhongMaterial(**{name: meshes.padded(value, batch) for name, value in values.items()})
+    """A :class:`PhongMaterial` of ``(B, C, N_max)`` maps from per-element ``(N, C)`` values;
+    a shininess every element shares becomes a number (for the exact fast paths)."""
+    maps = {name: meshes.padded(value, batch) for name, value in values.items()}
+    shared = known_shininess(values)
+    if shared is not None:
+        maps["shininess"] = shared
+    return PhongMaterial(**maps)
 
 
 class _MeshShading(_Shading):
@@ -203,7 +252,7 @@ class _MeshShading(_Shading):
 
     def _illuminate(self, points: Tensor, normals: Tensor, eye: Tensor, material: PhongMaterial) -> Tensor:
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
-                                  two_sided=self.two_sided)
+                                  two_sided=self.two_sided, specular_power=self.specular_power)
 
 
 

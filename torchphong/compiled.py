@@ -1,0 +1,112 @@
+"""The default path of the shading stage: ``torch.compile`` when it pays, eager otherwise.
+
+Compiled (inductor), the stage is one fused loop per frame and runs at about the speed of
+a hand-written C loop; eager, it is a few dozen passes over memory, ~4x slower. But a
+first compilation costs seconds (~6-13 s for a new configuration in a fresh process on 2
+cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
+(:func:`run_stage` with ``compile=None``) a call is compiled only when
+
+- it shades at least :data:`COMPILE_MIN_WORK` pixel-lights (the caller may pass the work of
+  a whole job, as ``torchphong relight`` does), or its configuration has been compiled
+  already in this process, and
+- no gradients are wanted (training pipelines compile their own graphs), and
+- the environment does not say ``TORCHPHONG_COMPILE=0`` (``=1`` compiles every call),
+
+and falls back to eager (with one warning) when compilation fails, for example without
+a C++ compiler. Compiled code is shared by every stage of the same configuration (light
+kinds and counts, convention, fields read, dtype, device): light *values* are inputs, so
+new lights or variants recompile nothing, and shapes are dynamic.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+from ._checks import InputError
+from ._numerics import gradients_needed
+from .gbuffer import GBuffer
+
+#: Pixel-lights (``B * H * W * L``) from which a call compiles by default: about where the
+#: eager time saved (~40 ms per million pixel-lights) starts to matter against a compilation
+#: served from inductor's cache; 512x512 with 4 lights.
+COMPILE_MIN_WORK = 1 << 20
+#: Distinct configurations compiled per process (dynamo's cache entries for the stage).
+MAX_CONFIGURATIONS = 64
+
+_compiled_configurations: set[tuple] = set()
+_compile_failure: str | None = None
+
+
+def _shade(stage: torch.nn.Module, gbuffer: GBuffer) -> Tensor:
+    return stage(gbuffer)
+
+
+_compiled_shade = torch.compile(_shade, fullgraph=True, dynamic=True)
+
+
+def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
+    """What compiled code depends on (not the values): the stage's settings and light
+    structure, and the G-buffer's fields, dtypes and device."""
+    lights = tuple((name, tuple(buffer is None for buffer in group._buffers.values()), group.count)
+                   for name, group in stage.lights.named_children())
+    fields = tuple((name, value.dtype, value.device.type) for name, value in vars(gbuffer).items()
+                   if isinstance(value, Tensor))
+    settings = tuple(value for value in vars(stage).values() if isinstance(value, (str, bool, float, tuple)))
+    return type(stage).__name__, settings, lights, fields
+
+
+def light_count(stage: torch.nn.Module) -> int:
+    """The number of emitting lights (per-pixel work) of ``stage``'s lights."""
+    return sum(group.count for group in stage.lights.emitters())
+
+
+def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -> bool:
+    setting = os.environ.get("TORCHPHONG_COMPILE", "")
+    if setting not in ("", "0", "1"):
+        raise InputError(f"TORCHPHONG_COMPILE must be 0 or 1, got {setting!r}")
+    if setting == "0" or _compile_failure is not None:
+        return False
+    tensors = [*vars(gbuffer).values(), *stage.buffers(), *stage.parameters()]
+    if gradients_needed(t for t in tensors if isinstance(t, Tensor)):
+        return False
+    if setting == "1" or configuration(stage, gbuffer) in _compiled_configurations:
+        return True
+    if work is None:
+        work = gbuffer.mask.numel() * max(1, light_count(stage))
+    return work >= COMPILE_MIN_WORK
+
+
+def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], Tensor],
+              compile: bool | None = None, work: int | None = None) -> Tensor:
+    """``stage(gbuffer)``, compiled or by calling ``eager()`` (the same result).
+
+    Args:
+        stage: a shading module taking a :class:`GBuffer`.
+        eager: how to run it eagerly (for example in tiles).
+        compile: True or False to choose; None for the default policy (module docstring).
+        work: the pixel-lights this stage will shade in all (a job's total), for the
+            policy; default this call's.
+    """
+    global _compile_failure
+    if compile is None:
+        compile = _want_compiled(stage, gbuffer, work)
+    if not compile:
+        return eager()
+    key = configuration(stage, gbuffer)
+    try:
+        with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS):
+            result = _compiled_shade(stage, gbuffer)
+    except InputError:
+        raise
+    except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
+        _compile_failure = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+        warnings.warn(f"torch.compile of the shading stage failed ({_compile_failure}); "
+                      "running eagerly from now on", RuntimeWarning, stacklevel=2)
+        return eager()
+    _compiled_configurations.add(key)
+    return result
