@@ -70,6 +70,7 @@ def _metadata(scene: Scene, model: ShadingModel, dtype: torch.dtype) -> dict[str
         "torchphong_version": torchphong.__version__,
         "convention": scene.convention,
         "two_sided": json.dumps(scene.two_sided),
+        "specular_power": scene.specular_power,
         "background": json.dumps(list(scene.background)),
         "lights": json.dumps(lights),
         "inputs": json.dumps(model.input_shapes()),

@@ -73,17 +73,23 @@ def _scene(kind, distance, incidence, normal_scale, eye_angle):
     return light, np.array([0.0, 0.0, normal_scale]), eye
 
 
-def _shade_with_grads(light, convention, point, normal, eye, material, dtype):
-    """torchphong on the surface point plus a NaN background pixel; output and gradients."""
+def _shade_with_grads(light, convention, point, normal, eye, material, dtype, *, keep_grads=True):
+    """torchphong on the surface point plus a NaN background pixel; output and gradients
+    (without ``keep_grads``: the output of the fast, no-gradient form alone)."""
     compute = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
     lights = tp.parse_lights([light], convention=convention, dtype=compute)
     group = lights.emitters()[0]
     group.learn(*[name for name in ("position", "diffuse", "specular") if getattr(group, name, None) is not None])
     leaves = {name: torch.tensor(np.stack([value, np.full(len(value), np.nan)], axis=-1))
-              .to(dtype).view(1, len(value), 1, 2).requires_grad_()
+              .to(dtype).view(1, len(value), 1, 2).requires_grad_(keep_grads)
               for name, value in dict(material, position=point, normal=normal).items()}
     gbuffer = tp.GBuffer(mask=torch.tensor([1.0, 0.0], dtype=dtype).view(1, 1, 1, 2),
                          eye=torch.tensor(eye, dtype=dtype)[None], **leaves)
+    if not keep_grads:
+        with torch.no_grad():
+            out = tp.PhongShading(lights, convention=convention)(gbuffer)
+        assert (out[0, :, 0, 1] == 0).all()
+        return out[0, :, 0, 0].double().numpy()
     out = tp.PhongShading(lights, convention=convention)(gbuffer)
     assert (out[0, :, 0, 1] == 0).all()  # the background
     out[0, :, 0, 0].float().sum().backward()
@@ -129,6 +135,10 @@ def test_extremes(case):
         conditioning = 2.0 * att * (4 * eps) ** min(alpha, 1.0) if 0 < alpha < 1 else 0.0
         excess = np.abs(got - expected) - (rtol * np.abs(expected) + atol * scale + conditioning)
         assert (excess <= 0).all(), (got, expected, case)
+        # The fast form (no gradients kept) gives the same values.
+        fast = _shade_with_grads(light, convention, point, normal, eye, material, dtype, keep_grads=False)
+        excess = np.abs(fast - got) - (rtol * np.abs(got) + atol * scale + conditioning)
+        assert (excess <= 0).all(), (fast, got, case)
     for name, grad in grads.items():
         # Finite wherever the dtype can hold the true (float64) gradient.
         representable = grads64[name].abs() < limit

@@ -7,8 +7,9 @@ cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
 (:func:`run_stage` with ``compile=None``) a call is compiled only when
 
 - it shades at least :data:`COMPILE_MIN_WORK` pixel-lights (the caller may pass the work of
-  a whole job, as ``torchphong relight`` does), or its configuration has been compiled
-  already in this process, and
+  a whole job, as ``torchphong relight`` does), or its configuration comes back (a second
+  call of at least :data:`REPEAT_MIN_WORK`: a loop over frames pays back soon), or is
+  compiled already in this process, and
 - no gradients are wanted (training pipelines compile their own graphs), and
 - the environment does not say ``TORCHPHONG_COMPILE=0`` (``=1`` compiles every call),
 
@@ -35,9 +36,13 @@ from .gbuffer import GBuffer
 #: eager time saved (~40 ms per million pixel-lights) starts to matter against a compilation
 #: served from inductor's cache; 512x512 with 4 lights.
 COMPILE_MIN_WORK = 1 << 20
+#: Pixel-lights from which a configuration's second call compiles (128x128 with 4 lights):
+#: below it eager shading takes about a millisecond.
+REPEAT_MIN_WORK = 1 << 16
 #: Distinct configurations compiled per process (dynamo's cache entries for the stage).
 MAX_CONFIGURATIONS = 64
 
+_seen_configurations: set[tuple] = set()
 _compiled_configurations: set[tuple] = set()
 _compile_failure: str | None = None
 
@@ -74,11 +79,13 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     tensors = [*vars(gbuffer).values(), *stage.buffers(), *stage.parameters()]
     if gradients_needed(t for t in tensors if isinstance(t, Tensor)):
         return False
-    if setting == "1" or configuration(stage, gbuffer) in _compiled_configurations:
+    key = configuration(stage, gbuffer)
+    if setting == "1" or key in _compiled_configurations:
         return True
-    if work is None:
-        work = gbuffer.mask.numel() * max(1, light_count(stage))
-    return work >= COMPILE_MIN_WORK
+    call_work = gbuffer.mask.numel() * max(1, light_count(stage))
+    repeated = key in _seen_configurations and call_work >= REPEAT_MIN_WORK
+    _seen_configurations.add(key)
+    return repeated or max(call_work, work or 0) >= COMPILE_MIN_WORK
 
 
 def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], Tensor],

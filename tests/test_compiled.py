@@ -1,0 +1,112 @@
+"""The default path's compile-or-not policy (``torchphong.compiled``), and that compiled
+shading equals eager shading."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchphong as tp
+from torchphong import compiled
+from torchphong.relight import specialize
+
+LIGHTS = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "directional", "direction": [0, 0, -1],
+                                                                  "diffuse": 0.3}]
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """Record compiled calls (running the stage eagerly, without compiling) and start with
+    no compiled configurations, no failure and no environment setting."""
+    record = []
+
+    def fake_compiled(stage, gbuffer):
+        record.append(compiled.configuration(stage, gbuffer))
+        return stage(gbuffer)
+
+    monkeypatch.setattr(compiled, "_compiled_shade", fake_compiled)
+    monkeypatch.setattr(compiled, "_compiled_configurations", set())
+    monkeypatch.setattr(compiled, "_seen_configurations", set())
+    monkeypatch.setattr(compiled, "_compile_failure", None)
+    monkeypatch.delenv("TORCHPHONG_COMPILE", raising=False)
+    return record
+
+
+def _gbuffer(size: int) -> tp.GBuffer:
+    return tp.sphere_gbuffer(height=size, width=size, kd=(0.5,) * 3, ks=(0.5,) * 3, shininess=20.0,
+                             dtype=torch.float32)
+
+
+def test_small_calls_run_eagerly_and_big_ones_compiled(calls):
+    lights = tp.load_lights(LIGHTS)  # 2 emitters
+    tp.relight(_gbuffer(32), lights)
+    assert calls == []
+    side = int((compiled.COMPILE_MIN_WORK / 2) ** 0.5) + 1
+    tp.relight(_gbuffer(side), lights)
+    assert len(calls) == 1
+    tp.relight(_gbuffer(32), tp.load_lights(LIGHTS))  # the same configuration: compiled already
+    assert len(calls) == 2 and calls[0] == calls[1]
+
+
+def test_a_configuration_that_comes_back_compiles_on_its_second_call(calls):
+    side = int((compiled.REPEAT_MIN_WORK / 2) ** 0.5) + 1
+    other = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "point", "position": [3, 2, 1],
+                                                                     "color": 1}]
+    tp.relight(_gbuffer(side), tp.load_lights(other))
+    assert calls == []
+    tp.relight(_gbuffer(side), tp.load_lights(other[::-1]))  # other values, same configuration
+    assert len(calls) == 1
+    for _ in range(3):
+        tp.relight(_gbuffer(8), tp.load_lights(LIGHTS))  # tiny calls never compile
+    assert len(calls) == 1
+
+
+def test_a_job_big_enough_in_all_compiles_every_frame(calls):
+    lights = tp.load_lights(LIGHTS)
+    stage, gbuffer = specialize(tp.PhongShading(lights), _gbuffer(16))
+    compiled.run_stage(stage, gbuffer, eager=lambda: stage(gbuffer), work=compiled.COMPILE_MIN_WORK)
+    assert len(calls) == 1
+
+
+def test_gradients_and_the_environment_decide(calls, monkeypatch):
+    lights = tp.load_lights(LIGHTS)
+    big = int(compiled.COMPILE_MIN_WORK**0.5)
+    gbuffer = _gbuffer(big)
+    learned = gbuffer.replace(kd=gbuffer.kd.clone().requires_grad_())
+    tp.relight(learned, lights)
+    assert calls == []  # gradients wanted: eager
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    tp.relight(gbuffer, lights)
+    assert calls == []
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    tp.relight(_gbuffer(8), lights)
+    assert len(calls) == 1
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "yes")
+    with pytest.raises(ValueError, match="TORCHPHONG_COMPILE must be 0 or 1, got 'yes'"):
+        tp.relight(gbuffer, lights)
+
+
+def test_a_failing_compiler_falls_back_once_with_a_warning(calls, monkeypatch):
+    def broken(stage, gbuffer):
+        raise RuntimeError("no C++ compiler found\nmore detail")
+
+    monkeypatch.setattr(compiled, "_compiled_shade", broken)
+    lights, gbuffer = tp.load_lights(LIGHTS), _gbuffer(12)
+    with pytest.warns(RuntimeWarning, match="RuntimeError: no C.. compiler found"):
+        image = tp.relight(gbuffer, lights, compile=True)
+    torch.testing.assert_close(image, tp.relight(gbuffer, lights, compile=False))
+    assert compiled._compile_failure is not None
+    tp.relight(gbuffer, lights)  # the default path is eager from now on: no second warning
+    assert calls == []
+
+
+def test_compiled_shading_equals_eager():
+    """Really compiled (inductor): every light kind, both conventions' fields, a shared shininess."""
+    gbuffer = _gbuffer(24)
+    lights = tp.load_lights([{"type": "ambient", "color": 0.1}, *LIGHTS,
+                             {"type": "spot", "position": [0, 0, 3], "direction": [0, 0, -1], "cutoff": 30,
+                              "exponent": 2, "color": 0.7}])
+    with torch.no_grad():
+        eager = tp.relight(gbuffer, lights, compile=False)
+        fast = tp.relight(gbuffer, lights, compile=True)
+    torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
