@@ -16,15 +16,22 @@ import torch
 import torchphong as tp
 
 SOURCE = Path(__file__).resolve().parent / "c_loop" / "phong_loop.c"
-#: How the loop is built: as fast as the compiler makes it (fast maths, OpenMP threads);
+#: How the loop is compiled: as fast as the compiler makes it (fast maths, OpenMP threads);
 #: this is what measured the issue's "about 6 ms" at 512x512 with 4 point lights.
-CFLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp", "-shared", "-fPIC")
+CFLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp", "-fPIC")
 
 
 def build() -> ctypes.CDLL:
-    """Compile the loop into a temporary shared library and load it."""
-    library = Path(tempfile.mkdtemp(prefix="phong_loop_")) / "phong_loop.so"
-    subprocess.run(["cc", *CFLAGS, str(SOURCE), "-o", str(library), "-lm"], check=True)
+    """Compile the loop into a temporary shared library and load it.
+
+    Compiled with -ffast-math but linked without it: linking with it would add
+    ``crtfastmath.o``, which switches denormals off for the whole process on load (and so
+    changes every other float computation in it).
+    """
+    folder = Path(tempfile.mkdtemp(prefix="phong_loop_"))
+    objects, library = folder / "phong_loop.o", folder / "phong_loop.so"
+    subprocess.run(["cc", *CFLAGS, "-c", str(SOURCE), "-o", str(objects)], check=True)
+    subprocess.run(["cc", "-shared", "-fopenmp", str(objects), "-o", str(library), "-lm"], check=True)
     return ctypes.CDLL(str(library))
 
 

@@ -21,9 +21,9 @@ import torch
 
 import torchphong as tp
 from torchphong.export.export_shading import export_shading, run_onnxruntime, synthetic_gbuffer
-from torchphong.relight import drop_absent_terms
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+from _c_loop import CLoop, build  # noqa: E402
 from _timing import median_seconds, point_lights  # noqa: E402
 
 
@@ -48,8 +48,9 @@ def main(argv: list[str] | None = None) -> None:
     print("$ python examples/benchmark_onnx.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"onnxruntime {onnxruntime.__version__} (CPU, 2 threads), torch {torch.__version__}; ms per frame, "
           f"median of {args.repeats}\n")
-    print("| size | lights | onnxruntime | eager | compiled | eager / onnxruntime |")
-    print("|---|---|---|---|---|---|")
+    library = build()
+    print("| size | lights | C loop | onnxruntime | onnxruntime / C | eager | compiled |")
+    print("|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as folder:
         for count in args.lights:
             lights_scene = scene(point_lights(count))
@@ -60,21 +61,23 @@ def main(argv: list[str] | None = None) -> None:
             options = ort.SessionOptions()
             options.intra_op_num_threads = 2
             session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-            compiled = None if args.no_compile else torch.compile(model.shading, fullgraph=True)
             for size in args.sizes:
                 gbuffer = tp.sphere_gbuffer(height=size, width=size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
                                             ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
                 feeds = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))}
+                c_s = median_seconds(CLoop(gbuffer, lights_scene.lights, library), args.repeats)
                 onnx_s = median_seconds(lambda: session.run(["rgb"], feeds), args.repeats)
                 with torch.inference_mode():
-                    eager_s = median_seconds(lambda: tp.relight(gbuffer, lights_scene.lights), args.repeats)
-                    if compiled is None:
+                    eager_s = median_seconds(lambda: tp.relight(gbuffer, lights_scene.lights, compile=False),
+                                             args.repeats)
+                    if args.no_compile:
                         compiled_cell = "-"
                     else:
-                        trimmed = drop_absent_terms(gbuffer)
-                        compiled_cell = f"{median_seconds(lambda: compiled(trimmed), args.repeats) * 1e3:.1f}"
-                print(f"| {size} | {count} | {onnx_s * 1e3:.1f} | {eager_s * 1e3:.1f} | {compiled_cell} | "
-                      f"{eager_s / onnx_s:.1f}x |")
+                        compiled_s = median_seconds(lambda: tp.relight(gbuffer, lights_scene.lights, compile=True),
+                                                    args.repeats)
+                        compiled_cell = f"{compiled_s * 1e3:.1f}"
+                print(f"| {size} | {count} | {c_s * 1e3:.1f} | {onnx_s * 1e3:.1f} | {onnx_s / c_s:.1f}x | "
+                      f"{eager_s * 1e3:.1f} | {compiled_cell} |")
 
         print("\nExported graphs (static lights):\n")
         print("| scene | inputs | ONNX nodes |")

@@ -18,11 +18,11 @@ from pathlib import Path
 import torch
 
 import torchphong as tp
-from torchphong.relight import drop_absent_terms
 from torchphong.relight_job import run_relight
 from torchphong.shading import count_compute_ops
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+from _c_loop import CFLAGS, CLoop, build  # noqa: E402
 from _timing import median_seconds, point_lights  # noqa: E402
 
 
@@ -50,21 +50,31 @@ def main(argv: list[str] | None = None) -> None:
     gbuffer = tp.sphere_gbuffer(height=args.size, width=args.size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
                                 ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
 
-    print("\n| lights | eager ms | eager frames/s | compiled ms | compiled frames/s |")
-    print("|---|---|---|---|---|")
+    library = build()
+    print("\nThe default path (`tp.relight`), its eager fallback (`compile=False`) and the hand-written C loop "
+          "(`examples/c_loop/phong_loop.c`, gcc " + " ".join(CFLAGS[:4]) + ", 2 threads) on the same G-buffer; "
+          "ms per frame, ratios to the C loop from this run:\n")
+    print("| lights | C loop | default | default / C | eager | eager / C | default's first two calls (s) |")
+    print("|---|---|---|---|---|---|---|")
     with torch.inference_mode():
         for count in (1, 4, 16):
             lights = tp.load_lights(point_lights(count))
-            eager = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats)
-            row = f"| {count} point | {eager * 1e3:.1f} | {1 / eager:.1f} |"
+            c_loop = CLoop(gbuffer, lights, library)
+            error = (c_loop() - tp.relight(gbuffer, lights, compile=False)).abs().max().item()
+            assert error < 1e-4, f"the C loop disagrees with torchphong by {error}"
+            c_ms = median_seconds(c_loop, args.repeats) * 1e3
+            eager_ms = median_seconds(lambda: tp.relight(gbuffer, lights, compile=False), args.repeats) * 1e3
             if args.no_compile:
-                print(row + " - | - |")
+                print(f"| {count} point | {c_ms:.1f} | - | - | {eager_ms:.1f} | {eager_ms / c_ms:.1f}x | - |")
                 continue
-            torch._dynamo.reset()
-            compiled_stage = torch.compile(tp.PhongShading(lights), fullgraph=True)
-            trimmed = drop_absent_terms(gbuffer)
-            compiled = median_seconds(lambda: compiled_stage(trimmed), args.repeats)
-            print(row + f" {compiled * 1e3:.1f} | {1 / compiled:.1f} |")
+            first = []
+            for _ in range(2):  # eager, then compiled (a configuration that comes back), or both compiled
+                begin = time.perf_counter()
+                tp.relight(gbuffer, lights)
+                first.append(time.perf_counter() - begin)
+            default_ms = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats) * 1e3
+            print(f"| {count} point | {c_ms:.1f} | {default_ms:.1f} | {default_ms / c_ms:.1f}x | {eager_ms:.1f} | "
+                  f"{eager_ms / c_ms:.1f}x | {first[0]:.2f}, {first[1]:.2f} |")
 
     print("\nOnly what the scene requires (eager, same G-buffer):")
     print("\n| scene | reads | compute ops (torch.export) | eager ms |")
@@ -79,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
                                   if f not in shading.requires})
         ops = count_compute_ops(torch.export.export(shading, (inputs,)))
         with torch.inference_mode():
-            timings[name] = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats)
+            timings[name] = median_seconds(lambda: tp.relight(gbuffer, lights, compile=False), args.repeats)
         print(f"| {name} | {', '.join(shading.requires)} | {ops} | {timings[name] * 1e3:.1f} |")
     fast, full = timings.values()
     print(f"\nfull / diffuse-only directional time ratio: {full / fast:.1f}x")
@@ -92,11 +102,12 @@ def main(argv: list[str] | None = None) -> None:
         variants = [tp.load_lights(point_lights(4))]
         print(f"\n`torchphong relight` end to end ({frames} frames, 4 point lights, batch size 1, "
               "load + shade + write):\n")
-        print("| output | eager frames/s |")
+        print("| output | frames/s (default path) |")
         print("|---|---|")
         for fmt in ("npy", "png"):
             start = time.perf_counter()
-            run_relight(inputs, variants, Path(folder) / fmt, fmt=fmt, progress=False)
+            run_relight(inputs, variants, Path(folder) / fmt, fmt=fmt, progress=False,
+                        compile=False if args.no_compile else None)
             print(f"| {fmt} | {frames / (time.perf_counter() - start):.1f} |")
 
 

@@ -27,7 +27,7 @@ def relight_seconds(size: int, lights: int, repeats: int) -> float:
                                 dtype=torch.float32)
     parsed = tp.load_lights(point_lights(lights))
     with torch.inference_mode():
-        return median_seconds(lambda: tp.relight(gbuffer, parsed), repeats)
+        return median_seconds(lambda: tp.relight(gbuffer, parsed, compile=False), repeats)
 
 
 def render_seconds(size: int, subdivisions: int, repeats: int) -> float:

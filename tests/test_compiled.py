@@ -37,7 +37,8 @@ def _gbuffer(size: int) -> tp.GBuffer:
                              dtype=torch.float32)
 
 
-def test_small_calls_run_eagerly_and_big_ones_compiled(calls):
+def test_small_calls_run_eagerly_and_big_ones_compiled(calls, monkeypatch):
+    monkeypatch.setattr(compiled, "COMPILE_MIN_WORK", 1 << 14)
     lights = tp.load_lights(LIGHTS)  # 2 emitters
     tp.relight(_gbuffer(32), lights)
     assert calls == []
@@ -61,14 +62,18 @@ def test_a_configuration_that_comes_back_compiles_on_its_second_call(calls):
     assert len(calls) == 1
 
 
-def test_a_job_big_enough_in_all_compiles_every_frame(calls):
+def test_a_job_compiles_when_its_whole_work_is_big_enough(calls):
     lights = tp.load_lights(LIGHTS)
-    stage, gbuffer = specialize(tp.PhongShading(lights), _gbuffer(16))
+    stage, gbuffer = specialize(tp.PhongShading(lights), _gbuffer(256))
+    for _ in range(3):  # a small job: eager throughout, though its configuration comes back
+        compiled.run_stage(stage, gbuffer, eager=lambda: stage(gbuffer), work=compiled.COMPILE_MIN_WORK - 1)
+    assert calls == []
     compiled.run_stage(stage, gbuffer, eager=lambda: stage(gbuffer), work=compiled.COMPILE_MIN_WORK)
     assert len(calls) == 1
 
 
 def test_gradients_and_the_environment_decide(calls, monkeypatch):
+    monkeypatch.setattr(compiled, "COMPILE_MIN_WORK", 1 << 14)
     lights = tp.load_lights(LIGHTS)
     big = int(compiled.COMPILE_MIN_WORK**0.5)
     gbuffer = _gbuffer(big)

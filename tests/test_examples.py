@@ -172,3 +172,24 @@ def test_scaling_smoke(capsys):
                                 "1", "2"])
     assert len(series) == 4 and all(len(points) == 2 for points in series.values())
     assert "shading vs lights" in capsys.readouterr().out
+
+
+def test_specular_benchmark_smoke(capsys):
+    namespace = runpy.run_path("examples/benchmark_specular.py")
+    namespace["main"](["--size", "16", "--repeats", "1", "--no-onnx", "--no-compile"])
+    out = capsys.readouterr().out
+    assert out.count("| exact, shared 32 (squaring) |") == 1 and "| lyon16, map |" in out
+
+
+def test_the_c_loop_leaves_the_process_floating_point_state_alone():
+    """Loading the -ffast-math C loop must not switch denormals off for the whole process."""
+    import sys
+
+    sys.path.insert(0, "examples")
+    try:
+        from _c_loop import build
+    finally:
+        sys.path.remove("examples")
+    build()
+    assert torch.tensor(1e-40, dtype=torch.float32).item() != 0.0  # a denormal survives
+    assert 5e-324 > 0.0 and 2.2250738585072014e-308 / 2 != 0.0

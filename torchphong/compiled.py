@@ -6,10 +6,11 @@ first compilation costs seconds (~6-13 s for a new configuration in a fresh proc
 cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
 (:func:`run_stage` with ``compile=None``) a call is compiled only when
 
-- it shades at least :data:`COMPILE_MIN_WORK` pixel-lights (the caller may pass the work of
-  a whole job, as ``torchphong relight`` does), or its configuration comes back (a second
-  call of at least :data:`REPEAT_MIN_WORK`: a loop over frames pays back soon), or is
-  compiled already in this process, and
+- the caller says how much work is coming (``work``, as ``torchphong relight`` does for its
+  whole job) and it is at least :data:`COMPILE_MIN_WORK` pixel-lights; or, not knowing,
+  the call alone is that big, or its configuration comes back (a second call of at least
+  :data:`REPEAT_MIN_WORK`: a loop over frames), or it is compiled already in this
+  process, and
 - no gradients are wanted (training pipelines compile their own graphs), and
 - the environment does not say ``TORCHPHONG_COMPILE=0`` (``=1`` compiles every call),
 
@@ -32,10 +33,10 @@ from ._checks import InputError
 from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 
-#: Pixel-lights (``B * H * W * L``) from which a call compiles by default: about where the
-#: eager time saved (~40 ms per million pixel-lights) starts to matter against a compilation
-#: served from inductor's cache; 512x512 with 4 lights.
-COMPILE_MIN_WORK = 1 << 20
+#: Pixel-lights (``B * H * W * L``) from which a job compiles by default: where the eager
+#: time saved (~15 ms per million pixel-lights, measured) pays back a ~5 s compilation;
+#: about 250 frames of 512x512 with 4 lights.
+COMPILE_MIN_WORK = 1 << 28
 #: Pixel-lights from which a configuration's second call compiles (128x128 with 4 lights):
 #: below it eager shading takes about a millisecond.
 REPEAT_MIN_WORK = 1 << 16
@@ -82,10 +83,12 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     key = configuration(stage, gbuffer)
     if setting == "1" or key in _compiled_configurations:
         return True
-    call_work = gbuffer.mask.numel() * max(1, light_count(stage))
-    repeated = key in _seen_configurations and call_work >= REPEAT_MIN_WORK
+    if work is not None:
+        return work >= COMPILE_MIN_WORK
+    work = gbuffer.mask.numel() * max(1, light_count(stage))
+    repeated = key in _seen_configurations and work >= REPEAT_MIN_WORK
     _seen_configurations.add(key)
-    return repeated or max(call_work, work or 0) >= COMPILE_MIN_WORK
+    return repeated or work >= COMPILE_MIN_WORK
 
 
 def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], Tensor],
@@ -97,7 +100,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
         eager: how to run it eagerly (for example in tiles).
         compile: True or False to choose; None for the default policy (module docstring).
         work: the pixel-lights this stage will shade in all (a job's total), for the
-            policy; default this call's.
+            policy; None when unknown.
     """
     global _compile_failure
     if compile is None:
