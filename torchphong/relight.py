@@ -50,17 +50,20 @@ def _zero_everywhere(values: Tensor) -> bool:
     return bool(low == 0) and bool(high == 0)
 
 
-def specialize(shading: PhongShading, gbuffer: GBuffer) -> tuple[PhongShading, GBuffer]:
-    """``shading`` and ``gbuffer`` fitted to the data: absent terms dropped
-    (:func:`drop_absent_terms`), and a shininess shared by every hit pixel given
-    to the stage as a number (its map then not read). The result shades equally."""
+def fit_to_data(gbuffer: GBuffer) -> tuple[GBuffer, float | None]:
+    """``gbuffer`` without absent terms (:func:`drop_absent_terms`), and the shininess every
+    hit pixel shares as a number (its map then dropped), or None."""
     gbuffer = drop_absent_terms(gbuffer)
     if gbuffer.ks is None or gbuffer.shininess is None or gbuffer.shininess.requires_grad:
-        return shading, gbuffer
+        return gbuffer, None
     shininess = shared_shininess(gbuffer.shininess, step(gbuffer.mask - 0.5))
-    if shininess is None:
-        return shading, gbuffer
-    return shading.specialized(shininess=shininess), gbuffer.replace(shininess=None)
+    return (gbuffer, None) if shininess is None else (gbuffer.replace(shininess=None), shininess)
+
+
+def specialize(shading: PhongShading, gbuffer: GBuffer) -> tuple[PhongShading, GBuffer]:
+    """``shading`` and ``gbuffer`` fitted to the data (:func:`fit_to_data`): they shade equally."""
+    gbuffer, shininess = fit_to_data(gbuffer)
+    return shading.specialized(shininess=shininess), gbuffer
 
 
 def shade_in_tiles(shading: PhongShading, gbuffer: GBuffer, tile_pixels: int = DEFAULT_TILE_PIXELS) -> Tensor:

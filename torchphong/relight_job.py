@@ -22,7 +22,7 @@ from .compiled import light_count, run_stage
 from .gbuffer import GBuffer, inspect_gbuffer, load_gbuffer
 from .image_io import check_format, write_image
 from .lights import Lights
-from .relight import DEFAULT_TILE_PIXELS, shade_in_tiles, specialize
+from .relight import DEFAULT_TILE_PIXELS, fit_to_data, shade_in_tiles
 from .shading import PhongShading
 
 
@@ -105,11 +105,12 @@ def run_relight(
     with tqdm(total=len(wanted), unit="image", disable=not progress, desc="relight") as bar, torch.inference_mode():
         for batch in _batches(pending, batch_size):
             frames_read = GBuffer.cat([load_gbuffer(f.source) for f in batch]).to(device, dtype)
+            gbuffer, shininess = fit_to_data(frames_read)  # once for every variant
             for k, stage in enumerate(stages):
                 targets = [f.outputs[k] for f in batch]
                 if wanted.isdisjoint(targets):
                     continue
-                fitted, gbuffer = specialize(stage, frames_read)
+                fitted = stage.specialized(shininess=shininess)
                 images = run_stage(fitted, gbuffer, compile=compile, work=work,
                                    eager=lambda: shade_in_tiles(fitted, gbuffer, tile_pixels))  # noqa: B023
                 for target, image in zip(targets, images):
