@@ -101,7 +101,12 @@ def test_a_failing_compiler_falls_back_once_with_a_warning(calls, monkeypatch):
         image = tp.relight(gbuffer, lights, compile=True)
     torch.testing.assert_close(image, tp.relight(gbuffer, lights, compile=False))
     assert compiled._compile_failure is not None
-    tp.relight(gbuffer, lights)  # the default path is eager from now on: no second warning
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # eager from now on, even when asked to compile: no second warning
+        tp.relight(gbuffer, lights)
+        tp.relight(gbuffer, lights, compile=True)
     assert calls == []
 
 

@@ -75,7 +75,7 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     setting = os.environ.get("TORCHPHONG_COMPILE", "")
     if setting not in ("", "0", "1"):
         raise InputError(f"TORCHPHONG_COMPILE must be 0 or 1, got {setting!r}")
-    if setting == "0" or _compile_failure is not None:
+    if setting == "0":
         return False
     tensors = [*vars(gbuffer).values(), *stage.buffers(), *stage.parameters()]
     if gradients_needed(t for t in tensors if isinstance(t, Tensor)):
@@ -105,7 +105,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     global _compile_failure
     if compile is None:
         compile = _want_compiled(stage, gbuffer, work)
-    if not compile:
+    if not compile or _compile_failure is not None:  # a compiler that failed is not tried again
         return eager()
     key = configuration(stage, gbuffer)
     try:
