@@ -8,6 +8,7 @@ onnxruntime 1.17 and later run completely. Batch, height and width are dynamic.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -20,6 +21,7 @@ import torchphong
 from torchphong._atomic import atomic_output
 from torchphong._checks import InputError
 from torchphong.gbuffer import GBuffer
+from torchphong.lights import Lights
 from torchphong.mesh import MeshBatch
 from torchphong.scene import Scene
 from torchphong.shading import PhongShading
@@ -31,9 +33,23 @@ OPSET = 18
 CHECK_TOLERANCE = 1e-4
 
 
+def _model_precision(lights: Lights) -> Lights:
+    """``lights`` in float32 (a copy) when float32 holds their positions exactly, else as given.
+
+    The model's maths runs in float32, which every light field is cast to where it is used,
+    except that float64 positions add a low-order term per light to each offset (see
+    :func:`torchphong.lights.offset_to`). A scene's usual positions (``[1, 2, 3]``,
+    ``-4.5``) have none, and then the graph need not add zeros.
+    """
+    positions = [group.position for group in (lights.point, lights.spot) if group is not None]
+    if all(torch.equal(p.float().to(p.dtype), p) for p in positions):
+        return copy.deepcopy(lights).float()
+    return lights
+
+
 def scene_shading(scene: Scene) -> PhongShading:
     """The scene's shading stage, reading only the material terms its meshes have."""
-    return PhongShading(scene.lights, convention=scene.convention, two_sided=scene.two_sided,
+    return PhongShading(_model_precision(scene.lights), convention=scene.convention, two_sided=scene.two_sided,
                         background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms,
                         specular_power=scene.specular_power)
 

@@ -128,15 +128,21 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
         one_minus_cos: ``1 - cos`` (see :func:`one_minus_cosine`), any shape.
         exponent: broadcastable to it, ``>= 0`` (a tensor or a number).
         safe_gradients: False for the fast form (see :func:`gradients_needed`): ``log1p``
-            of ``-1`` is let through and the ``0 * -inf`` NaN of ``0^0`` mapped to 1.
+            of ``-1`` is let through, its ``-inf`` clamped to the dtype's lowest finite
+            value so that ``0^0`` is ``exp(0 * lowest) = 1``, without a select (which
+            costs an exported graph nine nodes and eager mode several passes).
 
     Example:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
         [1.0, 0.0, 0.25, 1.0]
     """
     if not safe_gradients:
-        power = torch.exp(exponent * torch.log1p(-one_minus_cos.clamp_max(1.0)))
-        return torch.nan_to_num(power, nan=1.0) if _may_be_zero(exponent) else power
+        logarithm = torch.log1p(-one_minus_cos.clamp_max(1.0))
+        if isinstance(exponent, Tensor) or not exponent > 0:  # may be 0: 0 * -inf would be NaN
+            logarithm = logarithm.clamp_min(torch.finfo(logarithm.dtype).min)
+        if isinstance(exponent, Tensor):  # may be inf: inf * 0 would be NaN at u = 0
+            exponent = exponent.clamp_max(torch.finfo(exponent.dtype).max)
+        return torch.exp(exponent * logarithm)
     if not isinstance(exponent, Tensor):
         exponent = torch.tensor(exponent, dtype=one_minus_cos.dtype, device=one_minus_cos.device)
     lit = one_minus_cos < 1.0
@@ -146,7 +152,3 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
     exponent = exponent.clamp(max=torch.finfo(exponent.dtype).max)
     return torch.where(lit, torch.exp(exponent * torch.log1p(-u)), at_zero)
 
-
-def _may_be_zero(exponent: Tensor | float) -> bool:
-    """Whether ``exponent`` (a tensor, or a number known now) can be 0 (or NaN)."""
-    return isinstance(exponent, Tensor) or not exponent > 0
