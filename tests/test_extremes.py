@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 from hypothesis import HealthCheck, assume, given, settings
@@ -25,29 +24,18 @@ from hypothesis import strategies as st
 import torchphong as tp
 from torchphong._numerics import power_of_cosine
 
-from . import reference
-
-DTYPES = [torch.float16, torch.bfloat16, torch.float32, torch.float64]
-#: (relative, absolute-per-unit-of-light) bounds of README's "Numerics" table: half types
-#: are evaluated in float32 and rounded once (float16: 2^-11, bfloat16: 2^-8, relative).
-BOUNDS = {torch.float16: (1e-3, 1e-4), torch.bfloat16: (8e-3, 1e-3), torch.float32: (2e-4, 1e-5),
-          torch.float64: (1e-9, 1e-12)}
+from .extreme_cases import BOUNDS, CONVENTIONS, DTYPES, KINDS, Case, measure
 
 shininess_values = st.one_of(st.just(0.0), st.just(1.0), st.floats(1e-3, 1e6).map(float),
                              st.sampled_from([8.0, 64.0, 512.0, 1e4, 1e6]))
 log_distance = st.floats(-6.0, 6.0)
 
 
-def _round(x: np.ndarray, dtype: torch.dtype) -> np.ndarray:
-    """``x`` as the dtype holds it, back in float64."""
-    return torch.tensor(np.asarray(x, np.float64)).to(dtype).double().numpy()
-
-
 @st.composite
 def extreme_cases(draw):
     dtype = draw(st.sampled_from(DTYPES))
-    kind = draw(st.sampled_from(["point", "spot", "directional"]))
-    convention = draw(st.sampled_from(["lecture", "opengl"]))
+    kind = draw(st.sampled_from(KINDS))
+    convention = draw(st.sampled_from(CONVENTIONS))
     distance = 10.0 ** draw(log_distance) if kind != "directional" else 1.0
     incidence = draw(st.one_of(st.floats(0, 89.0), st.floats(89.0, 90.0), st.floats(90.0, 180.0)))
     normal_scale = draw(st.one_of(st.just(0.0), st.floats(-3.0, 3.0).map(lambda e: 10.0**e)))
@@ -56,97 +44,17 @@ def extreme_cases(draw):
     return dtype, kind, convention, distance, incidence, normal_scale, eye_angle, shininess
 
 
-def _scene(kind, distance, incidence, normal_scale, eye_angle):
-    """One surface point at the origin with normal +z, its light and eye; plain floats."""
-    t = math.radians(incidence)
-    to_light = np.array([math.sin(t), 0.0, math.cos(t)])
-    light = {"type": kind, "ambient": 0.25, "diffuse": [1.0, 0.5, 0.25], "specular": [0.5, 1.0, 2.0]}
-    if kind == "directional":
-        light["direction"] = (-to_light).tolist()
-    else:
-        light["position"] = (distance * to_light).tolist()
-        light["attenuation"] = [0.0, 0.0, 1.0] if distance > 1e-3 else [1.0, 0.5, 0.25]
-    if kind == "spot":
-        light.update(direction=(-to_light + [0.01, 0.0, 0.0]).tolist(), cutoff=45.0, exponent=4.0)
-    e = math.radians(eye_angle)
-    eye = np.array([-3.0 * math.sin(e), 0.3, 3.0 * math.cos(e)])
-    return light, np.array([0.0, 0.0, normal_scale]), eye
-
-
-def _shade_with_grads(light, convention, point, normal, eye, material, dtype, *, keep_grads=True):
-    """torchphong on the surface point plus a NaN background pixel; output and gradients
-    (without ``keep_grads``: the output of the fast, no-gradient form alone)."""
-    compute = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
-    lights = tp.parse_lights([light], convention=convention, dtype=compute)
-    group = lights.emitters()[0]
-    group.learn(*[name for name in ("position", "diffuse", "specular") if getattr(group, name, None) is not None])
-    leaves = {name: torch.tensor(np.stack([value, np.full(len(value), np.nan)], axis=-1))
-              .to(dtype).view(1, len(value), 1, 2).requires_grad_(keep_grads)
-              for name, value in dict(material, position=point, normal=normal).items()}
-    gbuffer = tp.GBuffer(mask=torch.tensor([1.0, 0.0], dtype=dtype).view(1, 1, 1, 2),
-                         eye=torch.tensor(eye, dtype=dtype)[None], **leaves)
-    if not keep_grads:
-        with torch.no_grad():
-            out = tp.PhongShading(lights, convention=convention)(gbuffer)
-        assert (out[0, :, 0, 1] == 0).all()
-        return out[0, :, 0, 0].double().numpy()
-    out = tp.PhongShading(lights, convention=convention)(gbuffer)
-    assert (out[0, :, 0, 1] == 0).all()  # the background
-    out[0, :, 0, 0].float().sum().backward()
-    grads = {name: leaf.grad for name, leaf in leaves.items()}
-    grads.update({name: p.grad for name, p in group.named_parameters()})
-    return out[0, :, 0, 0].double().detach().numpy(), grads
-
-
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(extreme_cases())
 def test_extremes(case):
-    dtype, kind, convention, distance, incidence, normal_scale, eye_angle, shininess = case
-    light, normal, eye = _scene(kind, distance, incidence, normal_scale, eye_angle)
-    compute = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
-    # The light lives in the compute dtype (as relight keeps it), the G-buffer in ``dtype``;
-    # every value is rounded first, so the reference sees exactly what torchphong sees.
-    for key in ("position", "direction"):
-        if key in light:
-            light[key] = _round(light[key], compute).tolist()
-    material = {"ka": [0.2, 0.3, 0.4], "kd": [0.5, 0.6, 0.7], "ks": [0.9, 0.8, 0.7],
-                "shininess": [min(shininess, torch.finfo(dtype).max)]}
-    material = {k: _round(v, dtype) for k, v in material.items()}
-    point, normal, eye = _round(np.zeros(3), dtype), _round(normal, dtype), _round(eye, dtype)
-
-    got, grads = _shade_with_grads(light, convention, point, normal, eye, material, dtype)
-    _, grads64 = _shade_with_grads(light, convention, point, normal, eye, material, torch.float64)
-    expected = reference.shade(point[None], normal[None], eye, material["ka"][None], material["kd"][None],
-                               material["ks"][None], material["shininess"], [light], convention=convention)[0]
-    assume(np.isfinite(expected).all())
-    limit = torch.finfo(dtype).max / 4
-    if np.abs(expected).max() < limit:
-        assert np.isfinite(got).all(), (got, expected)
-        # The scale of this light's contribution: the error bound is relative to it, so
-        # rounding of n.l at grazing angles counts against the light, not the tiny result.
-        with np.errstate(over="ignore"):
-            att = 1.0 if kind == "directional" else 1.0 / np.polyval(light["attenuation"][::-1], distance)
-        scale = 2.0 * (1.0 + att)
-        rtol, atol = BOUNDS[dtype]
-        # x^alpha with alpha < 1 has unbounded slope at x = 0: the ~eps absolute rounding of
-        # any cosine near 0 becomes (4 eps)^alpha of the highlight there (README, "Numerics").
-        eps = torch.finfo(compute).eps
-        alpha = material["shininess"][0]
-        conditioning = 2.0 * att * (4 * eps) ** min(alpha, 1.0) if 0 < alpha < 1 else 0.0
-        excess = np.abs(got - expected) - (rtol * np.abs(expected) + atol * scale + conditioning)
-        assert (excess <= 0).all(), (got, expected, case)
-        # The fast form (no gradients kept) gives the same values.
-        fast = _shade_with_grads(light, convention, point, normal, eye, material, dtype, keep_grads=False)
-        excess = np.abs(fast - got) - (rtol * np.abs(got) + atol * scale + conditioning)
-        assert (excess <= 0).all(), (fast, got, case)
-    for name, grad in grads.items():
-        # Finite wherever the dtype can hold the true (float64) gradient.
-        representable = grads64[name].abs() < limit
-        assert torch.isfinite(grad[representable]).all(), (name, grad, grads64[name], case)
-        if grad.ndim == 4:
-            assert (grad[..., 1] == 0).all(), name  # background: exactly zero
-    for name, grad in grads64.items():
-        assert torch.isfinite(grad).all(), (name, grad, case)
+    measured = measure(Case(*case))
+    assume(measured is not None)
+    if measured.holds_the_answer:
+        assert measured.outputs_finite, (measured, case)
+        assert measured.bound_used <= 1.0, (measured, case)
+        assert measured.fast_bound_used <= 1.0, (measured, case)  # the fast form: the same values
+    assert measured.gradients_finite, (measured, case)
+    assert measured.background_gradients_zero, (measured, case)
 
 
 @pytest.mark.parametrize("dtype", DTYPES, ids=str)
