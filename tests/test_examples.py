@@ -174,6 +174,31 @@ def test_scaling_smoke(capsys):
     assert "shading vs lights" in capsys.readouterr().out
 
 
+def test_fit_lights_converges(capsys):
+    """Inverse rendering, tiny: the image error falls by the stated factors, the recovered
+    lights land near the truth, the shape moves towards the target, gradients stay finite."""
+    result = runpy.run_path("examples/fit_lights.py")["main"](
+        ["--size", "32", "--steps", "250", "--shape-steps", "60", "--subdivisions", "2"])
+    assert "| position |" in capsys.readouterr().out
+    lights, shape = result["lights"], result["shape"]
+    assert lights["finite_gradients"] and shape["finite_gradients"]
+    assert lights["losses"][-1] < lights["losses"][0] / 100  # README: 500x at this size
+    recovered, true = lights["recovered"], lights["true"]
+    assert (recovered["position"] - true["position"]).norm(dim=1).max() < 0.4  # from 1.3-1.7 away
+    assert (recovered["kd"] - true["kd"]).abs().max() < 0.15
+    assert 40 < recovered["shininess"].item() < 200  # from 30; true 120
+    assert shape["losses"][-1] < shape["losses"][0] / 5
+    assert shape["radius_rmse_end"] < shape["radius_rmse_start"] / 1.5
+
+
+def test_extreme_grid_smoke(capsys):
+    rows = runpy.run_path("examples/extreme_grid.py")["main"](["--coarse"])
+    assert "| float16 | 80 |" in capsys.readouterr().out
+    measured = [m for pairs in rows.values() for _, m in pairs]
+    assert len(measured) == 320 and all(m.gradients_finite for m in measured)
+    assert all(m.outputs_finite and m.bound_used <= 1 for m in measured if m.holds_the_answer)
+
+
 def test_specular_benchmark_smoke(capsys):
     namespace = runpy.run_path("examples/benchmark_specular.py")
     namespace["main"](["--size", "16", "--repeats", "1", "--no-onnx", "--no-compile"])
