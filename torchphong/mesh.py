@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,6 +21,7 @@ from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import unit
+from .textures import check_gltf_references, file_material, obj_materials
 
 NORMAL_SOURCES = ("average", "file")
 
@@ -33,10 +35,17 @@ def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
 
 def average_vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     """The lecture's vertex normals ``(V, 3)``: the normalised average of the unit normals of
-    the faces that share each vertex (0 for a vertex no face uses)."""
+    the faces that share each vertex (0 for a vertex no face uses).
+
+    Vertices at the same position count as one (welded): a file that duplicates vertices,
+    or splits them along a texture seam, gets no crease there. Degenerate faces add nothing
+    (their normal is 0). Differentiable with respect to ``vertices``.
+    """
     normals = face_normals(vertices, faces)
-    summed = torch.zeros_like(vertices).index_add_(0, faces.reshape(-1), normals.repeat_interleave(3, dim=0))
-    return unit(summed.T[None])[0].T
+    _, welded = torch.unique(vertices.detach(), dim=0, return_inverse=True)
+    corners = welded[faces.reshape(-1)]
+    summed = vertices.new_zeros(len(vertices), 3).index_add_(0, corners, normals.repeat_interleave(3, dim=0))
+    return unit(summed[welded].T[None])[0].T
 
 
 @dataclass(frozen=True)
@@ -48,21 +57,31 @@ class Mesh:
         faces: ``(F, 3)`` int64, counter-clockwise = front facing.
         vertex_normals: ``(V, 3)`` unit normals (averaged, or the file's).
         vertex_colors: ``(V, 3)`` in [0, 1], or None when the mesh has none.
+        uv: ``(V, 2)`` texture coordinates, or None.
+        material: the material terms the file gives (``kd: [r, g, b]``, ``shininess: n``),
+            defaults for the scene's (see :mod:`torchphong.textures`).
+        textures: ``kd``/``ks`` textures ``(3, H, W)`` linear RGB, sampled at ``uv``.
     """
 
     vertices: Tensor
     faces: Tensor
     vertex_normals: Tensor
     vertex_colors: Tensor | None = None
+    uv: Tensor | None = None
+    material: dict[str, Any] = field(default_factory=dict)
+    textures: dict[str, Tensor] = field(default_factory=dict)
 
     @staticmethod
     def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,
-                     vertex_normals: str = "average", name: str = "mesh") -> Mesh:
+                     vertex_normals: str = "average", name: str = "mesh",
+                     mtl: dict[str, dict[str, Any]] | None = None) -> Mesh:
         """A :class:`Mesh` from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
 
         ``vertex_normals="file"`` uses the normals the file carried (transformed by the
         inverse transpose); a mesh without them is an error. A mirroring transform reverses
-        the winding, so front faces stay front faces.
+        the winding, so front faces stay front faces. The visual's material, UVs and
+        textures are kept (``mtl``: an OBJ's materials, see
+        :func:`~torchphong.textures.obj_materials`).
         """
         if vertex_normals not in NORMAL_SOURCES:
             raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
@@ -82,10 +101,35 @@ class Mesh:
             normals_t = unit(torch.from_numpy(normals).T[None])[0].T
         else:
             normals_t = average_vertex_normals(vertices_t, faces_t)
-        colors = None
+        colors = uv = None
         if getattr(mesh.visual, "kind", None) == "vertex":
             colors = torch.from_numpy(np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
-        return Mesh(vertices_t, faces_t, normals_t, colors)
+        values, textures = file_material(mesh.visual, mtl or {}, name)
+        if getattr(mesh.visual, "uv", None) is not None and len(mesh.visual.uv) == len(vertices):
+            uv = torch.from_numpy(np.asarray(mesh.visual.uv, dtype=np.float64)[:, :2].copy())
+        else:
+            textures = {}  # a texture without coordinates cannot be sampled: its factor stays
+        return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, textures)
+
+
+def consistent_winding(mesh: trimesh.Trimesh) -> None:
+    """Make the winding of ``mesh`` consistent across shared edges, in place, keeping the
+    winding most of each connected piece's faces had.
+
+    Faces wound against their neighbours would cancel in averaged normals. trimesh's
+    ``fix_winding`` aligns each piece with its first face; where that flips most of the
+    piece, the piece is flipped back, so one stray face never turns a mesh inside out.
+    """
+    before = np.asarray(mesh.faces).copy()
+    trimesh.repair.fix_winding(mesh)
+    faces = np.asarray(mesh.faces).copy()
+    flipped = ~(faces == before).all(axis=1)
+    if not flipped.any():
+        return
+    for piece in trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(faces))):
+        if flipped[piece].mean() > 0.5:
+            faces[piece] = faces[piece, ::-1]
+    mesh.faces = faces
 
 
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,
@@ -93,10 +137,15 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``).
 
     With averaged normals the file is loaded with trimesh's default processing (duplicated
-    vertices merged, so a seam does not split a normal); with ``"file"`` normals exactly
-    as written.
+    vertices merged, so a seam does not split a normal) and its winding made consistent;
+    with ``"file"`` normals exactly as written. Materials, UVs and textures come along (see
+    :mod:`torchphong.textures`); a texture or material library the file names but that is
+    missing is an error.
     """
     path = Path(path)
+    mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
+    if path.suffix.lower() == ".gltf":
+        check_gltf_references(path, name)
     try:
         # Averaged normals: trimesh's default processing merges duplicated (seam) vertices,
         # as its users expect; the file's own normals: its vertices exactly as written.
@@ -116,8 +165,12 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     parts = [(m, t) for m, t in parts if len(m.faces)]
     if not parts:
         raise InputError(f"{name}.path: {path} holds no triangle mesh")
+    if vertex_normals == "average":
+        for mesh, _ in parts:
+            consistent_winding(mesh)
     outer = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
-    return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name) for m, t in parts]
+    return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name,
+                              mtl=mtl) for m, t in parts]
 
 
 @dataclass(frozen=True)
@@ -131,6 +184,11 @@ class MeshBatch:
         materials: per-vertex ``ka``, ``kd``, ``ks`` ``(V, 3)`` and ``shininess`` ``(V, 1)``;
             a term no mesh has is absent from the dict.
         batch_size: ``B``.
+        uv: ``(V, 2)`` texture coordinates (0 for meshes without), or None when no mesh
+            has a texture.
+        textures: ``{term: (T textures (3, H_t, W_t), (F,) index of each face's, -1 none)}``
+            for the terms (``kd``, ``ks``) some mesh has a texture of; each multiplies the
+            term's per-vertex factor.
     """
 
     vertices: Tensor
@@ -140,21 +198,30 @@ class MeshBatch:
     face_batch: Tensor
     materials: dict[str, Tensor]
     batch_size: int
+    uv: Tensor | None = None
+    textures: dict[str, tuple[tuple[Tensor, ...], Tensor]] = field(default_factory=dict)
 
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
         to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``."""
-        vertices, faces, normals, vertex_batch, face_batch = [], [], [], [], []
+        vertices, faces, normals, vertex_batch, face_batch, uv = [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
+        textures: dict[str, list[Tensor]] = {}
+        face_texture: dict[str, list[tuple[int, int]]] = {}  # (first face, count) per texture
         present = set()
-        offset = 0
+        offset = face_offset = 0
         for b, meshes in enumerate(images):
             for mesh, material in meshes:
                 count = len(mesh.vertices)
                 vertices.append(mesh.vertices)
                 faces.append(mesh.faces + offset)
                 normals.append(mesh.vertex_normals)
+                uv.append(mesh.uv if mesh.uv is not None else mesh.vertices.new_zeros(count, 2))
+                for name, texture in mesh.textures.items():
+                    textures.setdefault(name, []).append(texture)
+                    face_texture.setdefault(name, []).append((face_offset, len(mesh.faces)))
+                face_offset += len(mesh.faces)
                 vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
                 face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
                 for name in per_vertex:
@@ -174,8 +241,17 @@ class MeshBatch:
         if "ks" in present:
             present.add("shininess")
         materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
+        packed_textures = {}
+        for name, maps in textures.items():
+            if name not in present:
+                continue  # a texture times a factor of 0 everywhere: nothing to sample
+            index = torch.full((face_offset,), -1, dtype=torch.int64)
+            for t, (first, count) in enumerate(face_texture[name]):
+                index[first:first + count] = t
+            packed_textures[name] = (tuple(maps), index)
         return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),
-                         torch.cat(face_batch), materials, len(images))
+                         torch.cat(face_batch), materials, len(images), torch.cat(uv) if packed_textures else None,
+                         packed_textures)
 
     @property
     def material_terms(self) -> tuple[str, ...]:
@@ -205,4 +281,6 @@ class MeshBatch:
         def move(t: Tensor) -> Tensor:
             return t.to(device=device, dtype=dtype if t.is_floating_point() else None)
         return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_normals), move(self.vertex_batch),
-                         move(self.face_batch), {k: move(v) for k, v in self.materials.items()}, self.batch_size)
+                         move(self.face_batch), {k: move(v) for k, v in self.materials.items()}, self.batch_size,
+                         None if self.uv is None else move(self.uv),
+                         {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()})

@@ -349,7 +349,7 @@ def rasterize(
         )
 
 
-def _scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
+def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
     """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
     batch, _, height, width = fragments.face_id.shape
     out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy(1, hit, on_hits)
@@ -362,9 +362,22 @@ def face_values(values: Tensor, fragments: Fragments) -> Tensor:
     Returns:
         ``(B, C, H, W)``, 0 on the background. Differentiable with respect to ``values``.
     """
+    hit, face = covered(fragments)
+    return scatter_hits(values.index_select(0, face).t(), hit, fragments)
+
+
+def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
+    """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each."""
     hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
-    face = fragments.face_id.reshape(-1).index_select(0, hit)
-    return _scatter_hits(values.index_select(0, face).t(), hit, fragments)
+    return hit, fragments.face_id.reshape(-1).index_select(0, hit)
+
+
+def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Tensor, face: Tensor) -> Tensor:
+    """``sum_i bary_i * values[face_i]`` at the covered pixels ``hit`` of :func:`covered`: ``(C, N)``."""
+    corners = faces.index_select(0, face)  # (N, 3)
+    bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
+    table = values.t()  # (C, V)
+    return sum(bary[i] * table.index_select(1, corners[:, i]) for i in range(3))
 
 
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
@@ -377,9 +390,5 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     Returns:
         ``(B, C, H, W)``.
     """
-    hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
-    corners = faces.index_select(0, fragments.face_id.reshape(-1).index_select(0, hit))  # (N, 3)
-    bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
-    table = values.t()  # (C, V)
-    on_hits = sum(bary[i] * table.index_select(1, corners[:, i]) for i in range(3))  # (C, N)
-    return _scatter_hits(on_hits, hit, fragments)
+    hit, face = covered(fragments)
+    return scatter_hits(interpolate_at(values, faces, fragments, hit, face), hit, fragments)

@@ -21,6 +21,7 @@ from .mesh import MeshBatch, face_normals
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
 from .relight import shade_in_tiles
 from .shading import FlatShading, GouraudShading, PhongShading, known_shininess
+from .textures import texture_image
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 #: Every field a rendered G-buffer can hold (what ``render --gbuffer`` writes).
@@ -62,6 +63,9 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
         out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
+    for name, textures in meshes.textures.items():
+        if name in out:  # the texture times the interpolated factor
+            out[name] = out[name] * texture_image(textures, meshes.uv, meshes.faces, fragments)
     if "normal" in fields:
         if face_normal:
             out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)

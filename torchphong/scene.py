@@ -89,9 +89,10 @@ def _transform(value: Any, where: str) -> np.ndarray:
     return matrix
 
 
-def _material(value: Any, where: str) -> dict[str, Any]:
+def _material(value: Any, where: str, base: dict[str, Any] = MATERIAL_DEFAULTS) -> dict[str, Any]:
+    """``value``'s material keys over ``base`` (the defaults, or a mesh file's own), resolved."""
     check_object(value, where, allowed=MATERIAL_DEFAULTS)
-    material = dict(MATERIAL_DEFAULTS, **value)
+    material = dict(base, **value)
     resolved = {}
     for name in ("ka", "kd", "ks"):
         resolved[name] = rgb(material[name], f"{where}.{name}")
@@ -131,7 +132,8 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
             raise InputError(f"{where}: give exactly one of 'path' and 'primitive'")
         transform = _transform(entry["transform"], f"{where}.transform") if "transform" in entry else None
         normals = _choice(entry.get("vertex_normals", "average"), f"{where}.vertex_normals", NORMAL_SOURCES)
-        material = _material(entry.get("material", {}), f"{where}.material")
+        given = entry.get("material", {})
+        _material(given, f"{where}.material")  # checked before any file is read
         if "path" in entry:
             check_object(entry, where, allowed=_MESH_KEYS)
             if not isinstance(entry["path"], str):
@@ -143,7 +145,10 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
         else:
             meshes = [Mesh.from_trimesh(_primitive(entry, where), transform=transform, vertex_normals=normals,
                                         name=where)]
-        loaded += [(mesh, material) for mesh in meshes]
+        # The scene's keys override the file's material, which overrides the defaults.
+        loaded += [(mesh, _material(given, f"{where}.material",
+                                    _material(mesh.material, f"{where}.path: {entry.get('path')}'s material")))
+                   for mesh in meshes]
     return loaded
 
 

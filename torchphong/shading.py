@@ -23,6 +23,7 @@ from .mesh import MeshBatch, face_normals
 from .raster import Fragments, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 from .specular_power import SPECULAR_POWERS, shared_shininess
+from .textures import texture_image
 
 
 def _hit(value: Tensor | None, mask: Tensor, safe_gradients: bool) -> Tensor | None:
@@ -254,6 +255,14 @@ class _MeshShading(_Shading):
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
                                   two_sided=self.two_sided, specular_power=self.specular_power)
 
+    def _composite(self, rgb: Tensor, fragments: Fragments, meshes: MeshBatch) -> Tensor:
+        """The per-pixel colours over the background, modulated by the ``kd`` texture where a
+        mesh has one (OpenGL fixed function's ``GL_MODULATE``: the texture multiplies the lit
+        colour; ``ks`` textures apply in Phong shading only)."""
+        if "kd" in meshes.textures and "kd" in meshes.materials:
+            rgb = rgb * texture_image(meshes.textures["kd"], meshes.uv.to(rgb.dtype), meshes.faces, fragments)
+        return over_background(rgb, fragments.mask, self.background)
+
 
 
 class GouraudShading(_MeshShading):
@@ -270,8 +279,7 @@ class GouraudShading(_MeshShading):
         batch = meshes.vertex_batch
         rgb = self._illuminate(meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch),
                                eye, _material(meshes.materials, meshes, batch))
-        return over_background(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments.mask,
-                               self.background)
+        return self._composite(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments, meshes)
 
 
 class FlatShading(_MeshShading):
@@ -290,4 +298,4 @@ class FlatShading(_MeshShading):
         rgb = self._illuminate(meshes.padded(corners.mean(dim=1), batch),
                                meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
                                eye, _material(materials, meshes, batch))
-        return over_background(face_values(meshes.packed(rgb, batch), fragments), fragments.mask, self.background)
+        return self._composite(face_values(meshes.packed(rgb, batch), fragments), fragments, meshes)
