@@ -11,6 +11,16 @@ class InputError(ValueError):
     """Bad input from a user: a file, a key, a shape or a value. The CLI maps it to exit 2."""
 
 
+class DamagedFile(InputError):
+    """A file that exists but is damaged: bytes that do not parse, truncated data,
+    non-finite values where a surface was hit.
+
+    In a dataset this is one bad frame, reported and skipped. A file that is missing, or
+    that reads but lacks what is needed (a channel, an array), is a mistake in the command
+    or the mapping, the same for every frame, and stops the job before anything is written.
+    """
+
+
 def check_vectors(name: str, x: Tensor, *, dim: int = 1, size: int = 3) -> None:
     """Raise unless ``x`` is a floating tensor with ``size`` entries along ``dim``."""
     if not x.is_floating_point():

@@ -6,6 +6,8 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
+
 from ._checks import InputError
 
 
@@ -53,6 +55,16 @@ def rgb(value: Any, where: str) -> list[float]:
     if isinstance(value, list):
         return vector3(value, where, minimum=0.0)
     return [number(value, where, minimum=0.0)] * 3
+
+
+def matrix4(value: Any, where: str) -> np.ndarray:
+    """A 4x4 matrix as a list of 4 rows (row-major, applied to column vectors), invertible."""
+    if not (isinstance(value, list) and len(value) == 4 and all(isinstance(r, list) and len(r) == 4 for r in value)):
+        raise InputError(f"{where}: expected a 4x4 list of rows")
+    matrix = np.array([[number(v, f"{where}[{i}][{j}]") for j, v in enumerate(row)] for i, row in enumerate(value)])
+    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+        raise InputError(f"{where}: the 3x3 part is singular")
+    return matrix
 
 
 def json_type(value: Any) -> str:

@@ -12,7 +12,9 @@ import torch
 
 from ._checks import InputError
 from .image_io import FORMATS, check_format, write_image
+from .exr_gbuffer import load_mapping
 from .lights_file import load_light_variants, read_lights_json
+from .random_lights import RandomLights
 from .render import render, render_with_gbuffer, samples_per_side
 from .renderer import SHADING_MODES
 from .scene import load_scene
@@ -76,13 +78,30 @@ def _parser() -> argparse.ArgumentParser:
     relight = commands.add_parser(
         "relight",
         help="relight G-buffer files under one or more light variants",
-        description="Shade G-buffer .npz files (CONTRACT section 6) under the lights of LIGHTS.json; "
-        "one image per input and variant: OUTDIR/STEM.EXT, or OUTDIR/STEM_K.EXT for several variants. "
-        "Existing outputs are skipped unless --overwrite; inputs are never modified.",
+        description="Shade G-buffer files (.npz, CONTRACT section 6, or multi-channel .exr; a folder stands for "
+        "the files in it) under the lights of LIGHTS.json, or under random lights per frame; one image per input "
+        "and variant: OUTDIR/STEM.EXT, or OUTDIR/STEM_K.EXT for several variants. Existing outputs are skipped "
+        "unless --overwrite; inputs are never modified. A damaged input is reported and skipped, and the run "
+        "exits 1 after writing the others.",
     )
-    relight.add_argument("gbuffers", nargs="+", metavar="GBUFFER", help="G-buffer .npz files")
-    relight.add_argument("--lights", required=True, metavar="LIGHTS.json",
-                         help="a list of lights, a list of such lists (variants), or an object with 'lights'")
+    relight.add_argument("gbuffers", nargs="+", metavar="GBUFFER",
+                         help="G-buffer files: .npz (section 6), or multi-channel .exr as other renderers write "
+                         "them (channels by --mapping); a folder stands for its .npz and .exr files")
+    source = relight.add_mutually_exclusive_group(required=True)
+    source.add_argument("--lights", metavar="LIGHTS.json",
+                        help="a list of lights, a list of such lists (variants), or an object with 'lights'")
+    source.add_argument("--random-lights", metavar="SPEC.json",
+                        help="random variants per frame: a lights file whose values may be {\"uniform\": [low, "
+                        "high]} or {\"choice\": [...]} (see torchphong.random_lights); writes STEM[_K].lights.json "
+                        "beside each image")
+    relight.add_argument("--variants", type=int, default=1, metavar="K",
+                         help="random variants per frame, with --random-lights (default 1)")
+    relight.add_argument("--seed", type=int, default=0, help="seed of --random-lights (default 0)")
+    relight.add_argument("--mapping", metavar="MAPPING.json", default=None,
+                         help="which EXR channels hold which G-buffer field, the eye, and the spaces "
+                         "(default: common pass names, see torchphong.exr_gbuffer)")
+    relight.add_argument("--workers", type=int, default=0,
+                         help="processes reading frames while the main one shades (default 0: the main one reads)")
     relight.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
     relight.add_argument("--format", choices=FORMATS, default="png", help="output format (default png)")
     relight.add_argument("--convention", choices=CONVENTIONS, default=None,
@@ -149,9 +168,16 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _relight(args: argparse.Namespace) -> int:
-    _, options, _ = read_lights_json(args.lights)
-    convention = args.convention or options.get("convention", "lecture")
-    variants = load_light_variants(args.lights, convention=convention)
+    if args.random_lights is not None:
+        variants = RandomLights.load(args.random_lights, count=args.variants, seed=args.seed,
+                                     convention=args.convention)
+        convention = variants.convention
+    else:
+        if args.variants != 1:
+            raise InputError("--variants applies to --random-lights; a lights file lists its own variants")
+        _, options, _ = read_lights_json(args.lights)
+        convention = args.convention or options.get("convention", "lecture")
+        variants = load_light_variants(args.lights, convention=convention)
     summary = run_relight(
         args.gbuffers,
         variants,
@@ -167,10 +193,15 @@ def _relight(args: argparse.Namespace) -> int:
         compile=args.compile,
         specular_power=args.specular_power,
         tile_pixels=args.tile_pixels,
+        mapping=None if args.mapping is None else load_mapping(args.mapping),
+        workers=args.workers,
         progress=not args.quiet,
     )
-    print(f"relight: wrote {summary['written']} image(s), skipped {summary['skipped']} existing", file=sys.stderr)
-    return 0
+    print(f"relight: wrote {summary.written} image(s), skipped {summary.skipped} existing"
+          + (f", {len(summary.failed)} damaged input(s) not read:" if summary.failed else ""), file=sys.stderr)
+    for source, why in summary.failed.items():
+        print(f"  {source}: {why}", file=sys.stderr)
+    return 1 if summary.failed else 0
 
 
 def _exit_on_sigterm(signum: int, frame: object) -> None:

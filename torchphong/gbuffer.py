@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,8 @@ import torch
 from torch import Tensor
 
 from ._atomic import atomic_output
-from ._checks import InputError
+from ._checks import DamagedFile, InputError
+from .exr_gbuffer import ChannelMapping, inspect_exr, load_exr_gbuffer
 
 #: Channels of every image-like field, in file order.
 CHANNELS = {
@@ -156,17 +158,23 @@ def _array_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     return headers
 
 
-def inspect_gbuffer(path: str | os.PathLike) -> tuple[int, int]:
+def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> tuple[int, int]:
     """Check a G-buffer file's arrays without loading them; return its ``(height, width)``.
+
+    An ``.exr`` is checked against its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
 
     Raises:
         InputError: naming the file and the missing or malformed array.
     """
     path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: G-buffer file does not exist")
+    if path.suffix.lower() == ".exr":
+        return inspect_exr(path, mapping)
     try:
         headers = _array_headers(path)
-    except (OSError, zipfile.BadZipFile, ValueError) as error:
-        raise InputError(f"{path}: not a readable G-buffer .npz ({error})") from None
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as error:
+        raise DamagedFile(f"{path}: not a readable G-buffer .npz ({error})") from None
     for name in REQUIRED:
         if name not in headers:
             raise InputError(f"{path}: G-buffer has no {name!r} array")
@@ -188,25 +196,31 @@ def inspect_gbuffer(path: str | os.PathLike) -> tuple[int, int]:
     return size
 
 
-def load_gbuffer(path: str | os.PathLike) -> GBuffer:
+def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> GBuffer:
     """Read a G-buffer ``.npz`` (CONTRACT section 6) as ``(1, C, H, W)`` tensors.
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
     (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``); ``position``, ``normal``,
-    ``mask`` and ``eye`` are required.
+    ``mask`` and ``eye`` are required. A multi-channel ``.exr`` as other renderers write
+    it is read through its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
 
     Raises:
         InputError: naming the file and the missing or malformed array.
     """
+    if Path(path).suffix.lower() == ".exr":
+        return load_exr_gbuffer(path, mapping)
     height, width = inspect_gbuffer(path)
     fields = {}
-    with np.load(path, allow_pickle=False) as arrays:
-        for name, channels in CHANNELS.items():
-            if name in arrays.files:
-                array = torch.from_numpy(np.ascontiguousarray(arrays[name]))
-                dtype = torch.int64 if name == "face_id" else torch.float32
-                fields[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
-        fields["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            for name, channels in CHANNELS.items():
+                if name in arrays.files:
+                    array = torch.from_numpy(np.ascontiguousarray(arrays[name]))
+                    dtype = torch.int64 if name == "face_id" else torch.float32
+                    fields[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
+            fields["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:  # data past the headers
+        raise DamagedFile(f"{path}: G-buffer data cannot be read ({type(error).__name__}: {error})") from None
     for name, value in MATERIAL_DEFAULTS.items():
         if name not in fields:
             fields[name] = torch.full((1, CHANNELS[name], height, width), value)

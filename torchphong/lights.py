@@ -14,6 +14,7 @@ Every emitting group answers one question, :meth:`incident`: for light ``k`` and
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -338,6 +339,29 @@ class Lights(nn.Module):
             sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
             if len(sizes - {1}) > 1:
                 raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
+
+    @staticmethod
+    def cat(variants: Sequence[Lights]) -> Lights:
+        """Concatenate along the batch axis: sample ``b`` lit by ``variants[b]``.
+
+        Every variant must have the same kinds and counts of lights (and the same
+        intensities present), as the variants of one scene or random spec do.
+        """
+        groups = {}
+        for kind in ("ambient", "directional", "point", "spot"):
+            present = [getattr(v, kind) for v in variants]
+            if all(g is None for g in present):
+                continue
+            if any(g is None for g in present) or len({g.count for g in present}) != 1:
+                raise InputError(f"cannot batch lights with different {kind} lights")
+            fields = {}
+            for name in present[0]._fields:
+                values = [getattr(g, name) for g in present]
+                if any((v is None) != (values[0] is None) for v in values):
+                    raise InputError(f"cannot batch {kind} lights with and without {name!r}")
+                fields[name] = None if values[0] is None else torch.cat(values)
+            groups[kind] = type(present[0])(**fields)
+        return Lights(**groups)
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

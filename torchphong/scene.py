@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from ._checks import InputError
-from ._json_values import check_object, json_type, number, rgb, vector3
+from ._json_values import check_object, json_type, matrix4, number, rgb, vector3
 from .camera import PROJECTIONS, Camera
 from .lights import Lights
 from .lights_file import parse_lights
@@ -80,15 +80,6 @@ def _boolean(value: Any, where: str) -> bool:
     return value
 
 
-def _transform(value: Any, where: str) -> np.ndarray:
-    if not (isinstance(value, list) and len(value) == 4 and all(isinstance(r, list) and len(r) == 4 for r in value)):
-        raise InputError(f"{where}: expected a 4x4 list of rows")
-    matrix = np.array([[number(v, f"{where}[{i}][{j}]") for j, v in enumerate(row)] for i, row in enumerate(value)])
-    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
-        raise InputError(f"{where}: the 3x3 part is singular")
-    return matrix
-
-
 def _material(value: Any, where: str, base: dict[str, Any] = MATERIAL_DEFAULTS) -> dict[str, Any]:
     """``value``'s material keys over ``base`` (the defaults, or a mesh file's own), resolved."""
     check_object(value, where, allowed=MATERIAL_DEFAULTS)
@@ -130,7 +121,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
             raise InputError(f"{where}: expected an object, got {json_type(entry)}")
         if ("path" in entry) == ("primitive" in entry):
             raise InputError(f"{where}: give exactly one of 'path' and 'primitive'")
-        transform = _transform(entry["transform"], f"{where}.transform") if "transform" in entry else None
+        transform = matrix4(entry["transform"], f"{where}.transform") if "transform" in entry else None
         normals = _choice(entry.get("vertex_normals", "average"), f"{where}.vertex_normals", NORMAL_SOURCES)
         given = entry.get("material", {})
         _material(given, f"{where}.material")  # checked before any file is read
