@@ -15,6 +15,7 @@ from .image_io import FORMATS, check_format, write_image
 from .exr_gbuffer import load_mapping
 from .lights_file import load_light_variants, read_lights_json
 from .random_lights import RandomLights
+from .ray_relight import run_relight_on_ray
 from .render import render, render_with_gbuffer, samples_per_side
 from .renderer import SHADING_MODES
 from .scene import load_scene
@@ -102,6 +103,11 @@ def _parser() -> argparse.ArgumentParser:
                          "(default: common pass names, see torchphong.exr_gbuffer)")
     relight.add_argument("--workers", type=int, default=0,
                          help="processes reading frames while the main one shades (default 0: the main one reads)")
+    relight.add_argument("--ray", action="store_true",
+                         help="run the job on Ray Data (pip install 'torchphong[ray]'): a local Ray, or the "
+                         "cluster at --ray-address; inputs and outputs on a file system every worker sees")
+    relight.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                         help="the Ray cluster to connect to, as ray.init(address=...) takes it (implies --ray)")
     relight.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
     relight.add_argument("--format", choices=FORMATS, default="png", help="output format (default png)")
     relight.add_argument("--convention", choices=CONVENTIONS, default=None,
@@ -178,25 +184,17 @@ def _relight(args: argparse.Namespace) -> int:
         _, options, _ = read_lights_json(args.lights)
         convention = args.convention or options.get("convention", "lecture")
         variants = load_light_variants(args.lights, convention=convention)
-    summary = run_relight(
-        args.gbuffers,
-        variants,
-        args.output,
-        fmt=args.format,
-        batch_size=args.batch_size,
-        device=_device(args.device),
-        dtype=DTYPES[args.dtype],
-        convention=convention,
-        two_sided=bool(args.two_sided),
-        background=args.background,
-        overwrite=args.overwrite,
-        compile=args.compile,
-        specular_power=args.specular_power,
-        tile_pixels=args.tile_pixels,
-        mapping=None if args.mapping is None else load_mapping(args.mapping),
-        workers=args.workers,
-        progress=not args.quiet,
-    )
+    common = dict(fmt=args.format, batch_size=args.batch_size, dtype=DTYPES[args.dtype], convention=convention,
+                  two_sided=bool(args.two_sided), background=args.background, overwrite=args.overwrite,
+                  specular_power=args.specular_power, tile_pixels=args.tile_pixels,
+                  mapping=None if args.mapping is None else load_mapping(args.mapping))
+    if args.ray or args.ray_address is not None:
+        if args.device != "cpu" or args.workers or args.compile:
+            raise InputError("--ray shades on the CPU of each Ray worker: leave out --device, --workers and --compile")
+        summary = run_relight_on_ray(args.gbuffers, variants, args.output, address=args.ray_address, **common)
+    else:
+        summary = run_relight(args.gbuffers, variants, args.output, device=_device(args.device),
+                              compile=args.compile, workers=args.workers, progress=not args.quiet, **common)
     print(f"relight: wrote {summary.written} image(s), skipped {summary.skipped} existing"
           + (f", {len(summary.failed)} damaged input(s) not read:" if summary.failed else ""), file=sys.stderr)
     for source, why in summary.failed.items():

@@ -131,6 +131,106 @@ def _sidecar(image: Path) -> Path:
     return image.with_name(image.name.rsplit(".", 1)[0] + ".lights.json")
 
 
+@dataclass
+class Shader:
+    """Shades batches of frames under every variant and writes their images: the part of a
+    job that runs where the frames are (this process, or a Ray worker; it pickles).
+
+    Attributes:
+        variants: fixed :class:`~torchphong.lights.Lights` per variant, or :class:`RandomLights`.
+        options: :class:`~torchphong.shading.PhongShading` keyword arguments.
+        work: the job's pixel-lights (for the compile-or-not decision); None for a single call.
+    """
+
+    variants: Sequence[Lights] | RandomLights
+    options: dict
+    device: torch.device | str = "cpu"
+    dtype: torch.dtype = torch.float32
+    compile: bool | None = None
+    tile_pixels: int = DEFAULT_TILE_PIXELS
+    work: int | None = None
+
+    @property
+    def random(self) -> RandomLights | None:
+        return self.variants if isinstance(self.variants, RandomLights) else None
+
+    @property
+    def count(self) -> int:
+        return self.random.count if self.random is not None else len(self.variants)
+
+    def stage(self, lights: Lights) -> PhongShading:
+        # Lights keep their own (float64) dtype: they are cast per use, see lights.offset_to.
+        return PhongShading(lights, **self.options).to(device=self.device)
+
+    def light_count(self) -> int:
+        return light_count(self.stage(self.random.lights("count", 0) if self.random else self.variants[0]))
+
+    def write(self, frames: Sequence[Frame], gbuffers: Sequence[GBuffer], wanted: set[Path]) -> int:
+        """Shade ``frames`` (one image size) and write their ``wanted`` outputs; how many were written."""
+        with torch.inference_mode():
+            gbuffer, shininess = fit_to_data(GBuffer.cat(list(gbuffers)).to(self.device, self.dtype))
+            written = 0
+            for k in range(self.count):
+                targets = [f.outputs[k] for f in frames]
+                if wanted.isdisjoint(targets):
+                    continue
+                if self.random is None:
+                    lights, drawn = self.variants[k], None
+                else:
+                    drawn = [self.random.draw(f.source.stem, k) for f in frames]
+                    lights = Lights.cat([self.random.parse(d) for d in drawn])
+                fitted = self.stage(lights).specialized(shininess=shininess)
+                images = run_stage(fitted, gbuffer, compile=self.compile, work=self.work,
+                                   eager=lambda: shade_in_tiles(fitted, gbuffer, self.tile_pixels))  # noqa: B023
+                for b, (target, image) in enumerate(zip(targets, images)):
+                    if target not in wanted:
+                        continue
+                    if drawn is not None:  # the lights first: an image on disk always has its lights
+                        with atomic_output(_sidecar(target)) as tmp:
+                            Path(tmp).write_text(json.dumps(drawn[b]))
+                    write_image(target, image)
+                    written += 1
+            return written
+
+
+@dataclass
+class RelightJob:
+    """A checked job: its frames, the outputs still wanted, and the frames that need work."""
+
+    frames: list[Frame]
+    wanted: set[Path]
+    pending: list[Frame]
+    summary: Summary
+
+    @staticmethod
+    def plan(inputs: Sequence[os.PathLike | str], shader: Shader, outdir: os.PathLike | str, *, fmt: str,
+             batch_size: int, overwrite: bool, mapping: ChannelMapping | None) -> RelightJob:
+        """Check everything, name the outputs, and clear stale partial files; nothing is written
+        if a check fails. Sets ``shader.work``."""
+        check_format(fmt)
+        if batch_size < 1:
+            raise InputError(f"batch size must be positive, got {batch_size}")
+        if not shader.count:
+            raise InputError("no light variants given")
+        outdir = Path(outdir)
+        if outdir.exists() and not outdir.is_dir():
+            raise InputError(f"{outdir}: output path exists and is not a directory")
+        frames, damaged = plan_outputs(inputs, shader.count, outdir, fmt, mapping)
+        # Decided once: the outputs to write (all with --overwrite, else those not there yet).
+        wanted = {path for frame in frames for path in frame.outputs if overwrite or not path.exists()}
+        pending = [frame for frame in frames if wanted.intersection(frame.outputs)]
+        outdir.mkdir(parents=True, exist_ok=True)
+        for path in wanted:
+            remove_stale_partials(path)
+            if shader.random is not None:
+                remove_stale_partials(_sidecar(path))
+        # The whole job's pixel-lights, for the compile-or-not decision (an upper bound: array headers).
+        shader.work = sum(len(wanted.intersection(f.outputs)) * f.size[0] * f.size[1]
+                          for f in pending) * shader.light_count()
+        summary = Summary(skipped=sum(len(f.outputs) for f in frames) - len(wanted), failed=dict(damaged))
+        return RelightJob(frames, wanted, pending, summary)
+
+
 def run_relight(
     inputs: Sequence[os.PathLike | str],
     variants: Sequence[Lights] | RandomLights,
@@ -151,75 +251,31 @@ def run_relight(
     workers: int = 0,
     progress: bool = True,
 ) -> Summary:
-    """Relight every input under every variant; return the :class:`Summary`.
+    """Relight every input under every variant in this process (``workers`` reading); return
+    the :class:`Summary`.
 
     Raises:
         InputError: a bad input, format or option; raised before any file is written.
     """
-    check_format(fmt)
-    if batch_size < 1:
-        raise InputError(f"batch size must be positive, got {batch_size}")
     if workers < 0:
         raise InputError(f"workers must be 0 or more, got {workers}")
-    random = variants if isinstance(variants, RandomLights) else None
-    count = random.count if random is not None else len(variants)
-    if not count:
-        raise InputError("no light variants given")
-    outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise InputError(f"{outdir}: output path exists and is not a directory")
-    frames, damaged = plan_outputs(inputs, count, outdir, fmt, mapping)
-    # Decided once: the outputs to write (all with --overwrite, else those not there yet).
-    wanted = {path for frame in frames for path in frame.outputs if overwrite or not path.exists()}
-    pending = [frame for frame in frames if wanted.intersection(frame.outputs)]
-    outdir.mkdir(parents=True, exist_ok=True)
-    for path in wanted:
-        remove_stale_partials(path)
-        if random is not None:
-            remove_stale_partials(_sidecar(path))
-
-    def stage(lights: Lights) -> PhongShading:
-        # Lights keep their own (float64) dtype: they are cast per use, see lights.offset_to.
-        return PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
-                            specular_power=specular_power).to(device=device)
-
-    fixed = None if random is not None else [stage(lights) for lights in variants]
-    lights_per_frame = light_count(fixed[0] if fixed else stage(random.lights("count", 0)))
-    # The whole job's pixel-lights, for the compile-or-not decision (an upper bound: array headers).
-    work = sum(len(wanted.intersection(f.outputs)) * f.size[0] * f.size[1] for f in pending) * lights_per_frame
-
-    summary = Summary(skipped=sum(len(f.outputs) for f in frames) - len(wanted), failed=dict(damaged))
+    shader = Shader(variants, dict(convention=convention, two_sided=two_sided, background=background,
+                                   specular_power=specular_power), device, dtype, compile, tile_pixels)
+    job = RelightJob.plan(inputs, shader, outdir, fmt=fmt, batch_size=batch_size, overwrite=overwrite,
+                          mapping=mapping)
+    pending, summary = job.pending, job.summary
     loader = DataLoader(FrameFiles(pending, mapping), batch_sampler=_batches(pending, batch_size),
                         num_workers=workers, collate_fn=_as_list)
-    with tqdm(total=len(wanted), unit="image", disable=not progress, desc="relight") as bar, torch.inference_mode():
+    with tqdm(total=len(job.wanted), unit="image", disable=not progress, desc="relight") as bar:
         for items in loader:
             for index, failure in items:
                 if isinstance(failure, str):
                     summary.failed[str(pending[index].source)] = failure
                     bar.write(f"relight: skipped {pending[index].source}: {failure}", file=sys.stderr)
-                    bar.update(len(wanted.intersection(pending[index].outputs)))
+                    bar.update(len(job.wanted.intersection(pending[index].outputs)))
             batch = [(pending[index], g) for index, g in items if not isinstance(g, str)]
-            if not batch:
-                continue
-            gbuffer, shininess = fit_to_data(GBuffer.cat([g for _, g in batch]).to(device, dtype))  # once for every variant
-            for k in range(count):
-                targets = [f.outputs[k] for f, _ in batch]
-                if wanted.isdisjoint(targets):
-                    continue
-                if random is None:
-                    fitted = fixed[k].specialized(shininess=shininess)
-                else:
-                    drawn = [random.draw(f.source.stem, k) for f, _ in batch]
-                    fitted = stage(Lights.cat([random.parse(d) for d in drawn])).specialized(shininess=shininess)
-                images = run_stage(fitted, gbuffer, compile=compile, work=work,
-                                   eager=lambda: shade_in_tiles(fitted, gbuffer, tile_pixels))  # noqa: B023
-                for b, (target, image) in enumerate(zip(targets, images)):
-                    if target not in wanted:
-                        continue
-                    if random is not None:  # the lights first: an image on disk always has its lights
-                        with atomic_output(_sidecar(target)) as tmp:
-                            Path(tmp).write_text(json.dumps(drawn[b]))
-                    write_image(target, image)
-                    summary.written += 1
-                    bar.update(1)
+            if batch:
+                written = shader.write([f for f, _ in batch], [g for _, g in batch], job.wanted)
+                summary.written += written
+                bar.update(written)
     return summary
