@@ -7,7 +7,8 @@
    shading's ``tile_pixels``; what remains is the G-buffer and image of the frame.
 2. ``torchphong relight`` of ``--frames`` G-buffers of ``--frame-size`` squared (links to
    one file), 4 point lights, PNG output. Bounded by ``--batch-size`` frames in memory at
-   once and ``--tile-pixels``, whatever the number of frames.
+   once and ``--tile-pixels``, whatever the number of frames; with ``--workers`` reading,
+   by ``2 * workers + 1`` batches (the largest worker's peak is given beside the main one).
 """
 
 from __future__ import annotations
@@ -36,15 +37,17 @@ print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before / 
 RELIGHT = """
 import json, resource, sys, time, torch, torchphong as tp
 from torchphong.relight_job import run_relight
-folder, frames, batch = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+folder, frames, batch, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 from pathlib import Path
 inputs = [Path(folder) / f"frame{i:03d}.npz" for i in range(frames)]
 lights = [{"type": "point", "position": [3 * (i % 4) - 4.5, 2.0, 3.0], "color": 0.5} for i in range(4)]
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 start = time.perf_counter()
-run_relight(inputs, [tp.load_lights(lights)], Path(folder) / "out", fmt="png", batch_size=batch, progress=False)
+run_relight(inputs, [tp.load_lights(lights)], Path(folder) / "out", fmt="png", batch_size=batch, progress=False,
+            workers=workers)
 print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before / 1024,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
 """
 
 
@@ -59,15 +62,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=64)
     parser.add_argument("--frame-size", type=int, default=1024)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     args = parser.parse_args(argv)
     import torchphong as tp
 
     print("$ python examples/memory_bounds.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-    print("\n| job | seconds | peak RSS MB | of which before the job |")
-    print("|---|---|---|---|")
+    print("\n| job | seconds | peak RSS MB | of which before the job | largest reader process MB |")
+    print("|---|---|---|---|---|")
     r = run(RENDER, args.render_size)
     print(f"| render {args.render_size}x{args.render_size}, 20k faces | {r['seconds']:.1f} | {r['peak_mb']:.0f} | "
-          f"{r['before_mb']:.0f} |")
+          f"{r['before_mb']:.0f} | - |")
     with tempfile.TemporaryDirectory() as folder:
         first = Path(folder) / "frame000.npz"
         tp.sphere_gbuffer(height=args.frame_size, width=args.frame_size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
@@ -75,11 +79,13 @@ def main(argv: list[str] | None = None) -> None:
         for i in range(1, args.frames):
             (Path(folder) / f"frame{i:03d}.npz").symlink_to(first)
         for batch in args.batch_sizes:
-            r = run(RELIGHT, folder, args.frames, batch)
-            print(f"| relight {args.frames} x {args.frame_size}x{args.frame_size}, batch {batch} | "
-                  f"{r['seconds']:.1f} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} |")
-            for png in (Path(folder) / "out").glob("*.png"):
-                png.unlink()
+            for workers in args.workers:
+                r = run(RELIGHT, folder, args.frames, batch, workers)
+                reader = f"{r['worker_mb']:.0f}" if workers else "-"
+                print(f"| relight {args.frames} x {args.frame_size}x{args.frame_size}, batch {batch}, workers "
+                      f"{workers} | {r['seconds']:.1f} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} | {reader} |")
+                for png in (Path(folder) / "out").glob("*.png"):
+                    png.unlink()
 
 
 if __name__ == "__main__":

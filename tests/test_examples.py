@@ -161,9 +161,10 @@ def test_speed_accuracy_smoke(capsys):
 
 def test_memory_bounds_smoke(capsys):
     namespace = runpy.run_path("examples/memory_bounds.py")
-    namespace["main"](["--render-size", "32", "--frames", "3", "--frame-size", "16", "--batch-sizes", "1", "2"])
+    namespace["main"](["--render-size", "32", "--frames", "3", "--frame-size", "16", "--batch-sizes", "1", "2",
+                       "--workers", "0", "1"])
     out = capsys.readouterr().out
-    assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2 |" in out
+    assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2, workers 1 |" in out
 
 
 def test_scaling_smoke(capsys):
