@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"| {max(m.absolute_error for m in held):.1e} | {max(m.relative_error for m in held):.1e} "
               f"| {max(m.fast_bound_used for m in held):.2g} | {finite} of {len(held)} | {grads} of {len(measured)} "
               f"| {worst.kind}, {worst.distance:g}, {worst.incidence:g}, {worst.normal_scale:g}, {worst.shininess:g} |")
-    print(f"\nbounds (relative, absolute per unit S): "
+    print("\nbounds (relative, absolute per unit S): "
           + ", ".join(f"{str(d).removeprefix('torch.')} {r:g}, {a:g}" for d, (r, a) in BOUNDS.items())
           + f"; {time.perf_counter() - start:.0f} s")
     return rows

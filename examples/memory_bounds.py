@@ -20,33 +20,40 @@ import sys
 import tempfile
 from pathlib import Path
 
-RENDER = """
+#: Peak resident memory of this process in MB: the kernel's high-water mark (VmHWM), which
+#: starts afresh at exec; ru_maxrss would carry over the spawning process's peak.
+PEAK = """
+def peak_mb():
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmHWM")) / 1024
+"""
+
+RENDER = PEAK + """
 import json, resource, sys, time, torch, torchphong as tp
 size = int(sys.argv[1])
 scene = tp.load_scene({"image": {"width": size, "height": size},
                        "meshes": [{"primitive": "icosphere", "subdivisions": 5, "material": {"kd": 0.8, "ks": 0.5}}],
                        "lights": [{"type": "point", "position": [2, 2, 3], "color": 1}]})
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak_mb()
 start = time.perf_counter()
 with torch.inference_mode():
     image = tp.render(scene)
-print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before / 1024,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before, "peak_mb": peak_mb()}))
 """
 
-RELIGHT = """
+RELIGHT = PEAK + """
 import json, resource, sys, time, torch, torchphong as tp
 from torchphong.relight_job import run_relight
 folder, frames, batch, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 from pathlib import Path
 inputs = [Path(folder) / f"frame{i:03d}.npz" for i in range(frames)]
 lights = [{"type": "point", "position": [3 * (i % 4) - 4.5, 2.0, 3.0], "color": 0.5} for i in range(4)]
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak_mb()
 start = time.perf_counter()
 run_relight(inputs, [tp.load_lights(lights)], Path(folder) / "out", fmt="png", batch_size=batch, progress=False,
             workers=workers)
-print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before / 1024,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+# The readers are forked: their peak counts the pages they share with this process.
+print(json.dumps({"seconds": time.perf_counter() - start, "before_mb": before, "peak_mb": peak_mb(),
                   "worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
 """
 
@@ -67,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     import torchphong as tp
 
     print("$ python examples/memory_bounds.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-    print("\n| job | seconds | peak RSS MB | of which before the job | largest reader process MB |")
+    print("\n| job | seconds | peak RSS MB | of which before the job | largest reader process MB (shared pages too) |")
     print("|---|---|---|---|---|")
     r = run(RENDER, args.render_size)
     print(f"| render {args.render_size}x{args.render_size}, 20k faces | {r['seconds']:.1f} | {r['peak_mb']:.0f} | "

@@ -212,6 +212,7 @@ def test_damaged_frames_are_skipped_and_listed(dataset, capsys):
     (root / "frames" / "zz.exr").write_bytes(b"\x76\x2f\x31\x01garbage")
     (root / "lights.json").write_text(json.dumps([{"type": "point", "position": [1, 2, 3], "color": 1}]))
     inputs = [str(p) for p in sorted((root / "frames").iterdir())]
+    before = _outputs(root / "frames")
     status = main(["relight", str(root / "frames"), "--lights", str(root / "lights.json"), "-o", str(root / "out"), "--quiet",
                    "--format", "npy", "--workers", "2"])
     err = capsys.readouterr().err
@@ -219,6 +220,8 @@ def test_damaged_frames_are_skipped_and_listed(dataset, capsys):
     written = sorted(p.name for p in (root / "out").iterdir())
     assert written == [f"f{i:02d}.npy" for i in range(12) if i not in (3, 7)]
     assert "3 damaged input(s)" in err and all(name in err for name in ("f03.npz", "f07.npz", "zz.exr"))
+    assert _outputs(root / "frames") == before  # inputs only read
+    assert sorted(p.name for p in root.iterdir()) == ["frames", "lights.json", "out", "spec.json"]  # nothing else
     # Nothing but damaged frames: an error, nothing written.
     assert main(["relight", inputs[3], "--lights", str(root / "lights.json"), "-o", str(root / "none")]) == 2
     assert not (root / "none").exists()
