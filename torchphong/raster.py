@@ -37,6 +37,9 @@ from ._checks import InputError
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
 #: vertices within 2^17 pixels of the image.
 SUBPIXEL = 256
+#: Edge functions of snapped positions at pixel centres are multiples of this (1/SUBPIXEL
+#: in the coefficients, 1/2 in the centres, 1/SUBPIXEL^2 in the constant).
+TIE_QUANTUM = 1.0 / SUBPIXEL**2
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
@@ -78,7 +81,8 @@ def perspective_correct(screen_bary: Tensor, w: Tensor) -> Tensor:
         [[0.75, 0.25, 0.0]]
     """
     weighted = screen_bary / w
-    return weighted / weighted.sum(dim=-1, keepdim=True)
+    total = weighted[..., 0:1] + weighted[..., 1:2] + weighted[..., 2:3]  # a sum over a size-3 dim, unrolled
+    return weighted / total
 
 
 def _clip_near(
@@ -95,7 +99,8 @@ def _clip_near(
     Returns:
         ``(clip, depth, source, bary)`` of the ``T`` triangles kept: ``(T, 3, 4)``,
         ``(T, 3)``, ``(T,)`` the face each came from, and ``(T, 3, 3)`` the barycentrics
-        of each corner with respect to that face.
+        of each corner with respect to that face, or None when no triangle was clipped
+        (every corner is then its face's own corner).
     """
     faces = torch.arange(len(corners_clip), device=corners_clip.device)
     behind = corners_depth < near[:, None]
@@ -143,6 +148,8 @@ def _clip_near(
                 faces[chosen],
                 torch.stack([b for _, _, b in tri], dim=1),
             ))
+    if len(pieces) == 1:
+        return pieces[0][0], pieces[0][1], pieces[0][2], None
     return tuple(torch.cat(parts) for parts in zip(*pieces))
 
 
@@ -252,14 +259,17 @@ def rasterize(
         order = torch.nonzero(drawn).squeeze(1)
         x, y, area, orientation = x[order], y[order], area[order], orientation[order]
         exact_x, exact_y, exact_area = exact_x[order], exact_y[order], exact_area[order]
-        clip_w, depth, source, corner_bary, image = clip[order, :, 3], depth[order], source[order], \
-            corner_bary[order], image[order]
+        clip_w, depth, source, image = clip[order, :, 3], depth[order], source[order], image[order]
+        corner_bary = None if corner_bary is None else corner_bary[order]
 
 
         # Each edge function as A x + B y + C per triangle, times the orientation (so that it is
         # positive inside); exact for snapped coordinates. Edge i is opposite corner i.
         edge_coef = _edge_coefficients(x, y, orientation)  # (T, 3, 3)
-        owns_tie = _owns_tie(edge_coef[..., 0], edge_coef[..., 1])  # (T, 3)
+        # The top-left rule folded into C: the edge functions of snapped positions at pixel
+        # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
+        # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
+        edge_coef[..., 2] += _owns_tie(edge_coef[..., 0], edge_coef[..., 1]) * (0.5 * TIE_QUANTUM)
         bary_coef = _edge_coefficients(exact_x, exact_y, 1.0 / exact_area[:, None])  # screen barycentrics
 
         # 3. Candidate pixels: for every row of pixel centres a triangle spans, the centres
@@ -291,27 +301,25 @@ def rasterize(
                 continue
             # Per-row tables of this chunk, so that each candidate needs one row of one table.
             # Along a row the edge function is A x + K with K = B y + C (still exact).
-            # ``test_table``: A (3), K (3), tie ownership (3), and the row's first x.
-            # ``hit_table``: screen-barycentric A (3) and K (3), clip w (3), view depth (3).
+            # ``test_table``: A (3), K (3); ``hit_table``: screen-barycentric A (3) and K (3),
+            # clip w (3), view depth (3).
             rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi].double()[:, None] + 0.5
             row_coef, row_bary = edge_coef.index_select(0, rows_tri), bary_coef.index_select(0, rows_tri)
-            test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y + row_coef[..., 2],
-                                    owns_tie.index_select(0, rows_tri).double(), item_x0[lo:hi].double()[:, None]], 1)
+            test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y + row_coef[..., 2]], 1)
             hit_table = torch.cat([row_bary[..., 0], row_bary[..., 1] * row_y + row_bary[..., 2],
                                    clip_w.index_select(0, rows_tri), depth.index_select(0, rows_tri)], 1)
             counts = item_count[lo:hi]
-            row = torch.repeat_interleave(test_table, counts, dim=0)  # (N, 10)
-            first = torch.cumsum(counts, 0) - counts
+            row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
             # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
-            row[:, 9] -= torch.repeat_interleave(first.double(), counts)
-            px = row[:, 9] + torch.arange(len(row), device=device, dtype=torch.float64)
+            start_x = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
+            px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
 
-            # 4. Inside test at pixel centres, top-left rule on ties.
-            e = row[:, 0:3] * (px + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
-            inside = ((e > 0) | ((e == 0) & (row[:, 6:9] > 0))).all(dim=1)
-            hit = torch.nonzero(inside).squeeze(1)
-            local = torch.searchsorted(torch.cumsum(counts, 0), hit, right=True)  # the row of each hit
-            px = px.index_select(0, hit).to(torch.int64)
+            # 4. Inside test at pixel centres, top-left rule on ties (folded into K).
+            row = test_table.index_select(0, row_of)  # (N, 6)
+            e = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
+            hit = torch.nonzero(e.amin(dim=1) > 0).squeeze(1)
+            local = row_of.index_select(0, hit)  # the row of each hit
+            px = px.index_select(0, hit)
             tri = rows_tri.index_select(0, local)
             img = image.index_select(0, tri)
             pixel = (img * height + item_y[lo:hi].index_select(0, local)) * width + px
@@ -322,7 +330,7 @@ def rasterize(
 
             # 5. Perspective-correct barycentrics and depth.
             bary = perspective_correct(screen_bary, row[:, 6:9])
-            frag_depth = (bary * row[:, 9:12]).sum(dim=1)
+            frag_depth = bary[:, 0] * row[:, 9] + bary[:, 1] * row[:, 10] + bary[:, 2] * row[:, 11]
 
             # 6. Depth test: nearest wins, ties to the lower face index; outside [near, far] never.
             visible = (frag_depth >= near.index_select(0, img)) & (frag_depth <= far.index_select(0, img))
@@ -332,10 +340,12 @@ def rasterize(
             key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
             won = torch.nonzero((frag_key == key.index_select(0, pixel)) & visible).squeeze(1)
             won_pixel = pixel.index_select(0, won)
-            winner_face[won_pixel] = frag_face.index_select(0, won)
-            face_bary = torch.bmm(bary.index_select(0, won)[:, None, :],
-                                  corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
-            winner_bary[:, won_pixel] = face_bary.T
+            winner_face.index_copy_(0, won_pixel, frag_face.index_select(0, won))
+            face_bary = bary.index_select(0, won)
+            if corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
+                face_bary = torch.bmm(face_bary[:, None, :],
+                                      corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
+            winner_bary.index_copy_(1, won_pixel, face_bary.T)
 
         mask = winner_face >= 0
         depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
@@ -377,7 +387,8 @@ def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Ten
     corners = faces.index_select(0, face)  # (N, 3)
     bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
     table = values.t()  # (C, V)
-    return sum(bary[i] * table.index_select(1, corners[:, i]) for i in range(3))
+    return (bary[0] * table.index_select(1, corners[:, 0]) + bary[1] * table.index_select(1, corners[:, 1])
+            + bary[2] * table.index_select(1, corners[:, 2]))
 
 
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
