@@ -121,3 +121,69 @@ def test_phong_colours_match_mesa(gl):
     difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
     assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995  # the contract's bound
     assert difference.max() < 1e-5  # measured: 9.8e-7
+
+
+TEXTURE_VERTEX = """#version 330
+uniform mat4 clip_from_world;
+in vec3 position; in vec2 uv; out vec2 st;
+void main() { st = uv; gl_Position = clip_from_world * vec4(position, 1.0); }"""
+TEXTURE_FRAGMENT = """#version 330
+uniform sampler2D kd; in vec2 st; out vec4 color;
+void main() { color = vec4(texture(kd, st).rgb, 1.0); }  // kd times n.l = 1 (light head-on)"""
+
+
+def test_texture_sampling_matches_mesa(gl, tmp_path):
+    """A tilted quad whose UVs run from -0.6 to 1.7 (so the texture repeats), in perspective:
+    sRGB decoding, bilinear filtering between texel centres, GL_REPEAT and v up agree with
+    an sRGB texture sampled by llvmpipe (GL_LINEAR, no mipmaps)."""
+    import torchphong as tp
+    from PIL import Image
+
+    moderngl, context = gl
+    rng = np.random.default_rng(4)
+    texels = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)  # rows top to bottom
+    Image.fromarray(texels).save(tmp_path / "tex.png")
+    corners = np.array([[-1.0, -0.8, 0.3], [1.1, -0.9, -0.4], [0.9, 1.0, -0.3], [-1.1, 0.8, 0.4]])
+    uv = np.array([[-0.6, -0.5], [1.7, -0.4], [1.6, 1.5], [-0.5, 1.4]])
+    obj = "mtllib quad.mtl\n" + "".join(f"v {x} {y} {z}\n" for x, y, z in corners) + \
+        "".join(f"vt {u} {v}\n" for u, v in uv) + "usemtl m\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n"
+    (tmp_path / "quad.obj").write_text(obj)
+    (tmp_path / "quad.mtl").write_text("newmtl m\nKd 1 1 1\nmap_Kd tex.png\n")
+    normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+    normal /= np.linalg.norm(normal)
+    height, width = 72, 96
+    eye = [0.2, 0.3, 3.0]
+    scene = tp.load_scene({
+        "image": {"width": width, "height": height},
+        "camera": {"eye": eye, "target": [0, 0, 0], "fov_y": 50.0, "near": 0.1, "far": 20.0},
+        "meshes": [{"path": str(tmp_path / "quad.obj")}],
+        "lights": [{"type": "directional", "direction": (-normal).tolist(), "diffuse": 1}]})
+    ours = tp.render(scene, shading="flat")[0].permute(1, 2, 0).numpy()  # flat: n.l = 1 exactly
+
+    program = context.program(vertex_shader=TEXTURE_VERTEX, fragment_shader=TEXTURE_FRAGMENT)
+    camera = scene.camera
+    program["clip_from_world"].write((camera.clip_from_view[0] @ camera.view_from_world[0]).T.float().numpy().tobytes())
+    texture = context.texture((7, 5), 3, np.flipud(texels).tobytes(), internal_format=0x8C41)  # GL_SRGB8; row 0 = v 0
+    texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+    texture.repeat_x = texture.repeat_y = True
+    texture.use(0)
+    data = np.hstack([corners, uv]).astype("f4")
+    vao = context.vertex_array(program, [(context.buffer(data.tobytes()), "3f 2f", "position", "uv")],
+                               context.buffer(np.array([0, 1, 2, 0, 2, 3], dtype="i4").tobytes()))
+    target = context.framebuffer([context.texture((width, height), 4, dtype="f4")],
+                                 context.depth_renderbuffer((width, height)))
+    target.use()
+    target.clear(0, 0, 0, 0)
+    vao.render()
+    mesa = np.flipud(np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4))
+    covered = mesa[..., 3] > 0
+    interior = covered.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            interior &= np.roll(covered, shift, axis=axis)
+    difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
+    assert interior.sum() > 2000
+    # llvmpipe filters with 8-bit sub-texel weights and decodes sRGB by table (measured:
+    # 1.1e-3 at most, 5e-4 on average); a flipped v, a missing decode or clamping instead of
+    # repeating would be off by tenths.
+    assert difference.max() < 5e-3 and difference.mean() < 1e-3, (difference.max(), difference.mean())
