@@ -66,6 +66,25 @@ def test_coverage_and_depth_match_mesa(gl, eye, size):
     np.testing.assert_allclose(fragments.depth[0, 0].numpy()[both], mesa[..., 0][both], rtol=1e-4)
 
 
+def _draw_rgba(gl, vao, height, width) -> tuple[np.ndarray, np.ndarray]:
+    """Draw ``vao`` (depth-tested) into a float RGBA target: the image ``(H, W, 4)``, rows from
+    the top, and its interior, the covered pixels whose four neighbours are covered too."""
+    moderngl, context = gl
+    target = context.framebuffer([context.texture((width, height), 4, dtype="f4")],
+                                 context.depth_renderbuffer((width, height)))
+    target.use()
+    target.clear(0, 0, 0, 0)
+    context.enable(moderngl.DEPTH_TEST)
+    vao.render()
+    mesa = np.flipud(np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4))
+    covered = mesa[..., 3] > 0
+    interior = covered.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            interior &= np.roll(covered, shift, axis=axis)
+    return mesa, interior
+
+
 PHONG_VERTEX = """#version 330
 uniform mat4 clip_from_world;
 in vec3 position; in vec3 normal; out vec3 p; out vec3 n;
@@ -106,18 +125,7 @@ def test_phong_colours_match_mesa(gl):
     data = np.hstack([mesh.vertices.numpy(), mesh.vertex_normals.numpy()]).astype("f4")
     vao = context.vertex_array(program, [(context.buffer(data.tobytes()), "3f 3f", "position", "normal")],
                                context.buffer(mesh.faces.numpy().astype("i4").tobytes()))
-    target = context.framebuffer([context.texture((width, height), 4, dtype="f4")],
-                                 context.depth_renderbuffer((width, height)))
-    target.use()
-    target.clear(0, 0, 0, 0)
-    context.enable(moderngl.DEPTH_TEST)
-    vao.render()
-    mesa = np.flipud(np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4))
-    covered = mesa[..., 3] > 0
-    interior = covered.copy()
-    for axis in (0, 1):
-        for shift in (1, -1):
-            interior &= np.roll(covered, shift, axis=axis)
+    mesa, interior = _draw_rgba(gl, vao, height, width)
     difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
     assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995  # the contract's bound
     assert difference.max() < 1e-5  # measured: 9.8e-7
@@ -170,17 +178,7 @@ def test_texture_sampling_matches_mesa(gl, tmp_path):
     data = np.hstack([corners, uv]).astype("f4")
     vao = context.vertex_array(program, [(context.buffer(data.tobytes()), "3f 2f", "position", "uv")],
                                context.buffer(np.array([0, 1, 2, 0, 2, 3], dtype="i4").tobytes()))
-    target = context.framebuffer([context.texture((width, height), 4, dtype="f4")],
-                                 context.depth_renderbuffer((width, height)))
-    target.use()
-    target.clear(0, 0, 0, 0)
-    vao.render()
-    mesa = np.flipud(np.frombuffer(target.read(components=4, dtype="f4"), dtype="f4").reshape(height, width, 4))
-    covered = mesa[..., 3] > 0
-    interior = covered.copy()
-    for axis in (0, 1):
-        for shift in (1, -1):
-            interior &= np.roll(covered, shift, axis=axis)
+    mesa, interior = _draw_rgba(gl, vao, height, width)
     difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
     assert interior.sum() > 2000
     # llvmpipe filters with 8-bit sub-texel weights and decodes sRGB by table (measured:
