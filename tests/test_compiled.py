@@ -120,3 +120,29 @@ def test_compiled_shading_equals_eager():
         eager = tp.relight(gbuffer, lights, compile=False)
         fast = tp.relight(gbuffer, lights, compile=True)
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
+
+
+def test_kernels_compile_from_their_second_sizeable_call(calls, monkeypatch):
+    """run_kernel: eager first, compiled from the second call of at least REPEAT_MIN_WORK
+    elements; never with TORCHPHONG_COMPILE=0, always with =1; a failing compiler warns once."""
+    ran = []
+    eager = lambda x: ran.append("eager") or x  # noqa: E731
+    fake = lambda x: ran.append("compiled") or x  # noqa: E731
+    x = torch.zeros(3)
+    big, small = compiled.REPEAT_MIN_WORK, compiled.REPEAT_MIN_WORK - 1
+    for work in (big, small, big, small):
+        compiled.run_kernel("k", eager, fake, x, work=work)
+    assert ran == ["eager", "eager", "compiled", "compiled"]  # once compiled, it stays compiled
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    ran.clear()
+    compiled.run_kernel("k", eager, fake, x, work=big)
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    compiled.run_kernel("other", eager, fake, x, work=1)
+    assert ran == ["eager", "compiled"]
+
+    def broken(x):
+        raise RuntimeError("no compiler")
+
+    with pytest.warns(RuntimeWarning, match="no compiler"):
+        assert compiled.run_kernel("third", eager, broken, x, work=1) is x
+    assert compiled.run_kernel("other", eager, fake, x, work=1) is x and ran[-1] == "eager"  # not tried again

@@ -259,3 +259,25 @@ def test_matches_the_loop_reference_exactly_on_ties(seed):
     ours = rasterize_meshes(_batch(vertices, faces), camera, height, width).face_id[0, 0].numpy()
     expected = reference.rasterize_loops(screen, np.broadcast_to(5.0 + layer[:, None], (count, 3)), height, width)
     np.testing.assert_array_equal(ours, expected)
+
+
+def test_compiled_kernels_give_the_same_fragments(monkeypatch):
+    """The rasterizer's compiled steps (from their second sizeable call, see
+    ``torchphong.compiled.run_kernel``) give the eager fragments bit for bit: a batch of two
+    images, one mesh crossing the near plane, small chunks."""
+    sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=3))
+    near_cut = _batch(np.array([[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]]), [[0, 1, 2]])
+    meshes = MeshBatch.pack([[(sphere, {})], [(Mesh(near_cut.vertices, near_cut.faces, near_cut.vertex_normals), {})]])
+    spec = dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=90.0)
+    camera = Camera.cat([_camera(CAMERAS[0], 40, 52), _camera(spec, 40, 52, near=1.0)])
+    results = {}
+    for setting in ("0", "1"):
+        monkeypatch.setenv("TORCHPHONG_COMPILE", setting)
+        results[setting] = rasterize_meshes(meshes, camera, 40, 52, chunk_pixels=700)
+    eager, compiled = results["0"], results["1"]
+    from torchphong import compiled as policy
+
+    assert {("kernel", "raster.inside"), ("kernel", "raster.fragments")} <= policy._compiled_configurations
+    assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
+    for name in ("face_id", "bary", "depth", "mask"):
+        assert torch.equal(getattr(eager, name), getattr(compiled, name)), name

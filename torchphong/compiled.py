@@ -15,7 +15,8 @@ cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
 - the environment does not say ``TORCHPHONG_COMPILE=0`` (``=1`` compiles every call),
 
 and falls back to eager (with one warning) when compilation fails, for example without
-a C++ compiler. Compiled code is shared by every stage of the same configuration (light
+a C++ compiler. :func:`run_kernel` applies the same settings to smaller pieces (the
+rasterizer's per-chunk tests), compiled from their second sizeable call. Compiled code is shared by every stage of the same configuration (light
 kinds and counts, convention, fields read, dtype, device): light *values* are inputs, so
 new lights or variants recompile nothing, and shapes are dynamic.
 """
@@ -71,10 +72,16 @@ def light_count(stage: torch.nn.Module) -> int:
     return sum(group.count for group in stage.lights.emitters())
 
 
-def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -> bool:
+def _setting() -> str:
+    """``TORCHPHONG_COMPILE``: ``"0"`` (never), ``"1"`` (always) or ``""`` (the policy)."""
     setting = os.environ.get("TORCHPHONG_COMPILE", "")
     if setting not in ("", "0", "1"):
         raise InputError(f"TORCHPHONG_COMPILE must be 0 or 1, got {setting!r}")
+    return setting
+
+
+def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -> bool:
+    setting = _setting()
     if setting == "0":
         return False
     tensors = [*vars(gbuffer).values(), *stage.buffers(), *stage.parameters()]
@@ -91,6 +98,36 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     return repeated or work >= COMPILE_MIN_WORK
 
 
+def _failed(what: str, error: Exception) -> None:
+    """Record a compiler failure (no compilation is tried again in this process), loudly."""
+    global _compile_failure
+    _compile_failure = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+    warnings.warn(f"torch.compile of {what} failed ({_compile_failure}); running eagerly from now on",
+                  RuntimeWarning, stacklevel=3)
+
+
+def run_kernel(name: str, eager: Callable, compiled: Callable, *args: Tensor, work: int):
+    """``eager(*args)``, or ``compiled(*args)`` (the same function under ``torch.compile``,
+    dynamic shapes) from the second call of ``name`` in this process that handles at least
+    :data:`REPEAT_MIN_WORK` elements (``work``): a part of the rasterizer, say, which a loop
+    over frames calls again and again. ``TORCHPHONG_COMPILE`` and a failed compiler are
+    honoured as for :func:`run_stage`."""
+    setting = _setting()
+    key = ("kernel", name)
+    wanted = setting == "1" or key in _compiled_configurations or (
+        setting == "" and key in _seen_configurations and work >= REPEAT_MIN_WORK)
+    _seen_configurations.add(key)
+    if setting == "0" or not wanted or _compile_failure is not None:
+        return eager(*args)
+    try:
+        result = compiled(*args)
+    except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
+        _failed(name, error)
+        return eager(*args)
+    _compiled_configurations.add(key)
+    return result
+
+
 def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], Tensor],
               compile: bool | None = None, work: int | None = None) -> Tensor:
     """``stage(gbuffer)``, compiled or by calling ``eager()`` (the same result).
@@ -102,7 +139,6 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
         work: the pixel-lights this stage will shade in all (a job's total), for the
             policy; None when unknown.
     """
-    global _compile_failure
     if compile is None:
         compile = _want_compiled(stage, gbuffer, work)
     if not compile or _compile_failure is not None:  # a compiler that failed is not tried again
@@ -114,9 +150,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     except InputError:
         raise
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
-        _compile_failure = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
-        warnings.warn(f"torch.compile of the shading stage failed ({_compile_failure}); "
-                      "running eagerly from now on", RuntimeWarning, stacklevel=2)
+        _failed("the shading stage", error)
         return eager()
     _compiled_configurations.add(key)
     return result

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from .compiled import run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -197,6 +198,47 @@ def _row_spans(x: Tensor, y: Tensor, row_y: Tensor) -> tuple[Tensor, Tensor]:
     return lo, hi
 
 
+def _inside(test_table: Tensor, row_of: Tensor, px: Tensor) -> Tensor:
+    """Step 4: whether each candidate's pixel centre is inside its triangle, ``(N,)`` bool.
+
+    ``test_table`` ``(R, 6)``: each row's edge functions ``A (3)``, ``K (3)`` (ties folded
+    into ``K``); ``row_of`` ``(N,)`` each candidate's row; ``px`` ``(N,)`` int64 its column.
+    """
+    row = test_table.index_select(0, row_of)  # (N, 6)
+    e = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
+    return e.amin(dim=1) > 0
+
+
+def _fragments(hit_table: Tensor, local: Tensor, px: Tensor, tri: Tensor, img: Tensor, source: Tensor,
+               near: Tensor, far: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Steps 5 and 6 for ``M`` covered candidates: ``(bary, key, face)``.
+
+    ``bary`` ``(M, 3)`` perspective-correct in the drawn triangle; ``key`` ``(M,)`` int64,
+    the depth's float32 bits above the face index (nearest wins, ties to the lower index),
+    or the largest int64 outside ``[near, far]``; ``face`` ``(M,)`` the source face.
+
+    Args:
+        hit_table: ``(R, 12)`` each row's screen-barycentric ``A (3)``, ``K (3)``, clip ``w (3)``
+            and view depth ``(3)``; local: ``(M,)`` each candidate's row; px: ``(M,)`` columns;
+        tri, img: ``(M,)`` the drawn triangle and its image; source: ``(T,)`` each triangle's
+            face; near, far: ``(B,)``.
+    """
+    row = hit_table.index_select(0, local)  # (M, 12)
+    screen_bary = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]
+    bary = perspective_correct(screen_bary, row[:, 6:9])
+    frag_depth = bary[:, 0] * row[:, 9] + bary[:, 1] * row[:, 10] + bary[:, 2] * row[:, 11]
+    visible = (frag_depth >= near.index_select(0, img)) & (frag_depth <= far.index_select(0, img))
+    depth_bits = frag_depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as ints
+    face = source.index_select(0, tri)
+    return bary, torch.where(visible, (depth_bits << 32) | face, torch.iinfo(torch.int64).max), face
+
+
+# Each a few fused loops where eager takes a dozen passes; compiled from their second
+# sizeable call (see torchphong.compiled.run_kernel).
+_compiled_inside = torch.compile(_inside, dynamic=True)
+_compiled_fragments = torch.compile(_fragments, dynamic=True)
+
+
 def rasterize(
     verts_clip: Tensor,
     verts_depth: Tensor,
@@ -315,9 +357,8 @@ def rasterize(
             px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
 
             # 4. Inside test at pixel centres, top-left rule on ties (folded into K).
-            row = test_table.index_select(0, row_of)  # (N, 6)
-            e = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
-            hit = torch.nonzero(e.amin(dim=1) > 0).squeeze(1)
+            inside = run_kernel("raster.inside", _inside, _compiled_inside, test_table, row_of, px, work=len(px))
+            hit = torch.nonzero(inside).squeeze(1)
             local = row_of.index_select(0, hit)  # the row of each hit
             px = px.index_select(0, hit)
             tri = rows_tri.index_select(0, local)
@@ -325,18 +366,11 @@ def rasterize(
             pixel = (img * height + item_y[lo:hi].index_select(0, local)) * width + px
             if coverage is not None:
                 coverage.index_add_(0, pixel, torch.ones_like(px))
-            row = hit_table.index_select(0, local)  # (N_hit, 12)
-            screen_bary = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]
-
-            # 5. Perspective-correct barycentrics and depth.
-            bary = perspective_correct(screen_bary, row[:, 6:9])
-            frag_depth = bary[:, 0] * row[:, 9] + bary[:, 1] * row[:, 10] + bary[:, 2] * row[:, 11]
-
+            # 5. Perspective-correct barycentrics and depth; 6. their depth-test keys.
+            bary, frag_key, frag_face = run_kernel("raster.fragments", _fragments, _compiled_fragments, hit_table,
+                                                   local, px, tri, img, source, near, far, work=len(px))
+            visible = frag_key != never
             # 6. Depth test: nearest wins, ties to the lower face index; outside [near, far] never.
-            visible = (frag_depth >= near.index_select(0, img)) & (frag_depth <= far.index_select(0, img))
-            depth_bits = frag_depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as ints
-            frag_face = source.index_select(0, tri)
-            frag_key = torch.where(visible, (depth_bits << 32) | frag_face, never)
             key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
             won = torch.nonzero((frag_key == key.index_select(0, pixel)) & visible).squeeze(1)
             won_pixel = pixel.index_select(0, won)

@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from ._checks import check_choice
 from ._numerics import unit
 from .camera import Camera
+from .compiled import run_stage
 from .gbuffer import GBuffer
 from .lights import Lights
 from .mesh import MeshBatch, face_normals
@@ -122,7 +123,9 @@ class Renderer(nn.Module):
         if self.mode == "phong":  # no maps (and no work) for material terms no mesh has
             stage = self.shading.specialized(material_terms=meshes.material_terms,
                                              shininess=known_shininess(meshes.materials))
-            return shade_in_tiles(stage, gbuffer_from_fragments(fragments, meshes, camera, stage.requires))
+            gbuffer = gbuffer_from_fragments(fragments, meshes, camera, stage.requires)
+            # Compiled when it pays (a loop over frames without gradients), as tp.relight is.
+            return run_stage(stage, gbuffer, eager=lambda: shade_in_tiles(stage, gbuffer))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
