@@ -2,6 +2,9 @@
 
     python examples/scaling.py [--repeats 3] [--plot docs/scaling.png]
 
+Eager throughout: the script sets ``TORCHPHONG_COMPILE=0`` (unless the environment sets
+it), so that a series measures one path, not a compilation midway.
+
 Shading (``tp.relight`` of the analytic sphere, specular material): time against pixels
 at 4 point lights, and against point lights at 512x512. Rendering (rasterizer + Phong):
 time against pixels for a 20k-face icosphere, and against faces at 512x512. The plot
@@ -11,6 +14,7 @@ draws each series log-log beside a line of slope 1 (linear scaling).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -18,6 +22,7 @@ import torch
 
 import torchphong as tp
 
+os.environ.setdefault("TORCHPHONG_COMPILE", "0")
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _timing import median_seconds, point_lights  # noqa: E402
 
