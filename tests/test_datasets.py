@@ -241,3 +241,19 @@ def test_resolve_channels_prefers_the_mapping():
     mapping = parse_mapping({"channels": {"kd": ["custom.R", "custom.G", "custom.B"]}})
     assert resolve_channels(names, mapping, "f")["kd"] == ("custom.R", "custom.G", "custom.B")
     assert "mask" not in resolve_channels(names, ChannelMapping(), "f")  # then the normal's length decides
+
+
+def test_multipart_exr_with_half_channels(tmp_path, frame):
+    """Passes split over parts (each with its name) and stored as half floats are read."""
+    arrays, lights = frame
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    parts = []
+    for name, field, kind in (("normals", "normal", np.float16), ("positions", "position", np.float32)):
+        channels = {f"{field}.{c}": arrays[field][..., i].astype(kind) for i, c in enumerate("XYZ")}
+        parts.append(OpenEXR.Part(dict(header, name=name), channels, name))
+    OpenEXR.File(parts).write(str(tmp_path / "parts.exr"))
+    gbuffer = tp.load_gbuffer(tmp_path / "parts.exr", ChannelMapping(eye=tuple(arrays["eye"].tolist())))
+    np.testing.assert_allclose(gbuffer.normal[0].permute(1, 2, 0).numpy(), arrays["normal"], atol=5e-4)  # half
+    np.testing.assert_allclose(gbuffer.position[0].permute(1, 2, 0).numpy(), arrays["position"], atol=1e-7)
+    # No mask pass: covered where the normal is non-zero.
+    np.testing.assert_array_equal(gbuffer.mask[0, 0].numpy(), arrays["mask"][..., 0])
