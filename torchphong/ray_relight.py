@@ -22,13 +22,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._checks import DamagedFile, InputError
+from ._checks import InputError
 from .exr_gbuffer import ChannelMapping
-from .gbuffer import load_gbuffer
 from .lights import Lights
 from .random_lights import RandomLights
 from .relight import DEFAULT_TILE_PIXELS
-from .relight_job import Frame, RelightJob, Shader, Summary
+from .relight_job import Frame, FrameFiles, RelightJob, Shader, Summary
 
 
 def _ray():
@@ -43,15 +42,13 @@ def _ray():
 class _Read:
     """Row ``{"index": i}`` -> the frame's G-buffer (pickled) or why it could not be read."""
 
-    def __init__(self, frames: Sequence[Frame], mapping: ChannelMapping | None) -> None:
-        self.frames, self.mapping = frames, mapping
+    def __init__(self, files: FrameFiles) -> None:
+        self.files = files
 
     def __call__(self, row: dict[str, Any]) -> dict[str, Any]:
-        index = int(row["index"])
-        try:
-            return {"index": index, "gbuffer": load_gbuffer(self.frames[index].source, self.mapping), "error": ""}
-        except DamagedFile as error:
-            return {"index": index, "gbuffer": None, "error": str(error)}
+        index, gbuffer = self.files[int(row["index"])]
+        damaged = isinstance(gbuffer, str)
+        return {"index": index, "gbuffer": None if damaged else gbuffer, "error": gbuffer if damaged else ""}
 
 
 class _ShadeAndWrite:
@@ -113,7 +110,7 @@ def run_relight_on_ray(
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     rows = (ray.data.from_items([{"index": i} for i in range(len(job.pending))])
-            .map(_Read(job.pending, mapping))
+            .map(_Read(FrameFiles(job.pending, mapping)))
             .map_batches(_ShadeAndWrite(job.pending, shader, job.wanted), batch_size=batch_size,
                          batch_format="numpy")
             .take_all())
