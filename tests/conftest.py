@@ -103,3 +103,14 @@ def assert_close_report(actual: np.ndarray, expected: np.ndarray, *, rtol: float
     assert excess[worst] <= 0, (
         f"max excess {excess[worst]:.3g} at {worst}: got {actual[worst]!r}, expected {expected[worst]!r}"
     )
+
+
+def write_gbuffer_files(folder, rng: np.random.Generator, sizes, *, name="f{}"):
+    """One random ``.npz`` G-buffer per ``(height, width)`` of ``sizes`` in ``folder`` (made),
+    named ``name.format(i)``; their paths."""
+    folder.mkdir(exist_ok=True)
+    paths = []
+    for i, size in enumerate(sizes):
+        paths.append(folder / f"{name.format(i)}.npz")
+        np.savez(paths[-1], **random_gbuffer_arrays(rng, *size))
+    return paths

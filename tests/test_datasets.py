@@ -21,7 +21,7 @@ from torchphong.random_lights import RandomLights
 from torchphong.relight_job import run_relight
 
 from . import reference
-from .conftest import random_gbuffer_arrays, random_lights_json
+from .conftest import random_gbuffer_arrays, random_lights_json, write_gbuffer_files
 
 OpenEXR = pytest.importorskip("OpenEXR")
 
@@ -153,12 +153,9 @@ def test_bad_exr_input_exits_2_naming_it_and_writes_nothing(tmp_path, frame, cap
 @pytest.fixture
 def dataset(tmp_path):
     """Twelve small frames (two sizes), a lights file with two variants and a random spec."""
-    rng = np.random.default_rng(11)
     folder = tmp_path / "frames"
-    folder.mkdir()
-    for i in range(12):
-        arrays = random_gbuffer_arrays(rng, *((4, 5) if i % 3 else (6, 3)))
-        np.savez(folder / f"f{i:02d}.npz", **arrays)
+    write_gbuffer_files(folder, np.random.default_rng(11), [(4, 5) if i % 3 else (6, 3) for i in range(12)],
+                        name="f{:02d}")
     spec = {"lights": [{"type": "ambient", "color": 0.05},
                        {"type": "point", "position": {"uniform": [[-3, 1, 2], [3, 4, 4]]},
                         "color": {"uniform": [0.5, 1.5]}, "attenuation": [1, 0, 0.05]},

@@ -14,7 +14,7 @@ from torchphong.cli import main
 from torchphong.random_lights import RandomLights
 from torchphong.relight_job import run_relight
 
-from .conftest import random_gbuffer_arrays, random_lights_json
+from .conftest import random_lights_json, write_gbuffer_files
 
 ray = pytest.importorskip("ray")
 pytest.importorskip("ray.data")
@@ -31,11 +31,8 @@ def local_ray():
 
 @pytest.fixture
 def frames(tmp_path):
-    rng = np.random.default_rng(5)
     folder = tmp_path / "in"
-    folder.mkdir()
-    for i in range(7):
-        np.savez(folder / f"f{i}.npz", **random_gbuffer_arrays(rng, *((4, 5) if i % 2 else (3, 6))))
+    write_gbuffer_files(folder, np.random.default_rng(5), [(4, 5) if i % 2 else (3, 6) for i in range(7)])
     (folder / "broken.npz").write_bytes(b"not a zip")
     spec = {"lights": [{"type": "point", "position": {"uniform": [[-2, 1, 2], [2, 3, 4]]}, "color": 1},
                        {"type": "ambient", "color": {"uniform": [0.0, 0.1]}}]}

@@ -182,9 +182,9 @@ def resolve_channels(names: list[str], mapping: ChannelMapping, where: str) -> d
             found = (_find_vector if name in VECTOR_FIELDS else _find_scalar)(names, DEFAULT_PASSES[name])
         except InputError as error:
             raise InputError(f"{where}: {name}: {error}") from None
-        if found is None and name == "mask":
-            alphas = [n for n in names if _split(n)[1] == "a" and n.rpartition(".")[0].lower().rpartition(".")[2]
-                      in COLOUR_LAYERS] + [n for n in names if n == "A"]
+        if found is None and name == "mask":  # the A of the colour layer: A, Combined.A, ...
+            alphas = [n for n in names if n.rpartition(".")[2] == "A"
+                      and n.rpartition(".")[0].rpartition(".")[2].lower() in COLOUR_LAYERS]
             found = (alphas[0],) if alphas else None
         if found is not None:
             resolved[name] = found

@@ -22,7 +22,7 @@ from .mesh import MeshBatch, face_normals
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
 from .relight import shade_in_tiles
 from .shading import FlatShading, GouraudShading, PhongShading, known_shininess
-from .textures import texture_image
+from .textures import texture_images
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 #: Every field a rendered G-buffer can hold (what ``render --gbuffer`` writes).
@@ -64,9 +64,8 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
         out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
-    for name, textures in meshes.textures.items():
-        if name in out:  # the texture times the interpolated factor
-            out[name] = out[name] * texture_image(textures, meshes.uv, meshes.faces, fragments)
+    for name, image in texture_images(meshes.textures, list(out), meshes.uv, meshes.faces, fragments).items():
+        out[name] = out[name] * image  # the texture times the interpolated factor
     if "normal" in fields:
         if face_normal:
             out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)

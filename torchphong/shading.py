@@ -23,7 +23,7 @@ from .mesh import MeshBatch, face_normals
 from .raster import Fragments, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 from .specular_power import SPECULAR_POWERS, shared_shininess
-from .textures import texture_image
+from .textures import texture_images
 
 
 def _hit(value: Tensor | None, mask: Tensor, safe_gradients: bool) -> Tensor | None:
@@ -259,8 +259,9 @@ class _MeshShading(_Shading):
         """The per-pixel colours over the background, modulated by the ``kd`` texture where a
         mesh has one (OpenGL fixed function's ``GL_MODULATE``: the texture multiplies the lit
         colour; ``ks`` textures apply in Phong shading only)."""
-        if "kd" in meshes.textures and "kd" in meshes.materials:
-            rgb = rgb * texture_image(meshes.textures["kd"], meshes.uv.to(rgb.dtype), meshes.faces, fragments)
+        modulating = ["kd"] if "kd" in meshes.materials else []
+        for image in texture_images(meshes.textures, modulating, meshes.uv, meshes.faces, fragments).values():
+            rgb = rgb * image
         return over_background(rgb, fragments.mask, self.background)
 
 

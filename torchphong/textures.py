@@ -178,15 +178,20 @@ def sample_textures(textures: Sequence[Tensor], face_texture: Tensor, face: Tens
     return out
 
 
-def texture_image(textures: tuple[Sequence[Tensor], Tensor], uv: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
-    """One term's textures seen at every pixel: ``(B, 3, H, W)``, 1 on faces without a
-    texture, 0 on the background (the multiplier of that term's interpolated factor).
+def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: Sequence[str], uv: Tensor,
+                   faces: Tensor, fragments: Fragments) -> dict[str, Tensor]:
+    """The textures of the terms ``names`` that have one, seen at every pixel: each
+    ``(B, 3, H, W)``, 1 on faces without a texture, 0 on the background (the multiplier of
+    that term's interpolated factor). The covered pixels' UVs are interpolated once for all.
 
     Args:
-        textures: ``(maps, face_texture)`` of :attr:`~torchphong.mesh.MeshBatch.textures`.
+        textures: :attr:`~torchphong.mesh.MeshBatch.textures`, ``{term: (maps, face_texture)}``.
         uv: ``(V, 2)`` per-vertex texture coordinates; faces: ``(F, 3)``.
     """
-    maps, face_texture = textures
+    names = [name for name in names if name in textures]
+    if not names:
+        return {}
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
-    return scatter_hits(sample_textures([m.to(uv.dtype) for m in maps], face_texture, face, uv_hit), hit, fragments)
+    return {name: scatter_hits(sample_textures([m.to(uv.dtype) for m in textures[name][0]], textures[name][1], face,
+                                               uv_hit), hit, fragments) for name in names}
