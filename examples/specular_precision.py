@@ -14,17 +14,18 @@ from __future__ import annotations
 
 import torch
 
-from torchphong._numerics import one_minus_cosine, power_of_cosine, unit
+from torchphong._numerics import one_minus_cosine, power_of_cosine, unit, unit_field
 from torchphong.reflection import reflect
+from torchphong.vectors import Vectors
 
 
 def highlight_cases(alpha: float, count: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
     """Raw float32 normal, to-light and to-eye vectors (lengths 0.5 to 5), the eye near the mirror."""
-    normal = unit(torch.randn(1, 3, count, generator=generator, dtype=torch.float64))
-    to_light = unit(normal + 0.8 * unit(torch.randn(1, 3, count, generator=generator, dtype=torch.float64)))
-    mirror = reflect(to_light, normal)
+    normal = unit_field(torch.randn(1, 3, count, generator=generator, dtype=torch.float64))
+    to_light = unit_field(normal + 0.8 * unit_field(torch.randn(1, 3, count, generator=generator, dtype=torch.float64)))
+    mirror = reflect(Vectors.of(to_light), Vectors.of(normal)).tensor()
     spread = (8.0 / max(alpha, 1.0)) ** 0.5  # keeps (r.v)^alpha mostly above 1e-3
-    to_eye = unit(mirror + spread * torch.randn(1, 3, count, generator=generator, dtype=torch.float64))
+    to_eye = unit_field(mirror + spread * torch.randn(1, 3, count, generator=generator, dtype=torch.float64))
     lengths = [0.5 + 4.5 * torch.rand(1, 1, count, generator=generator, dtype=torch.float64) for _ in range(3)]
     return tuple((v * length).float() for v, length in zip((normal, to_light, to_eye), lengths))
 
@@ -36,13 +37,13 @@ def main() -> None:
     print("|---|---|---|")
     for alpha in (8.0, 64.0, 512.0, 1e4, 1e6):
         raw = highlight_cases(alpha, 200_000, generator)
-        n, l, v = (unit(x) for x in raw)
+        n, l, v = (unit(Vectors.of(x)) for x in raw)
         exponent = torch.tensor(alpha)
         ours = power_of_cosine(one_minus_cosine(reflect(l, n), v), exponent).double()
-        naive = (reflect(l, n) * v).sum(1, keepdim=True).clamp(0, 1).pow(exponent).double()
-        n64, l64, v64 = (unit(x.double()) for x in raw)
-        exact = (reflect(l64, n64) * v64).sum(1, keepdim=True).clamp(0, 1).pow(alpha)
-        lit = ((n64 * l64).sum(1, keepdim=True) > 0) & (exact > 1e-3)
+        naive = reflect(l, n).dot(v).clamp(0, 1).pow(exponent).double()
+        n64, l64, v64 = (unit(Vectors.of(x.double())) for x in raw)
+        exact = reflect(l64, n64).dot(v64).clamp(0, 1).pow(alpha)
+        lit = (n64.dot(l64) > 0) & (exact > 1e-3)
         error = lambda x: ((x - exact).abs() / exact)[lit].max().item()  # noqa: E731
         print(f"| {alpha:g} | {error(ours):.1e} | {error(naive):.1e} |")
 

@@ -164,9 +164,8 @@ def test_model_matches_phong_shading():
     torch.testing.assert_close(model(*model.example_inputs(gbuffer)), scene_shading(scene)(gbuffer))
 
 
-
 def test_light_positions_keep_their_precision(tmp_path):
-    """A float32 position needs no low-order term (one Add per light); a float64 one keeps it."""
+    """A float32 position needs no low-order term (an Add per component and light); a float64 one keeps it."""
     nodes = {}
     for position, float32_lights in (([1.0, 2.0, -4.5], True), ([0.1, 2.0, -4.5], False)):
         scene = _scene([{"type": "point", "position": position, "color": 1, "attenuation": [1, 0, 0.02]}])
@@ -178,4 +177,4 @@ def test_light_positions_keep_their_precision(tmp_path):
         near = torch.tensor(position).view(1, 3, 1, 1) + torch.tensor([0, 0, 1e-6]).view(1, 3, 1, 1)
         gbuffer = gbuffer.replace(position=torch.where(gbuffer.mask > 0, near.float(), 0.0))  # next to the light
         assert check_onnxruntime(tmp_path / "m.onnx", model, gbuffer) < 1e-4
-    assert nodes[True] == nodes[False] - 1
+    assert nodes[True] == nodes[False] - 3

@@ -10,6 +10,7 @@ import torch
 import torchphong as tp
 from torchphong._checks import InputError
 from torchphong._numerics import unit
+from torchphong.vectors import Vectors
 
 
 @pytest.mark.parametrize(
@@ -31,8 +32,8 @@ def test_attenuation_at_zero_distance_is_finite():
 def _spot(angle_degrees: float, exponent: float, cutoff: float) -> float:
     """The cone factor at ``angle_degrees`` off the axis -z."""
     t = math.radians(angle_degrees)
-    from_light = torch.tensor([math.sin(t), 0.0, -math.cos(t)], dtype=torch.float64).view(1, 3, 1)
-    axis = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64).view(1, 3, 1)
+    from_light = Vectors.of(torch.tensor([math.sin(t), 0.0, -math.cos(t)], dtype=torch.float64).view(1, 3, 1))
+    axis = Vectors.of(torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64).view(1, 3, 1))
     cos_cutoff = torch.tensor(math.cos(math.radians(cutoff)), dtype=torch.float64)
     return tp.spot_falloff(-from_light, axis, torch.tensor(exponent, dtype=torch.float64), cos_cutoff).item()
 
@@ -48,7 +49,7 @@ def test_spot_falloff_analytic():
 
 
 def test_spot_is_point_light_times_cone():
-    points = torch.randn(1, 3, 50, dtype=torch.float64)
+    points = Vectors.of(torch.randn(1, 3, 50, dtype=torch.float64))
     common = dict(diffuse=torch.ones(1, 1, 3, dtype=torch.float64),
                   attenuation=torch.tensor([[[0.5, 0.1, 0.2]]], dtype=torch.float64))
     position = torch.tensor([[[0.0, 0.0, 3.0]]], dtype=torch.float64)
@@ -58,8 +59,8 @@ def test_spot_is_point_light_times_cone():
     point = tp.PointLights(position, **common)
     l_spot, f_spot = spot.incident(points, 0)
     l_point, f_point = point.incident(points, 0)
-    torch.testing.assert_close(l_spot, l_point)
-    axis = torch.tensor([0.0, 0, -1], dtype=torch.float64).view(1, 3, 1)
+    torch.testing.assert_close(l_spot.tensor(), l_point.tensor())
+    axis = Vectors.of(torch.tensor([0.0, 0, -1], dtype=torch.float64).view(1, 3, 1))
     cone = tp.spot_falloff(l_point, axis, torch.tensor(3.0, dtype=torch.float64),
                            torch.tensor(math.cos(math.radians(40)), dtype=torch.float64))
     torch.testing.assert_close(f_spot, f_point * cone)
@@ -67,15 +68,15 @@ def test_spot_is_point_light_times_cone():
 
 def test_directional_incident_is_reversed_unit_direction():
     light = tp.DirectionalLights(torch.tensor([[[0.0, -2.0, 0.0]]]), diffuse=torch.ones(1, 1, 3))
-    to_light, factor = light.incident(torch.zeros(1, 3, 4, 4), 0)
-    assert factor is None and to_light.flatten().tolist() == [0.0, 1.0, 0.0]
+    to_light, factor = light.incident(Vectors.of(torch.zeros(1, 3, 4, 4)), 0)
+    assert factor is None and to_light.tensor().flatten().tolist() == [0.0, 1.0, 0.0]
 
 
 def test_point_incident_shape_and_unit():
     light = tp.PointLights(torch.randn(2, 3, 3), diffuse=torch.ones(2, 3, 3))
-    to_light, factor = light.incident(torch.randn(2, 3, 5, 6), 1)
+    to_light, factor = light.incident(Vectors.of(torch.randn(2, 3, 5, 6)), 1)
     assert to_light.shape == (2, 3, 5, 6) and factor.shape == (2, 1, 5, 6)
-    torch.testing.assert_close(to_light.norm(dim=1), torch.ones(2, 5, 6))
+    torch.testing.assert_close(to_light.tensor().norm(dim=1), torch.ones(2, 5, 6))
 
 
 def test_learn_state_dict_and_dtype():
@@ -113,7 +114,7 @@ def test_global_ambient_sums_what_needs_no_per_point_work():
 
 def test_unit_of_zero_vector_has_zero_gradient():
     v = torch.zeros(1, 3, 1, requires_grad=True)
-    unit(v).sum().backward()
+    unit(Vectors.of(v)).tensor().sum().backward()
     assert (v.grad == 0).all()
 
 
@@ -122,7 +123,7 @@ def test_near_light_keeps_its_distance_in_float32():
     point = torch.tensor([0.7, -0.3, 0.9])
     offset = torch.tensor([3e-7, -5e-7, 8e-7], dtype=torch.float64)
     light = tp.PointLights((point.double() + offset).view(1, 1, 3))
-    _, att = light.incident(point.view(1, 3, 1), 0)
+    _, att = light.incident(Vectors.of(point.view(1, 3, 1)), 0)
     exact = 1.0 / (offset @ offset).item()
     assert att.dtype == torch.float32
     assert abs(att.item() / exact - 1) < 1e-6

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 import torchphong as tp
 from torchphong.reflection import reflect
+from torchphong.vectors import Vectors
 
 from .conftest import gbuffer_from_arrays, random_gbuffer_arrays, random_lights_json
 
@@ -81,10 +82,10 @@ def test_reflect_twice_is_identity_and_unit(light, normal):
     """reflect(reflect(l, n), n) = l, and the reflection of a unit vector is a unit vector."""
     light, normal = torch.tensor(light, dtype=torch.float64), torch.tensor(normal, dtype=torch.float64)
     assume(light.norm() > 1e-3 and normal.norm() > 1e-3)
-    light, normal = (light / light.norm()).view(1, 3, 1), (normal / normal.norm()).view(1, 3, 1)
+    light, normal = (Vectors.of((v / v.norm()).view(1, 3, 1)) for v in (light, normal))
     once = reflect(light, normal)
-    torch.testing.assert_close(reflect(once, normal), light)
-    torch.testing.assert_close(once.norm(dim=1), torch.ones(1, 1, dtype=torch.float64))
+    torch.testing.assert_close(reflect(once, normal).tensor(), light.tensor())
+    torch.testing.assert_close(once.tensor().norm(dim=1), torch.ones(1, 1, dtype=torch.float64))
 
 
 def test_diffuse_never_exceeds_kd_times_irradiance():
@@ -99,8 +100,9 @@ def test_diffuse_never_exceeds_kd_times_irradiance():
     parsed = tp.parse_lights(lights, dtype=torch.float64)
     for group in parsed.emitters():
         for k in range(group.count):
-            _, att = group.incident(gbuffer.position, k)
-            irradiance = irradiance + group.intensity("diffuse", k, gbuffer.position) * (1.0 if att is None else att)
+            _, att = group.incident(Vectors.of(gbuffer.position), k)
+            diffuse = group.intensity("diffuse", k, torch.float64).view(-1, 3, 1, 1)
+            irradiance = irradiance + diffuse * (1.0 if att is None else att)
     assert (out <= gbuffer.kd * irradiance + 1e-12).all()
 
 

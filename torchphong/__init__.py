@@ -27,6 +27,7 @@ from .relight import relight
 from .render import render, render_with_gbuffer
 from .scene import Scene, load_scene
 from .shading import FlatShading, GouraudShading, PhongShading
+from .vectors import Vectors
 
 __version__ = "0.1.0"
 
@@ -43,6 +44,7 @@ __all__ = [
     "PointLights",
     "Scene",
     "SpotLights",
+    "Vectors",
     "attenuation",
     "camera",
     "load_gbuffer",

@@ -9,10 +9,13 @@ pass of the branch not taken multiplies zero by a finite number, never by ``inf`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import torch
 from torch import Tensor
+
+from .vectors import Vectors
 
 
 #: smallest normal number, so it works for float32 and float64 alike.
@@ -46,63 +49,63 @@ def gradients_needed(tensors: Iterable[Tensor | None]) -> bool:
 def step(x: Tensor) -> Tensor:
     """``1`` where ``x > 0``, ``0`` where ``x <= 0``, in ``x``'s dtype; its gradient is 0.
 
-    An arithmetic mask: multiplying by it costs two elementwise ops, where a comparison
-    and a ``where`` cost ~20x more on CPU (see :func:`gradients_needed`). Multiply only
-    finite values by it (``inf * 0`` is NaN).
+    An arithmetic mask, ``ceil(clamp(x * 2^k, 0, 1))`` (``2^k`` the largest finite power of
+    two, which lifts even the
+    smallest subnormal above 0, and ``ceil`` takes it to 1): three elementwise passes,
+    where a comparison and a ``where`` cost ~20x more on CPU (see :func:`gradients_needed`)
+    and onnxruntime's ``Sign`` ~8x a ``Mul``. Multiply only finite values by it
+    (``inf * 0`` is NaN).
     """
-    return torch.sign(x).clamp_min(0.0)
+    scale = 2.0 ** (math.frexp(torch.finfo(x.dtype).max)[1] - 1)  # the largest power of 2
+    return torch.ceil((x * scale).clamp(0.0, 1.0))
 
 
-def dot(a: Tensor, b: Tensor) -> Tensor:
-    """Dot product along dim 1 (the vector axis), kept: ``(B, 3, *S) -> (B, 1, *S)``.
-
-    Written as a sum of products: ``Tensor.norm``/``linalg`` reductions over a channels-first
-    dim measured ~100x slower on CPU.
-    """
-    return (a * b).sum(dim=1, keepdim=True)
-
-
-def unit_and_length(v: Tensor, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor, Tensor]:
-    """Unit vector, length and squared length of ``v`` along dim 1.
+def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor, Tensor]:
+    """Unit vector, length and squared length of ``v``.
 
     A vector whose squared length underflows (``<= finfo.tiny``) is treated as zero: its
     unit vector and length are exactly 0 and its gradient is exactly 0, where
     ``F.normalize`` would give ~1e12 gradients and ``v / v.norm()`` NaN.
 
     Args:
-        v: vectors, shape :math:`(B, 3, *S)`.
+        v: vectors at points, :math:`(B, 3, *S)` as :class:`~torchphong.vectors.Vectors`.
         safe_gradients: False for the fast form (see :func:`gradients_needed`): the squared
             length is clamped at ``finfo.tiny`` instead, so a zero vector still gives exact
             zeros (a vector shorter than ``sqrt(tiny)`` is not exactly zeroed).
 
     Returns:
-        ``(unit, length, length_sq)`` of shapes :math:`(B, 3, *S)`, :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
+        ``(unit, length, length_sq)``: vectors and :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
 
     Example:
-        >>> u, d, d2 = unit_and_length(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]]).T[None])
+        >>> u, d, d2 = unit_and_length(Vectors.of(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]]).T[None]))
         >>> u.shape, d.tolist()
         (torch.Size([1, 3, 2]), [[[5.0, 0.0]]])
     """
-    length_sq = dot(v, v)
+    length_sq = v.dot(v)
     if not safe_gradients:
         inv_length = torch.rsqrt(length_sq.clamp_min(_tiny(v)))
-        return v * inv_length, length_sq * inv_length, length_sq
+        return v.scaled(inv_length), length_sq * inv_length, length_sq
     nonzero = length_sq > _tiny(v)
     safe_sq = torch.where(nonzero, length_sq, torch.ones_like(length_sq))
     inv_length = torch.rsqrt(safe_sq)
     zero = torch.zeros((), dtype=v.dtype, device=v.device)
-    unit = torch.where(nonzero, v * inv_length, zero)
+    unit = Vectors(*(torch.where(nonzero, c * inv_length, zero) for c in (v.x, v.y, v.z)))
     length = torch.where(nonzero, safe_sq * inv_length, zero)
     return unit, length, torch.where(nonzero, length_sq, zero)
 
 
-def unit(v: Tensor, *, safe_gradients: bool = True) -> Tensor:
-    """Unit vectors along dim 1, zero-length vectors mapped to 0 (see :func:`unit_and_length`)."""
+def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
+    """Unit vectors, zero-length vectors mapped to 0 (see :func:`unit_and_length`)."""
     return unit_and_length(v, safe_gradients=safe_gradients)[0]
 
 
-def one_minus_cosine(a: Tensor, b: Tensor) -> Tensor:
-    """``1 - a.b`` for unit vectors along dim 1, as half the squared chord ``|a - b|^2 / 2``.
+def unit_field(field: Tensor) -> Tensor:
+    """Unit vectors along dim 1 of a ``(B, 3, *S)`` tensor, zero-length ones mapped to 0."""
+    return unit(Vectors.of(field)).tensor()
+
+
+def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:
+    """``1 - a.b`` for unit vectors, as half the squared chord ``|a - b|^2 / 2``.
 
     Near ``a = b`` this is accurate relative to itself, where ``1 - a.b`` cancels to
     rounding noise: that noise, raised to a shininess ``alpha``, would be a relative error
@@ -113,7 +116,7 @@ def one_minus_cosine(a: Tensor, b: Tensor) -> Tensor:
         :math:`(B, 1, *S)`, in [0, 2].
     """
     chord = a - b
-    return 0.5 * dot(chord, chord)
+    return 0.5 * chord.dot(chord)
 
 
 def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gradients: bool = True) -> Tensor:

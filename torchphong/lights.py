@@ -8,7 +8,8 @@ turns chosen ones into ``nn.Parameter`` s. An intensity that a group does not ha
 
 Every emitting group answers one question, :meth:`incident`: for light ``k`` and points
 ``(B, 3, *S)``, the unit direction *towards* the light and the scalar ``att * spot`` factor
-(``None`` for directional lights, which have neither).
+(``None`` for directional lights, which have neither). Vectors at points are
+:class:`~torchphong.vectors.Vectors` (see there for why).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_lights
-from ._numerics import dot, one_minus_cosine, power_of_cosine, step, unit, unit_and_length
+from ._numerics import one_minus_cosine, power_of_cosine, step, unit, unit_and_length
+from .vectors import Vectors
 
 #: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
 #: law of a point source (the lecture), and OpenGL's "no attenuation".
@@ -28,12 +30,18 @@ LECTURE_ATTENUATION = (0.0, 0.0, 1.0)
 OPENGL_ATTENUATION = (1.0, 0.0, 0.0)
 
 
-def per_point(values: Tensor, like: Tensor) -> Tensor:
+def per_point(values: Tensor, like: Tensor | Vectors) -> Tensor:
     """``(B, C)`` -> ``(B, C, 1, ..., 1)`` in ``like``'s dtype, to broadcast over ``like``'s points."""
     return values.reshape(values.shape + (1,) * (like.ndim - values.ndim)).to(like.dtype)
 
 
-def offset_to(position: Tensor, points: Tensor) -> Tensor:
+def vector_per_point(values: Tensor, like: Tensor | Vectors) -> Vectors:
+    """``(B, 3)`` -> :class:`~torchphong.vectors.Vectors` that broadcast over ``like``'s points
+    (sliced per component, which an exported graph folds into constants for static lights)."""
+    return Vectors(*(per_point(values[:, i : i + 1], like) for i in range(3)))
+
+
+def offset_to(position: Tensor, points: Vectors) -> Vectors:
     """``position - points``: from each point to a position :math:`(B, 3)`, in ``points``' dtype.
 
     When ``position`` is more precise than the points (float64 lights, float32 G-buffer),
@@ -42,13 +50,17 @@ def offset_to(position: Tensor, points: Tensor) -> Tensor:
     1e-6 away from a surface at distance 1 keeps its distance to ~1e-7 relative, where a
     float32 light position alone would be off by ~10 %.
 
+    Args:
+        position: :math:`(B, 3)`.
+        points: :math:`(B, 3, *S)`.
+
     Returns:
         :math:`(B, 3, *S)`.
     """
     high = position.to(points.dtype)
-    offset = per_point(high, points) - points
+    offset = vector_per_point(high, points) - points
     if torch.finfo(position.dtype).eps < torch.finfo(points.dtype).eps:
-        offset = offset + per_point(position - high.to(position.dtype), points)
+        offset = offset + vector_per_point(position - high.to(position.dtype), points)
     return offset
 
 
@@ -73,7 +85,7 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> 
     return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
 
 
-def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: Tensor, *,
+def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff: Tensor, *,
                  safe_gradients: bool = True) -> Tensor:
     """The lecture's spotlight cone: ``max(-l . s, 0)^e`` within the cutoff angle, else 0.
 
@@ -88,14 +100,14 @@ def spot_falloff(to_light: Tensor, axis: Tensor, exponent: Tensor, cos_cutoff: T
         :math:`(B, 1, *S)`.
 
     Example:
-        >>> s = torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1)
-        >>> l = torch.tensor([[0.0, 0.6, 0.6], [0.0, 0.0, 0.8], [1.0, 1.0, 1.0]]).T[None]
+        >>> s = Vectors.of(torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1))
+        >>> l = Vectors.of(torch.tensor([[0.0, 0.6, 0.6], [0.0, 0.0, 0.8], [1.0, 1.0, 1.0]]).T[None])
         >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).tolist()  # 45 deg, axis, 54.7 deg
         [[[0.5, 1.0, 0.0]]]
     """
     # cos(angle) = -l.s, and 1 - cos = |l + s|^2 / 2 (see one_minus_cosine).
     cone = power_of_cosine(one_minus_cosine(to_light, -axis), exponent, safe_gradients=safe_gradients)
-    outside = cos_cutoff + dot(to_light, axis)  # > 0 outside the cone, <= 0 inside (cutoff included)
+    outside = cos_cutoff + to_light.dot(axis)  # > 0 outside the cone, <= 0 inside (cutoff included)
     return cone * (1.0 - step(outside))
 
 
@@ -157,10 +169,10 @@ class LightGroup(nn.Module):
             self.register_parameter(name, nn.Parameter(value.detach().clone()))
         return self
 
-    def intensity(self, name: str, k: int, like: Tensor) -> Tensor | None:
-        """Light ``k``'s ``ambient``/``diffuse``/``specular`` RGB, ``(B, 3, 1, ...)`` like ``like``, or None."""
+    def intensity(self, name: str, k: int, dtype: torch.dtype) -> Tensor | None:
+        """Light ``k``'s ``ambient``/``diffuse``/``specular`` RGB, ``(B, 3)`` in ``dtype``, or None."""
         value = getattr(self, name)
-        return None if value is None else per_point(value[:, k], like)
+        return None if value is None else value[:, k].to(dtype)
 
 
 class AmbientLights(LightGroup):
@@ -205,9 +217,9 @@ class DirectionalLights(LightGroup):
     ) -> None:
         super().__init__(direction=direction, ambient=ambient, diffuse=diffuse, specular=specular)
 
-    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, None]:
+    def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, None]:
         """``(to_light, None)``: ``to_light = -normalize(direction_k)``, :math:`(B, 3, 1, ...)`."""
-        return -unit(per_point(self.direction[:, k], points), safe_gradients=safe_gradients), None
+        return -unit(vector_per_point(self.direction[:, k], points), safe_gradients=safe_gradients), None
 
 
 class PointLights(LightGroup):
@@ -221,7 +233,7 @@ class PointLights(LightGroup):
     Example:
         >>> light = PointLights(torch.tensor([[[0.0, 0.0, 2.0]]]), diffuse=torch.ones(1, 1, 3),
         ...                     attenuation=torch.tensor([[[0.0, 0.0, 1.0]]]))
-        >>> to_light, factor = light.incident(torch.zeros(1, 3, 4, 5), 0)
+        >>> to_light, factor = light.incident(Vectors.of(torch.zeros(1, 3, 4, 5)), 0)
         >>> to_light.shape, factor.shape, factor[0, 0, 0, 0].item()
         (torch.Size([1, 3, 4, 5]), torch.Size([1, 1, 4, 5]), 0.25)
     """
@@ -246,13 +258,13 @@ class PointLights(LightGroup):
             specular=specular,
         )
 
-    def _towards(self, points: Tensor, k: int, safe_gradients: bool) -> tuple[Tensor, Tensor]:
+    def _towards(self, points: Vectors, k: int, safe_gradients: bool) -> tuple[Vectors, Tensor]:
         """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
         to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points),
                                                           safe_gradients=safe_gradients)
         return to_light, attenuation(distance, distance_sq, self.attenuation[:, k])
 
-    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor]:
+    def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
         """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
         return self._towards(points, k, safe_gradients)
 
@@ -298,10 +310,10 @@ class SpotLights(PointLights):
             exponent=exponent,
         )
 
-    def incident(self, points: Tensor, k: int, *, safe_gradients: bool = True) -> tuple[Tensor, Tensor]:
+    def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
         """``(to_light, att * spot)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
         to_light, att = self._towards(points, k, safe_gradients)
-        axis = unit(per_point(self.direction[:, k], points))
+        axis = unit(vector_per_point(self.direction[:, k], points))
         cos_cutoff = torch.cos(self.cutoff[:, k : k + 1] * (math.pi / 180.0))
         falloff = spot_falloff(
             to_light, axis, per_point(self.exponent[:, k : k + 1], points), per_point(cos_cutoff, points),

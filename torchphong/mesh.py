@@ -20,7 +20,7 @@ import trimesh
 from torch import Tensor
 
 from ._checks import InputError
-from ._numerics import unit
+from ._numerics import unit_field
 from .textures import check_gltf_references, file_material, obj_materials
 
 NORMAL_SOURCES = ("average", "file")
@@ -30,7 +30,7 @@ def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     """Unit geometric normals ``(F, 3)`` (counter-clockwise = front); 0 for degenerate faces."""
     corners = vertices[faces]
     cross = torch.linalg.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], dim=-1)
-    return unit(cross.T[None])[0].T
+    return unit_field(cross.T[None])[0].T
 
 
 def average_vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
@@ -45,7 +45,7 @@ def average_vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     _, welded = torch.unique(vertices.detach(), dim=0, return_inverse=True)
     corners = welded[faces.reshape(-1)]
     summed = vertices.new_zeros(len(vertices), 3).index_add_(0, corners, normals.repeat_interleave(3, dim=0))
-    return unit(summed[welded].T[None])[0].T
+    return unit_field(summed[welded].T[None])[0].T
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class Mesh:
             if "vertex_normals" not in mesh._cache:  # trimesh keeps a file's normals in its cache
                 raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
             normals = np.asarray(mesh.vertex_normals, dtype=np.float64) @ np.linalg.inv(linear)
-            normals_t = unit(torch.from_numpy(normals).T[None])[0].T
+            normals_t = unit_field(torch.from_numpy(normals).T[None])[0].T
         else:
             normals_t = average_vertex_normals(vertices_t, faces_t)
         colors = uv = None

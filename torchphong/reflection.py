@@ -5,13 +5,16 @@ Per point ``p`` with normal ``n``, seen from ``eye``, and per colour channel::
     I = ka * A + sum_i [ ka * La_i + att_i * spot_i * ( kd * Ld_i * max(n.l_i, 0)
                                      + ks * Ls_i * max(r_i.v, 0)^alpha * [n.l_i > 0] ) ]
 
-It is shape-agnostic over points: vectors lie along dim 1, ``(B, 3, *S)``, with ``*S`` the
-pixels of a G-buffer (Phong shading), the vertices of a mesh (Gouraud) or its faces (flat).
+It is shape-agnostic over points: vector fields are ``(B, 3, *S)``, with ``*S`` the pixels
+of a G-buffer (Phong shading), the vertices of a mesh (Gouraud) or its faces (flat), and
+are worked on as three planes (:class:`~torchphong.vectors.Vectors`).
 
 Work follows the scene: a material without ``ks`` or lights without specular intensities
 do no specular work, directional lights no attenuation, point lights no cone, and the
 per-light ambient terms that need no per-point work are summed once per batch element.
-The ``kd``/``ks`` products are taken once after the loop over lights, not per light.
+Each light's terms are scalar weights per point; the light colours are mixed in once,
+after the loop over lights (one matrix product per term, :func:`mix_colours`), and so are
+the ``kd``/``ks`` products.
 """
 
 from __future__ import annotations
@@ -22,31 +25,33 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, check_vectors
-from ._numerics import compute_dtype, dot, gradients_needed, one_minus_cosine, step, unit, unit_and_length
-from .lights import DirectionalLights, LightGroup, Lights, per_point
+from ._numerics import compute_dtype, gradients_needed, one_minus_cosine, step, unit, unit_and_length
+from .lights import DirectionalLights, LightGroup, Lights, per_point, vector_per_point
 from .materials import PhongMaterial
 from .specular_power import SPECULAR_POWERS
 from .specular_power import specular_power as power_of_highlight
+from .vectors import Vectors
 
 CONVENTIONS = ("lecture", "opengl")
 
 
-def reflect(to_light: Tensor, normal: Tensor, n_dot_l: Tensor | None = None) -> Tensor:
-    """The mirror direction ``r = 2 (n.l) n - l`` of ``to_light`` about ``normal`` (unit, dim 1).
+def reflect(to_light: Vectors, normal: Vectors, n_dot_l: Tensor | None = None) -> Vectors:
+    """The mirror direction ``r = 2 (n.l) n - l`` of ``to_light`` about ``normal`` (unit vectors).
 
     Both vectors point away from the surface, and so does ``r``. Pass ``n_dot_l``
     :math:`(B, 1, *S)` when it is at hand already.
 
     Example:
-        >>> reflect(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5, torch.tensor([[0.0, 0, 1]]).T[None]).flatten()
+        >>> to_light = Vectors.of(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5)
+        >>> reflect(to_light, Vectors.of(torch.tensor([[0.0, 0, 1]]).T[None])).tensor().flatten()
         tensor([-0.7071,  0.0000,  0.7071])
     """
-    n_dot_l = dot(normal, to_light) if n_dot_l is None else n_dot_l
-    return 2.0 * n_dot_l * normal - to_light
+    n_dot_l = normal.dot(to_light) if n_dot_l is None else n_dot_l
+    return normal.scaled(2.0 * n_dot_l) - to_light
 
 
 def specular_one_minus_cosine(
-    normal: Tensor, to_light: Tensor, to_eye: Tensor, n_dot_l: Tensor, *, half_vector: bool,
+    normal: Vectors, to_light: Vectors, to_eye: Vectors, n_dot_l: Tensor, *, half_vector: bool,
     safe_gradients: bool = True,
 ) -> Tensor:
     """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
@@ -72,6 +77,33 @@ def specular_one_minus_cosine(
 def _add(total: Tensor | None, term: Tensor) -> Tensor:
     """``total + term``, where None stands for a sum with no terms yet."""
     return term if total is None else total + term
+
+
+def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
+    """``sum_l colours[l] * weights[l]``: light colours :math:`(B, 3)` times scalar weights
+    :math:`(B, 1, *S)`, :math:`(B, 3, *S)`; None when there are no terms.
+
+    The weights are stacked on a light axis and mixed by one matrix product, one pass over
+    them instead of two three-channel passes per light (in onnxruntime and eager). Under
+    torch.compile the terms are summed light by light instead, which inductor fuses into
+    the loop over pixels (a matrix product would end the fused loop and store every weight).
+
+    Example:
+        >>> mix_colours([torch.ones(1, 1, 2), torch.full((1, 1, 2), 2.0)],
+        ...             [torch.tensor([[1.0, 0, 0]]), torch.tensor([[0.0, 1, 0]])]).tolist()
+        [[[1.0, 1.0], [2.0, 2.0], [0.0, 0.0]]]
+    """
+    if not weights:
+        return None
+    if len(weights) == 1 or (torch.compiler.is_compiling() and not torch.compiler.is_exporting()):
+        total = None
+        for weight, colour in zip(weights, colours):
+            total = _add(total, per_point(colour, weight) * weight)
+        return total
+    stacked = torch.cat(torch.broadcast_tensors(*weights), dim=1)  # (B, L, *S)
+    matrix = torch.stack(torch.broadcast_tensors(*colours), dim=2)  # (B, 3, L)
+    mixed = torch.matmul(matrix, stacked.flatten(2))  # (B, 3, prod(S))
+    return mixed.reshape(mixed.shape[:2] + stacked.shape[2:])
 
 
 def uses_view(lights: Lights, *, specular: bool, two_sided: bool) -> bool:
@@ -149,7 +181,7 @@ def phong_illumination(
     opengl = convention == "opengl"
     out_dtype = normal.dtype
     safe = gradients_needed([position, normal, eye, *material.buffers(), *lights.buffers(), *lights.parameters()])
-    n = unit(normal.to(compute_dtype(out_dtype)), safe_gradients=safe)
+    n = unit(Vectors.of(normal.to(compute_dtype(out_dtype))), safe_gradients=safe)
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None
     terms = [name for name, value in (("ka", ka), ("kd", kd), ("ks", ks)) if value is not None]
@@ -158,19 +190,21 @@ def phong_illumination(
         if position is None:
             raise InputError("position is needed for positional lights and highlights, got None")
         check_vectors("position", position)
-        position = position.to(n.dtype)
+        position = Vectors.of(position.to(n.dtype))
     else:
         position = None  # directional lights only: not read, whatever was passed
     if view:
         if eye is None:
             raise InputError("eye is needed for highlights and two-sided shading, got None")
         check_vectors("eye", eye)
-        to_eye = unit(per_point(eye, n) - position, safe_gradients=safe)
+        to_eye = unit(vector_per_point(eye, n) - position, safe_gradients=safe)
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
-        n = n * (1.0 - 2.0 * step(-dot(n, to_eye)))
+        n = n.scaled(1.0 - 2.0 * step(-n.dot(to_eye)))
 
-    diffuse = specular = local_ambient = None
+    # Per term, each light's scalar weight per point and its colour, mixed after the loop.
+    weights: dict[str, list[Tensor]] = {"diffuse": [], "specular": [], "ambient": []}
+    colours: dict[str, list[Tensor]] = {"diffuse": [], "specular": [], "ambient": []}
     for group in lights.emitters():
         lit_diffuse, lit_specular, lit_ambient = per_point_terms(group, terms=terms, opengl=opengl)
         if not (lit_diffuse or lit_specular or lit_ambient):
@@ -178,13 +212,11 @@ def phong_illumination(
         for k in range(group.count):
             # Directional lights read only the points' shape, which the normals have too.
             to_light, falloff = group.incident(n if position is None else position, k, safe_gradients=safe)
-            n_dot_l = dot(n, to_light) if lit_diffuse or lit_specular else None
+            n_dot_l = n.dot(to_light) if lit_diffuse or lit_specular else None
             if lit_diffuse:
-                light_diffuse = group.intensity("diffuse", k, n)
                 # Below the horizon (n.l <= 0) a light gives no diffuse light.
                 weight = n_dot_l.clamp_min(0.0)
-                weight = weight if falloff is None else weight * falloff
-                diffuse = _add(diffuse, light_diffuse * weight)
+                weights["diffuse"].append(weight if falloff is None else weight * falloff)
             if lit_specular:
                 one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl,
                                                           safe_gradients=safe)
@@ -192,10 +224,14 @@ def phong_illumination(
                 # (the power is 0 where the cosine is <= 0).
                 highlight = step(n_dot_l) * power_of_highlight(one_minus_cos, shininess, method=specular_power,
                                                                safe_gradients=safe)
-                highlight = highlight if falloff is None else highlight * falloff
-                specular = _add(specular, group.intensity("specular", k, n) * highlight)
+                weights["specular"].append(highlight if falloff is None else highlight * falloff)
             if lit_ambient:  # OpenGL attenuates a positional light's ambient term too
-                local_ambient = _add(local_ambient, group.intensity("ambient", k, n) * falloff)
+                weights["ambient"].append(falloff)
+            for term, lit in (("diffuse", lit_diffuse), ("specular", lit_specular), ("ambient", lit_ambient)):
+                if lit:
+                    colours[term].append(group.intensity(term, k, n.dtype))
+    diffuse, specular, local_ambient = (mix_colours(weights[term], colours[term])
+                                        for term in ("diffuse", "specular", "ambient"))
 
     rgb = None
     if ka is not None:

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import check_choice
-from ._numerics import unit
+from ._numerics import unit_field
 from .camera import Camera
 from .compiled import run_stage
 from .gbuffer import GBuffer
@@ -70,7 +70,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         if face_normal:
             out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)
         else:
-            out["normal"] = unit(out["normal"])
+            out["normal"] = unit_field(out["normal"])
     if "mask" in fields:
         out["mask"] = fragments.mask.to(dtype)
     if "depth" in fields:
