@@ -33,8 +33,10 @@ OPSET = 18
 CHECK_TOLERANCE = 1e-4
 
 
-def _model_precision(lights: Lights) -> Lights:
-    """``lights`` in float32 (a copy) when float32 holds their positions exactly, else as given.
+def _model_lights(lights: Lights) -> Lights:
+    """``lights`` as constants of a model (a copy, :meth:`~torchphong.lights.Lights.fixed`:
+    no zero attenuation terms in the graph), in float32 when float32 holds their positions
+    exactly.
 
     The model's maths runs in float32, which every light field is cast to where it is used,
     except that float64 positions add a low-order term per light to each offset (see
@@ -43,13 +45,13 @@ def _model_precision(lights: Lights) -> Lights:
     """
     positions = [group.position for group in (lights.point, lights.spot) if group is not None]
     if all(torch.equal(p.float().to(p.dtype), p) for p in positions):
-        return copy.deepcopy(lights).float()
-    return lights
+        lights = copy.deepcopy(lights).float()
+    return lights.fixed()
 
 
 def scene_shading(scene: Scene) -> PhongShading:
     """The scene's shading stage, reading only the material terms its meshes have."""
-    return PhongShading(_model_precision(scene.lights), convention=scene.convention, two_sided=scene.two_sided,
+    return PhongShading(_model_lights(scene.lights), convention=scene.convention, two_sided=scene.two_sided,
                         background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms,
                         specular_power=scene.specular_power)
 

@@ -6,6 +6,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import torchphong as tp
 from torchphong._checks import InputError
@@ -127,3 +129,29 @@ def test_near_light_keeps_its_distance_in_float32():
     exact = 1.0 / (offset @ offset).item()
     assert att.dtype == torch.float32
     assert abs(att.item() / exact - 1) < 1e-6
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.tuples(*[st.sampled_from([0.0, 1.0, 0.02, 0.5, 3.0])] * 3), st.sampled_from([torch.float32, torch.float64]))
+def test_fixed_lights_attenuate_bitwise_alike(coefficients, dtype):
+    """Lights.fixed() leaves out zero terms and products by 1, and changes no value."""
+    generator = torch.Generator().manual_seed(1)
+    points = Vectors.of(torch.randn(2, 3, 5, 4, generator=generator, dtype=dtype))
+    for component, value in zip((points.x, points.y, points.z), (2.0, 0.0, 0.0)):
+        component[0, 0, 0, 0] = value  # a point on light 0: d = 0
+    rows = torch.tensor([[coefficients, coefficients]], dtype=torch.float64)
+    positions = torch.tensor([[[2.0, 0.0, 0.0], [0.0, 1.0, 3.0]]], dtype=torch.float64)
+    lights = tp.Lights(point=tp.PointLights(positions, diffuse=torch.ones(1, 2, 3), attenuation=rows))
+    fixed = lights.fixed()
+    assert fixed.point.known_attenuation == (coefficients, coefficients)
+    for k in range(2):
+        for safe in (True, False):
+            general = lights.point.incident(points, k, safe_gradients=safe)[1]
+            known = fixed.point.incident(points, k, safe_gradients=safe)[1]
+            assert torch.equal(*torch.broadcast_tensors(general, known))
+
+
+def test_fixed_keeps_learned_or_batch_varying_attenuation():
+    learned = tp.PointLights(torch.zeros(1, 1, 3), diffuse=torch.ones(1, 1, 3)).learn("attenuation")
+    varying = tp.PointLights(torch.zeros(2, 1, 3), attenuation=torch.tensor([[[1.0, 0, 0]], [[0.0, 0, 1]]]))
+    assert learned.fixed() is learned and varying.fixed() is varying

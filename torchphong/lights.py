@@ -64,7 +64,8 @@ def offset_to(position: Tensor, points: Vectors) -> Vectors:
     return offset
 
 
-def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> Tensor:
+def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
+                known: tuple[float, float, float] | None = None) -> Tensor:
     """Distance attenuation ``1 / (a + b d + c d^2)``.
 
     The denominator is clamped at the dtype's smallest normal number, so a light sitting on
@@ -74,15 +75,35 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor) -> 
         distance: ``d``, shape :math:`(B, 1, *S)`.
         distance_sq: ``d^2``, same shape (passed in because the caller has it already).
         coefficients: ``[a, b, c]``, shape :math:`(B, 3)`.
+        known: the same coefficients as numbers, when they are fixed (see
+            :meth:`Lights.fixed`): a term with a zero coefficient is then not computed, nor
+            a product by 1, and with ``b = c = 0`` the factor is one number. The sum is
+            taken in the same order, so the values are the same.
 
     Example:
         >>> d = torch.tensor([[[0.0, 1.0, 2.0]]])
         >>> attenuation(d, d * d, torch.tensor([[0.0, 0.0, 1.0]])).tolist()
         [[[8.507059173023462e+37, 1.0, 0.25]]]
     """
-    a, b, c = (per_point(coefficients[:, i : i + 1], distance) for i in range(3))
-    denominator = a + b * distance + c * distance_sq
+    if known is None:
+        a, b, c = (per_point(coefficients[:, i : i + 1], distance) for i in range(3))
+        denominator = a + b * distance + c * distance_sq
+    else:
+        denominator = _known_denominator(distance, distance_sq, known)
     return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
+
+
+def _known_denominator(distance: Tensor, distance_sq: Tensor, known: tuple[float, float, float]) -> Tensor:
+    """``a + b d + c d^2`` for coefficients known as numbers, zero terms left out."""
+    a, b, c = known
+    total: Tensor | float = a
+    for coefficient, value in ((b, distance), (c, distance_sq)):
+        if coefficient != 0:
+            term = value if coefficient == 1 else coefficient * value
+            total = term if isinstance(total, float) and total == 0 else total + term
+    if isinstance(total, float):  # constant: one number, shaped to broadcast
+        return torch.full((1,) * distance_sq.ndim, total, dtype=distance_sq.dtype, device=distance_sq.device)
+    return total
 
 
 def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff: Tensor, *,
@@ -240,6 +261,8 @@ class PointLights(LightGroup):
 
     _fields = ("position", "attenuation", "ambient", "diffuse", "specular")
     _optional_fields = ("ambient", "diffuse", "specular")
+    #: Every light's ``(a, b, c)`` as numbers when the group is :meth:`fixed`, else None.
+    known_attenuation: tuple[tuple[float, float, float], ...] | None = None
 
     def __init__(
         self,
@@ -258,11 +281,23 @@ class PointLights(LightGroup):
             specular=specular,
         )
 
+    def fixed(self) -> PointLights:
+        """A copy that knows its attenuation coefficients as numbers (the same buffers), so
+        that :func:`attenuation` leaves out zero terms; itself when some field is learned
+        or the coefficients differ across the batch."""
+        learned = any(t.requires_grad for t in (*self.buffers(), *self.parameters()))
+        if learned or not bool((self.attenuation == self.attenuation[:1]).all()):
+            return self
+        copy = type(self)(**{name: getattr(self, name) for name in self._fields})
+        copy.known_attenuation = tuple(tuple(float(v) for v in row) for row in self.attenuation[0].tolist())
+        return copy
+
     def _towards(self, points: Vectors, k: int, safe_gradients: bool) -> tuple[Vectors, Tensor]:
         """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
         to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points),
                                                           safe_gradients=safe_gradients)
-        return to_light, attenuation(distance, distance_sq, self.attenuation[:, k])
+        known = None if self.known_attenuation is None else self.known_attenuation[k]
+        return to_light, attenuation(distance, distance_sq, self.attenuation[:, k], known=known)
 
     def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
         """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
@@ -374,6 +409,19 @@ class Lights(nn.Module):
                 fields[name] = None if values[0] is None else torch.cat(values)
             groups[kind] = type(present[0])(**fields)
         return Lights(**groups)
+
+    def fixed(self) -> Lights:
+        """These lights for shading with fixed values: point and spot groups that know their
+        attenuation coefficients as numbers (:meth:`PointLights.fixed`), so the inverse-square
+        law costs one product per point and OpenGL's default none. The values are the same.
+
+        For stages whose lights are constants: an exported model with static lights, and
+        eager shading. Compiled code keeps light values as inputs (new values recompile
+        nothing), so it takes the lights as they are.
+        """
+        return Lights(ambient=self.ambient, directional=self.directional,
+                      point=None if self.point is None else self.point.fixed(),
+                      spot=None if self.spot is None else self.spot.fixed())
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

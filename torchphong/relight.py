@@ -118,4 +118,5 @@ def relight(
     shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
                            specular_power=specular_power).to(gbuffer.mask.device)
     shading, gbuffer = specialize(shading, gbuffer)
-    return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))
+    eager = lambda: shade_in_tiles(shading.with_lights(shading.lights.fixed()), gbuffer, tile_pixels)  # noqa: E731
+    return run_stage(shading, gbuffer, compile=compile, eager=eager)

@@ -204,9 +204,19 @@ class PhongShading(_Shading):
         material_terms = self.material_terms if material_terms is None else tuple(material_terms)
         if material_terms == self.material_terms and shininess == self.shininess:
             return self
-        return PhongShading(self.lights, convention=self.convention, two_sided=self.two_sided,
-                            background=self.background, material_terms=material_terms,
-                            specular_power=self.specular_power, shininess=shininess)
+        return self._replaced(material_terms=material_terms, shininess=shininess)
+
+    def with_lights(self, lights: Lights) -> PhongShading:
+        """This stage under ``lights`` (for example :meth:`~torchphong.lights.Lights.fixed`
+        ones), its other settings shared."""
+        return self._replaced(lights=lights)
+
+    def _replaced(self, **changes) -> PhongShading:
+        settings = dict(lights=self.lights, convention=self.convention, two_sided=self.two_sided,
+                        background=self.background, material_terms=self.material_terms,
+                        specular_power=self.specular_power, shininess=self.shininess)
+        settings.update(changes)
+        return PhongShading(settings.pop("lights"), **settings)
 
     def forward(self, gbuffer: GBuffer) -> Tensor:
         return shade_gbuffer(gbuffer, self.lights, required=self.requires, convention=self.convention,
