@@ -5,8 +5,9 @@ The lighting maths is a few dozen products and sums per point and light. Written
 product a reduction across them, which onnxruntime runs as a slow strided ``ReduceSum``
 (~0.4 ms at 512 x 512, eight times a single-plane ``Mul``). Kept apart, the components
 make every operation a pass over one ``(B, 1, *S)`` plane and a dot product three
-products and two sums; the exported graph of a light is then ~2.5x faster in onnxruntime,
-and eager PyTorch is faster too (see the README's "Speed"). Scalars per point are
+products and two sums: with the colour mixing of :func:`~torchphong.reflection.mix_colours`
+the exported stage went from 4.4x to ~2.5x the C loop in onnxruntime, and eager PyTorch
+measured the same either way (see the README's "Speed"). Scalars per point are
 ``(B, 1, *S)`` tensors, which broadcast against every component.
 """
 
