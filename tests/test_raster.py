@@ -281,3 +281,23 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
     assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
     for name in ("face_id", "bary", "depth", "mask"):
         assert torch.equal(getattr(eager, name), getattr(compiled, name)), name
+
+
+def test_uniform_materials_fill_the_covered_pixels_and_varying_ones_interpolate():
+    """A material equal at every vertex is that value on the covered pixels (as interpolating
+    it gives, to rounding); one that varies, or is learned, is interpolated per pixel."""
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    meshes = _batch(sphere.vertices, sphere.faces, {"kd": [0.8, 0.3, 0.2], "ks": 0.5})
+    camera = _camera(dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=50.0), 24, 20)
+    fragments = rasterize_meshes(meshes, camera, 24, 20)
+    gbuffer = gbuffer_from_fragments(fragments, meshes, camera, ["kd", "ks", "ka", "mask"])
+    for name in ("kd", "ks"):
+        torch.testing.assert_close(getattr(gbuffer, name), interpolate(meshes.materials[name], meshes.faces, fragments))
+    assert torch.equal(gbuffer.ka, torch.zeros_like(gbuffer.kd))  # no mesh has ka
+    varying = meshes.materials["kd"] * torch.linspace(0.5, 1.0, len(meshes.vertices), dtype=torch.float64)[:, None]
+    learned = meshes.materials["ks"].clone().requires_grad_()
+    meshes.materials.update(kd=varying, ks=learned)
+    gbuffer = gbuffer_from_fragments(fragments, meshes, camera, ["kd", "ks"])
+    assert torch.equal(gbuffer.kd, interpolate(varying, meshes.faces, fragments))
+    gbuffer.ks.sum().backward()
+    assert (learned.grad[:, 0] > 0).sum() > 1  # gradient reaches every visible vertex, not one row

@@ -100,8 +100,9 @@ def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
 
 
 def unit_field(field: Tensor) -> Tensor:
-    """Unit vectors along dim 1 of a ``(B, 3, *S)`` tensor, zero-length ones mapped to 0."""
-    return unit(Vectors.of(field)).tensor()
+    """Unit vectors along dim 1 of a ``(B, 3, *S)`` tensor, zero-length ones mapped to 0
+    (in the fast form when ``field`` needs no gradient, see :func:`gradients_needed`)."""
+    return unit(Vectors.of(field), safe_gradients=gradients_needed([field])).tensor()
 
 
 def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:

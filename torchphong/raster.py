@@ -304,7 +304,6 @@ def rasterize(
         clip_w, depth, source, image = clip[order, :, 3], depth[order], source[order], image[order]
         corner_bary = None if corner_bary is None else corner_bary[order]
 
-
         # Each edge function as A x + B y + C per triangle, times the orientation (so that it is
         # positive inside); exact for snapped coordinates. Edge i is opposite corner i.
         edge_coef = _edge_coefficients(x, y, orientation)  # (T, 3, 3)
@@ -332,7 +331,7 @@ def rasterize(
 
         pixels = batch_size * height * width
         key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
-        winner_bary = torch.zeros(3, pixels, dtype=torch.float64, device=device)
+        winner_bary = torch.zeros(pixels, 3, dtype=torch.float64, device=device)  # rows: copied in fast
         winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
         boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
@@ -379,14 +378,14 @@ def rasterize(
             if corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
                 face_bary = torch.bmm(face_bary[:, None, :],
                                       corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
-            winner_bary.index_copy_(1, won_pixel, face_bary.T)
+            winner_bary.index_copy_(0, won_pixel, face_bary)
 
         mask = winner_face >= 0
         depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
         shape = (batch_size, height, width)
         return Fragments(
             face_id=winner_face.view(shape).unsqueeze(1),
-            bary=winner_bary.float().view(3, *shape).transpose(0, 1).contiguous(),
+            bary=winner_bary.float().view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
             depth=depth_image.view(shape).unsqueeze(1),
             mask=mask.view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
@@ -418,11 +417,11 @@ def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
 
 def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Tensor, face: Tensor) -> Tensor:
     """``sum_i bary_i * values[face_i]`` at the covered pixels ``hit`` of :func:`covered`: ``(C, N)``."""
-    corners = faces.index_select(0, face)  # (N, 3)
+    corners = faces.index_select(0, face).t().contiguous()  # (3, N)
     bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
-    table = values.t()  # (C, V)
-    return (bary[0] * table.index_select(1, corners[:, 0]) + bary[1] * table.index_select(1, corners[:, 1])
-            + bary[2] * table.index_select(1, corners[:, 2]))
+    # One channel at a time: a 1-D gather is ~4x faster than a strided or 2-D one on CPU.
+    return torch.stack([bary[0] * channel.index_select(0, corners[0]) + bary[1] * channel.index_select(0, corners[1])
+                        + bary[2] * channel.index_select(0, corners[2]) for channel in values.t().contiguous()])
 
 
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:

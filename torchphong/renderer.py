@@ -48,8 +48,12 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     """
     fields = set(fields)
     dtype = meshes.vertices.dtype
-    # Every per-vertex attribute asked for, interpolated in one pass, then split by channels.
+    covered = fragments.mask.to(dtype)
+    # Every per-vertex attribute asked for, interpolated in one pass, then split by channels;
+    # a material the same at every vertex (and not learned) is that value on the covered
+    # pixels, without interpolating it (half the work of a typical G-buffer).
     per_vertex = {}
+    out: dict[str, Tensor] = {}
     if "position" in fields:
         per_vertex["position"] = meshes.vertices
     if "normal" in fields and not face_normal:
@@ -57,9 +61,12 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     for name in ("ka", "kd", "ks", "shininess"):
         if name in fields:
             values = meshes.materials.get(name)
-            per_vertex[name] = meshes.vertices.new_zeros(len(meshes.vertices), 1 if name == "shininess" else 3) \
-                if values is None else values
-    out: dict[str, Tensor] = {}
+            if values is None:
+                out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
+            elif not values.requires_grad and bool((values == values[:1]).all()):
+                out[name] = covered * values[0].view(1, -1, 1, 1)
+            else:
+                per_vertex[name] = values
     if per_vertex:
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
@@ -72,7 +79,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         else:
             out["normal"] = unit_field(out["normal"])
     if "mask" in fields:
-        out["mask"] = fragments.mask.to(dtype)
+        out["mask"] = covered
     if "depth" in fields:
         out["depth"] = fragments.depth.to(dtype)
     if "face_id" in fields:
