@@ -155,3 +155,18 @@ def test_fixed_keeps_learned_or_batch_varying_attenuation():
     learned = tp.PointLights(torch.zeros(1, 1, 3), diffuse=torch.ones(1, 1, 3)).learn("attenuation")
     varying = tp.PointLights(torch.zeros(2, 1, 3), attenuation=torch.tensor([[[1.0, 0, 0]], [[0.0, 0, 1]]]))
     assert learned.fixed() is learned and varying.fixed() is varying
+
+
+@pytest.mark.parametrize("convention", ["lecture", "opengl"])
+def test_shading_with_fixed_lights_is_bitwise_the_same(convention):
+    """Constant attenuation (OpenGL's default), attenuated ambient and spots included."""
+    from torchphong.export.export_shading import synthetic_gbuffer
+
+    gbuffer = synthetic_gbuffer(2, 6, 5, dtype=torch.float64)
+    lights = tp.parse_lights([
+        {"type": "point", "position": [1, 2, 3], "ambient": 0.3, "diffuse": [1, 0.5, 0.2], "specular": 1},
+        {"type": "point", "position": [-1, 2, 3], "ambient": 0.2, "diffuse": 1, "attenuation": [1, 0, 0]},
+        {"type": "spot", "position": [0, 0, 3], "direction": [0, 0, -1], "cutoff": 40, "ambient": 0.1, "diffuse": 1},
+    ], convention=convention, dtype=torch.float64)
+    shading = tp.PhongShading(lights, convention=convention)
+    assert torch.equal(shading.with_lights(lights.fixed())(gbuffer), shading(gbuffer))
