@@ -33,6 +33,8 @@ from .specular_power import specular_power as power_of_highlight
 from .vectors import Vectors
 
 CONVENTIONS = ("lecture", "opengl")
+#: ``torch.compiler.is_exporting`` (torch 2.6 and later; earlier, exports count as compiling).
+_is_exporting = getattr(torch.compiler, "is_exporting", lambda: False)
 
 
 def reflect(to_light: Vectors, normal: Vectors, n_dot_l: Tensor | None = None) -> Vectors:
@@ -95,7 +97,7 @@ def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
     """
     if not weights:
         return None
-    if len(weights) == 1 or (torch.compiler.is_compiling() and not torch.compiler.is_exporting()):
+    if len(weights) == 1 or (torch.compiler.is_compiling() and not _is_exporting()):
         total = None
         for weight, colour in zip(weights, colours):
             total = _add(total, per_point(colour, weight) * weight)
