@@ -32,10 +32,6 @@ def scene(lights: list[dict], material: dict | None = None) -> tp.Scene:
     return tp.load_scene({"meshes": [{"primitive": "icosahedron", "material": material}], "lights": lights})
 
 
-
-
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])

@@ -26,15 +26,11 @@ from _c_loop import CFLAGS, CLoop, build  # noqa: E402
 from _timing import median_seconds, point_lights  # noqa: E402
 
 
-
-
 FULL = [{"type": "ambient", "color": 0.05},
         {"type": "point", "position": [2, 2, 3], "color": 1, "ambient": 0.1, "attenuation": [1, 0, 0.05]},
         {"type": "spot", "position": [-2, 3, 1], "direction": [2, -3, -1], "cutoff": 25, "exponent": 8, "color": 1},
         {"type": "directional", "direction": [1, 0.2, -1], "color": 0.3}]
 DIFFUSE_DIRECTIONAL = [{"type": "directional", "direction": [1, 0.2, -1], "diffuse": 1}]
-
-
 
 
 def main(argv: list[str] | None = None) -> None:

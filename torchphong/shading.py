@@ -275,7 +275,6 @@ class _MeshShading(_Shading):
         return over_background(rgb, fragments.mask, self.background)
 
 
-
 class GouraudShading(_MeshShading):
     """Gouraud shading: the model evaluated at every vertex (with its vertex normal), the
     colours interpolated across each triangle with perspective-correct barycentrics.
