@@ -49,12 +49,11 @@ def gradients_needed(tensors: Iterable[Tensor | None]) -> bool:
 def step(x: Tensor) -> Tensor:
     """``1`` where ``x > 0``, ``0`` where ``x <= 0``, in ``x``'s dtype; its gradient is 0.
 
-    An arithmetic mask, ``ceil(clamp(x * 2^k, 0, 1))`` (``2^k`` the largest finite power of
-    two, which lifts even the
-    smallest subnormal above 0, and ``ceil`` takes it to 1): three elementwise passes,
-    where a comparison and a ``where`` cost ~20x more on CPU (see :func:`gradients_needed`)
-    and onnxruntime's ``Sign`` ~8x a ``Mul``. Multiply only finite values by it
-    (``inf * 0`` is NaN).
+    An arithmetic mask, ``ceil(clamp(x * 2^k, 0, 1))``: ``2^k``, the largest finite power of
+    two, lifts even the smallest subnormal above 0, and ``ceil`` takes it to 1. Three
+    elementwise passes, where a comparison and a ``where`` cost ~20x more on CPU (see
+    :func:`gradients_needed`) and onnxruntime's ``Sign`` ~8x a ``Mul``. Multiply only
+    finite values by it (``inf * 0`` is NaN).
     """
     scale = 2.0 ** (math.frexp(torch.finfo(x.dtype).max)[1] - 1)  # the largest power of 2
     return torch.ceil((x * scale).clamp(0.0, 1.0))

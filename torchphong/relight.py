@@ -67,13 +67,16 @@ def specialize(shading: PhongShading, gbuffer: GBuffer) -> tuple[PhongShading, G
 
 
 def shade_in_tiles(shading: PhongShading, gbuffer: GBuffer, tile_pixels: int = DEFAULT_TILE_PIXELS) -> Tensor:
-    """``shading(gbuffer)`` evaluated in bands of rows of about ``tile_pixels`` pixels.
+    """``shading(gbuffer)`` evaluated eagerly in bands of rows of about ``tile_pixels`` pixels,
+    under the stage's lights :meth:`~torchphong.lights.Lights.fixed` (the same values, fewer
+    operations: eager code may specialise on light values, compiled code may not).
 
     Returns:
         ``(B, 3, H, W)``, equal to ``shading(gbuffer)``.
     """
     if tile_pixels < 1:
         raise InputError(f"tile_pixels must be positive, got {tile_pixels}")
+    shading = shading.with_lights(shading.lights.fixed())
     rows = max(1, tile_pixels // max(1, gbuffer.width))
     if rows >= gbuffer.height:
         return shading(gbuffer)
@@ -118,5 +121,4 @@ def relight(
     shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
                            specular_power=specular_power).to(gbuffer.mask.device)
     shading, gbuffer = specialize(shading, gbuffer)
-    eager = lambda: shade_in_tiles(shading.with_lights(shading.lights.fixed()), gbuffer, tile_pixels)  # noqa: E731
-    return run_stage(shading, gbuffer, compile=compile, eager=eager)
+    return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))

@@ -131,7 +131,7 @@ class Renderer(nn.Module):
                                              shininess=known_shininess(meshes.materials))
             gbuffer = gbuffer_from_fragments(fragments, meshes, camera, stage.requires)
             # Compiled when it pays (a loop over frames without gradients), as tp.relight is.
-            return run_stage(stage, gbuffer, eager=lambda: shade_in_tiles(stage.with_lights(stage.lights.fixed()), gbuffer))
+            return run_stage(stage, gbuffer, eager=lambda: shade_in_tiles(stage, gbuffer))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:

@@ -82,6 +82,3 @@ class Vectors:
     def dot(self, other: Vectors) -> Tensor:
         """``x x' + y y' + z z'``, ``(B, 1, *S)``."""
         return self.x * other.x + self.y * other.y + self.z * other.z
-
-    def to(self, dtype: torch.dtype) -> Vectors:
-        return Vectors(self.x.to(dtype), self.y.to(dtype), self.z.to(dtype))
