@@ -1,4 +1,4 @@
-"""What the benchmark scripts share: the median timer and the row of point lights."""
+"""What the benchmark scripts share: the median timers and the row of point lights."""
 
 from __future__ import annotations
 
@@ -16,6 +16,27 @@ def median_seconds(run: Callable[[], object], repeats: int) -> float:
         run()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def interleaved_medians(runs: dict[str, Callable[[], object]], repeats: int, *, rounds: int = 3) -> dict[str, float]:
+    """Median wall time of each of ``runs``, timed in ``rounds`` alternating blocks.
+
+    Each round gives every candidate an untimed call, then ``repeats`` timed ones; the
+    result is the median of all of a candidate's timed calls. Candidates so share the
+    machine's slow and fast spells (on a shared machine they last seconds), which makes
+    their ratios fairer than back-to-back medians do. Alternating call by call would not:
+    each library's worker threads spin for a while after a call and slow the next
+    library's first call.
+    """
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            run()
+            for _ in range(repeats):
+                start = time.perf_counter()
+                run()
+                times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def point_lights(count: int) -> list[dict]:

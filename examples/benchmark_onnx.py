@@ -3,9 +3,10 @@
     python examples/benchmark_onnx.py [--sizes 512 1024] [--lights 1 4 16] [--repeats 5]
 
 The same G-buffer (the analytic sphere, specular material) and point lights for every
-row: onnxruntime on the CPU with 2 threads, eager ``tp.relight``, and the
-``torch.compile``d stage. Medians, ratios from this one run. Then the exported graphs'
-node counts for a few scenes, and the float16 model's error against the float32 one.
+row: the C loop, onnxruntime on the CPU with 2 threads, eager ``tp.relight`` and the
+``torch.compile``d stage, timed in alternation. Medians, ratios from this one run. Then
+the exported graphs' node counts for a few scenes, and the float16 model's error against
+the float32 one.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from torchphong.export.export_shading import export_shading, run_onnxruntime, sy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _c_loop import CLoop, build  # noqa: E402
-from _timing import median_seconds, point_lights  # noqa: E402
+from _timing import interleaved_medians, point_lights  # noqa: E402
 
 
 def scene(lights: list[dict], material: dict | None = None) -> tp.Scene:
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print("$ python examples/benchmark_onnx.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"onnxruntime {onnxruntime.__version__} (CPU, 2 threads), torch {torch.__version__}; ms per frame, "
-          f"median of {args.repeats}\n")
+          f"medians of 3 alternating rounds of {args.repeats}\n")
     library = build()
     print("| size | lights | C loop | onnxruntime | onnxruntime / C | eager | compiled |")
     print("|---|---|---|---|---|---|---|")
@@ -61,19 +62,16 @@ def main(argv: list[str] | None = None) -> None:
                 gbuffer = tp.sphere_gbuffer(height=size, width=size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
                                             ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
                 feeds = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))}
-                c_s = median_seconds(CLoop(gbuffer, lights_scene.lights, library), args.repeats)
-                onnx_s = median_seconds(lambda: session.run(["rgb"], feeds), args.repeats)
+                runs = {"c": CLoop(gbuffer, lights_scene.lights, library),
+                        "onnx": lambda: session.run(["rgb"], feeds),
+                        "eager": lambda: tp.relight(gbuffer, lights_scene.lights, compile=False)}
+                if not args.no_compile:
+                    runs["compiled"] = lambda: tp.relight(gbuffer, lights_scene.lights, compile=True)
                 with torch.inference_mode():
-                    eager_s = median_seconds(lambda: tp.relight(gbuffer, lights_scene.lights, compile=False),
-                                             args.repeats)
-                    if args.no_compile:
-                        compiled_cell = "-"
-                    else:
-                        compiled_s = median_seconds(lambda: tp.relight(gbuffer, lights_scene.lights, compile=True),
-                                                    args.repeats)
-                        compiled_cell = f"{compiled_s * 1e3:.1f}"
-                print(f"| {size} | {count} | {c_s * 1e3:.1f} | {onnx_s * 1e3:.1f} | {onnx_s / c_s:.1f}x | "
-                      f"{eager_s * 1e3:.1f} | {compiled_cell} |")
+                    ms = {name: s * 1e3 for name, s in interleaved_medians(runs, args.repeats).items()}
+                compiled_cell = f"{ms['compiled']:.1f}" if "compiled" in ms else "-"
+                print(f"| {size} | {count} | {ms['c']:.1f} | {ms['onnx']:.1f} | {ms['onnx'] / ms['c']:.1f}x | "
+                      f"{ms['eager']:.1f} | {compiled_cell} |")
 
         print("\nExported graphs (static lights):\n")
         print("| scene | inputs | ONNX nodes |")

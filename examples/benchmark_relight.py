@@ -2,7 +2,8 @@
 
     python examples/benchmark_relight.py [--size 512] [--repeats 7] [--no-compile]
 
-Prints medians of ``--repeats`` timed runs after a warm-up, with ratios taken within
+Prints medians of ``--repeats`` timed runs after a warm-up (the C loop and the paths
+beside it timed in alternation), with ratios taken within
 this one run (the machine is shared and noisy). Scenes shade the analytic sphere's
 G-buffer (every pixel-material map present; about 60 % of pixels covered).
 """
@@ -23,7 +24,7 @@ from torchphong.shading import count_compute_ops
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _c_loop import CFLAGS, CLoop, build  # noqa: E402
-from _timing import median_seconds, point_lights  # noqa: E402
+from _timing import interleaved_medians, median_seconds, point_lights  # noqa: E402
 
 
 FULL = [{"type": "ambient", "color": 0.05},
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(0)
     print(f"$ python examples/benchmark_relight.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.size}x{args.size}, batch 1, "
-          f"median of {args.repeats}")
+          f"medians of {args.repeats} (of 3 alternating rounds of {args.repeats} for the C-loop ratios)")
     gbuffer = tp.sphere_gbuffer(height=args.size, width=args.size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
                                 ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
 
@@ -58,19 +59,21 @@ def main(argv: list[str] | None = None) -> None:
             c_loop = CLoop(gbuffer, lights, library)
             error = (c_loop() - tp.relight(gbuffer, lights, compile=False)).abs().max().item()
             assert error < 1e-4, f"the C loop disagrees with torchphong by {error}"
-            c_ms = median_seconds(c_loop, args.repeats) * 1e3
-            eager_ms = median_seconds(lambda: tp.relight(gbuffer, lights, compile=False), args.repeats) * 1e3
+            runs = {"c": c_loop, "eager": lambda: tp.relight(gbuffer, lights, compile=False)}
             if args.no_compile:
-                print(f"| {count} point | {c_ms:.1f} | - | - | {eager_ms:.1f} | {eager_ms / c_ms:.1f}x | - |")
+                ms = {name: s * 1e3 for name, s in interleaved_medians(runs, args.repeats).items()}
+                print(f"| {count} point | {ms['c']:.1f} | - | - | {ms['eager']:.1f} | "
+                      f"{ms['eager'] / ms['c']:.1f}x | - |")
                 continue
             first = []
             for _ in range(2):  # eager, then compiled (a configuration that comes back), or both compiled
                 begin = time.perf_counter()
                 tp.relight(gbuffer, lights)
                 first.append(time.perf_counter() - begin)
-            default_ms = median_seconds(lambda: tp.relight(gbuffer, lights), args.repeats) * 1e3
-            print(f"| {count} point | {c_ms:.1f} | {default_ms:.1f} | {default_ms / c_ms:.1f}x | {eager_ms:.1f} | "
-                  f"{eager_ms / c_ms:.1f}x | {first[0]:.2f}, {first[1]:.2f} |")
+            runs["default"] = lambda: tp.relight(gbuffer, lights)
+            ms = {name: s * 1e3 for name, s in interleaved_medians(runs, args.repeats).items()}
+            print(f"| {count} point | {ms['c']:.1f} | {ms['default']:.1f} | {ms['default'] / ms['c']:.1f}x | "
+                  f"{ms['eager']:.1f} | {ms['eager'] / ms['c']:.1f}x | {first[0]:.2f}, {first[1]:.2f} |")
 
     print("\nOnly what the scene requires (eager, same G-buffer):")
     print("\n| scene | reads | compute ops (torch.export) | eager ms |")

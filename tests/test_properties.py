@@ -8,7 +8,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import torchphong as tp
-from torchphong.reflection import reflect
+from torchphong.reflection import reflect, specular_one_minus_cosine
 from torchphong.vectors import Vectors
 
 from .conftest import gbuffer_from_arrays, random_gbuffer_arrays, random_lights_json
@@ -86,6 +86,18 @@ def test_reflect_twice_is_identity_and_unit(light, normal):
     once = reflect(light, normal)
     torch.testing.assert_close(reflect(once, normal).tensor(), light.tensor())
     torch.testing.assert_close(once.tensor().norm(dim=1), torch.ones(1, 1, dtype=torch.float64))
+
+
+@settings(max_examples=200, deadline=None)
+@given(vectors, vectors, vectors)
+def test_highlight_cosine_against_the_mirrored_eye(light, normal, eye):
+    """``r.v = l.r_v`` (a reflection is symmetric): the lecture highlight's ``1 - cos`` as
+    shading takes it, against the eye mirrored once per point, is ``1 - reflect(l, n).v``."""
+    light, normal, eye = (torch.tensor(v, dtype=torch.float64) for v in (light, normal, eye))
+    assume(min(v.norm() for v in (light, normal, eye)) > 1e-3)
+    light, normal, eye = (Vectors.of((v / v.norm()).view(1, 3, 1)) for v in (light, normal, eye))
+    taken = specular_one_minus_cosine(normal, light, reflect(eye, normal), half_vector=False)
+    torch.testing.assert_close(taken, 1.0 - reflect(light, normal).dot(eye), rtol=0, atol=1e-12)
 
 
 def test_diffuse_never_exceeds_kd_times_irradiance():

@@ -18,10 +18,14 @@ from torch import Tensor
 from .vectors import Vectors
 
 
-#: smallest normal number, so it works for float32 and float64 alike.
 def _tiny(x: Tensor) -> float:
     """The dtype's smallest normal number: below it a squared length counts as zero."""
     return torch.finfo(x.dtype).tiny
+
+
+#: ``torch.compiler.is_exporting`` (torch 2.6 and later; earlier, exports count as compiling):
+#: true while torch.export (and so the ONNX exporter) traces, where onnxruntime's costs decide.
+is_exporting = getattr(torch.compiler, "is_exporting", lambda: False)
 
 
 def compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -51,10 +55,14 @@ def step(x: Tensor) -> Tensor:
 
     An arithmetic mask, ``ceil(clamp(x * 2^k, 0, 1))``: ``2^k``, the largest finite power of
     two, lifts even the smallest subnormal above 0, and ``ceil`` takes it to 1. Three
-    elementwise passes, where a comparison and a ``where`` cost ~20x more on CPU (see
-    :func:`gradients_needed`) and onnxruntime's ``Sign`` ~8x a ``Mul``. Multiply only
-    finite values by it (``inf * 0`` is NaN).
+    elementwise passes, where a comparison and a conversion cost ~2x more in eager mode
+    (boolean tensors are not vectorised, see :func:`gradients_needed`). In an exported graph
+    it is the comparison and a ``Cast``: two passes, which onnxruntime runs in ~0.6x the
+    time of the three (and ``Sign`` costs it ~8x a ``Mul``). Multiply only finite values by
+    it (``inf * 0`` is NaN).
     """
+    if is_exporting():
+        return (x > 0).to(x.dtype)
     scale = 2.0 ** (math.frexp(torch.finfo(x.dtype).max)[1] - 1)  # the largest power of 2
     return torch.ceil((x * scale).clamp(0.0, 1.0))
 
@@ -72,6 +80,10 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
             length is clamped at ``finfo.tiny`` instead, so a zero vector still gives exact
             zeros (a vector shorter than ``sqrt(tiny)`` is not exactly zeroed).
 
+    The components are divided by the length, not multiplied by ``rsqrt``: one rounding
+    fewer, no slower in eager mode, and one pass fewer in onnxruntime (which has no
+    ``Rsqrt``: it was ``Sqrt`` and ``Reciprocal``).
+
     Returns:
         ``(unit, length, length_sq)``: vectors and :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
 
@@ -82,15 +94,14 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     """
     length_sq = v.dot(v)
     if not safe_gradients:
-        inv_length = torch.rsqrt(length_sq.clamp_min(_tiny(v)))
-        return v.scaled(inv_length), length_sq * inv_length, length_sq
+        length = torch.sqrt(length_sq.clamp_min(_tiny(v)))
+        # length_sq / length, not length: exactly 0 for a zero vector.
+        return Vectors(v.x / length, v.y / length, v.z / length), length_sq / length, length_sq
     nonzero = length_sq > _tiny(v)
-    safe_sq = torch.where(nonzero, length_sq, torch.ones_like(length_sq))
-    inv_length = torch.rsqrt(safe_sq)
+    safe_length = torch.sqrt(torch.where(nonzero, length_sq, torch.ones_like(length_sq)))
     zero = torch.zeros((), dtype=v.dtype, device=v.device)
-    unit = Vectors(*(torch.where(nonzero, c * inv_length, zero) for c in (v.x, v.y, v.z)))
-    length = torch.where(nonzero, safe_sq * inv_length, zero)
-    return unit, length, torch.where(nonzero, length_sq, zero)
+    unit = Vectors(*(torch.where(nonzero, c / safe_length, zero) for c in (v.x, v.y, v.z)))
+    return unit, torch.where(nonzero, safe_length, zero), torch.where(nonzero, length_sq, zero)
 
 
 def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
@@ -140,7 +151,9 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
         [1.0, 0.0, 0.25, 1.0]
     """
     if not safe_gradients:
-        logarithm = torch.log1p(-one_minus_cos.clamp_max(1.0))
+        u = one_minus_cos.clamp_max(1.0)
+        # ONNX has no Log1p: the exporter writes Log(1 + -u), and Log(1 - u) is the same, a pass fewer.
+        logarithm = torch.log(1.0 - u) if is_exporting() else torch.log1p(-u)
         if isinstance(exponent, Tensor) or not exponent > 0:  # may be 0: 0 * -inf would be NaN
             logarithm = logarithm.clamp_min(torch.finfo(logarithm.dtype).min)
         if isinstance(exponent, Tensor):  # may be inf: inf * 0 would be NaN at u = 0

@@ -77,20 +77,24 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
         coefficients: ``[a, b, c]``, shape :math:`(B, 3)`.
         known: the same coefficients as numbers, when they are fixed (see
             :meth:`Lights.fixed`): a term with a zero coefficient is then not computed, nor
-            a product by 1, and with ``b = c = 0`` the factor is one number. The sum is
-            taken in the same order, so the values are the same.
+            a product by 1, nor the clamp when ``a`` alone keeps the denominator above it,
+            and with ``b = c = 0`` the factor is one number. The sum is taken in the same
+            order, so the values are the same.
 
     Example:
         >>> d = torch.tensor([[[0.0, 1.0, 2.0]]])
         >>> attenuation(d, d * d, torch.tensor([[0.0, 0.0, 1.0]])).tolist()
         [[[8.507059173023462e+37, 1.0, 0.25]]]
     """
+    tiny = torch.finfo(distance_sq.dtype).tiny
     if known is None:
         a, b, c = (per_point(coefficients[:, i : i + 1], distance) for i in range(3))
         denominator = a + b * distance + c * distance_sq
     else:
         denominator = _known_denominator(distance, distance_sq, known)
-    return 1.0 / denominator.clamp_min(torch.finfo(denominator.dtype).tiny)
+        if known[0] >= tiny and min(known[1:]) >= 0:
+            return 1.0 / denominator  # at least a >= tiny already: the clamp would change nothing
+    return 1.0 / denominator.clamp_min(tiny)
 
 
 def _known_denominator(distance: Tensor, distance_sq: Tensor, known: tuple[float, float, float]) -> Tensor:
@@ -123,8 +127,8 @@ def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff:
     Example:
         >>> s = Vectors.of(torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1))
         >>> l = Vectors.of(torch.tensor([[0.0, 0.6, 0.6], [0.0, 0.0, 0.8], [1.0, 1.0, 1.0]]).T[None])
-        >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).tolist()  # 45 deg, axis, 54.7 deg
-        [[[0.5, 1.0, 0.0]]]
+        >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).flatten()  # 45 deg, axis, 54.7 deg
+        tensor([0.5000, 1.0000, 0.0000])
     """
     # cos(angle) = -l.s, and 1 - cos = |l + s|^2 / 2 (see one_minus_cosine).
     cone = power_of_cosine(one_minus_cosine(to_light, -axis), exponent, safe_gradients=safe_gradients)

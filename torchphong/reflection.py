@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, check_vectors
-from ._numerics import compute_dtype, gradients_needed, one_minus_cosine, step, unit, unit_and_length
+from ._numerics import compute_dtype, gradients_needed, is_exporting, one_minus_cosine, step, unit, unit_and_length
 from .lights import DirectionalLights, LightGroup, Lights, per_point, vector_per_point
 from .materials import PhongMaterial
 from .specular_power import SPECULAR_POWERS
@@ -33,45 +33,43 @@ from .specular_power import specular_power as power_of_highlight
 from .vectors import Vectors
 
 CONVENTIONS = ("lecture", "opengl")
-#: ``torch.compiler.is_exporting`` (torch 2.6 and later; earlier, exports count as compiling).
-_is_exporting = getattr(torch.compiler, "is_exporting", lambda: False)
 
 
-def reflect(to_light: Vectors, normal: Vectors, n_dot_l: Tensor | None = None) -> Vectors:
-    """The mirror direction ``r = 2 (n.l) n - l`` of ``to_light`` about ``normal`` (unit vectors).
+def reflect(direction: Vectors, normal: Vectors) -> Vectors:
+    """The mirror image ``2 (n.d) n - d`` of unit vectors ``direction`` about ``normal``.
 
-    Both vectors point away from the surface, and so does ``r``. Pass ``n_dot_l``
-    :math:`(B, 1, *S)` when it is at hand already.
+    Both point away from the surface, and so does the result: the reflection ``r`` of the
+    direction to the light, or the eye direction mirrored (:func:`specular_one_minus_cosine`).
 
     Example:
         >>> to_light = Vectors.of(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5)
         >>> reflect(to_light, Vectors.of(torch.tensor([[0.0, 0, 1]]).T[None])).tensor().flatten()
         tensor([-0.7071,  0.0000,  0.7071])
     """
-    n_dot_l = normal.dot(to_light) if n_dot_l is None else n_dot_l
-    return normal.scaled(2.0 * n_dot_l) - to_light
+    return normal.scaled(2.0 * normal.dot(direction)) - direction
 
 
-def specular_one_minus_cosine(
-    normal: Vectors, to_light: Vectors, to_eye: Vectors, n_dot_l: Tensor, *, half_vector: bool,
-    safe_gradients: bool = True,
-) -> Tensor:
+def specular_one_minus_cosine(normal: Vectors, to_light: Vectors, toward_eye: Vectors, *, half_vector: bool,
+                              safe_gradients: bool = True) -> Tensor:
     """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
 
-    ``r`` is :func:`reflect` of ``l``; ``h = normalize(l + v)`` the half vector, and where
-    ``l = -v`` (no half vector) the cosine counts as 0.
+    ``r`` is :func:`reflect` of ``l`` about ``n``. Since a reflection is symmetric,
+    ``r.v = l.r_v`` with ``r_v = reflect(v, n)``, the eye direction mirrored: the lecture
+    convention takes ``toward_eye = r_v``, made once per point, and saves each light the
+    reflection (7 of its ~50 passes). ``h = normalize(l + v)`` is the half vector, and
+    where ``l = -v`` (no half vector) the cosine counts as 0; the OpenGL convention takes
+    ``toward_eye = v``.
 
     Args:
-        normal, to_light, to_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
-        n_dot_l: :math:`(B, 1, *S)`.
+        normal, to_light, toward_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
         safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
 
     Returns:
         :math:`(B, 1, *S)`.
     """
     if not half_vector:
-        return one_minus_cosine(reflect(to_light, normal, n_dot_l), to_eye)
-    half, length, _ = unit_and_length(to_light + to_eye, safe_gradients=safe_gradients)
+        return one_minus_cosine(to_light, toward_eye)
+    half, length, _ = unit_and_length(to_light + toward_eye, safe_gradients=safe_gradients)
     # No half vector (length 0, so half = 0): 1 - cos must be 1, and |n - 0|^2 / 2 is 1/2.
     return one_minus_cosine(normal, half) + 0.5 * (1.0 - step(length))
 
@@ -97,7 +95,7 @@ def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
     """
     if not weights:
         return None
-    if len(weights) == 1 or (torch.compiler.is_compiling() and not _is_exporting()):
+    if len(weights) == 1 or (torch.compiler.is_compiling() and not is_exporting()):
         total = None
         for weight, colour in zip(weights, colours):
             total = _add(total, per_point(colour, weight) * weight)
@@ -203,6 +201,9 @@ def phong_illumination(
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
         n = n.scaled(1.0 - 2.0 * step(-n.dot(to_eye)))
+    if uses_view(lights, specular=ks is not None, two_sided=False):  # highlights
+        # What each light's highlight cosine is taken against: see specular_one_minus_cosine.
+        toward_eye = to_eye if opengl else reflect(to_eye, n)
 
     # Per term, each light's scalar weight per point and its colour, mixed after the loop.
     weights: dict[str, list[Tensor]] = {"diffuse": [], "specular": [], "ambient": []}
@@ -220,7 +221,7 @@ def phong_illumination(
                 weight = n_dot_l.clamp_min(0.0)
                 weights["diffuse"].append(weight if falloff is None else weight * falloff)
             if lit_specular:
-                one_minus_cos = specular_one_minus_cosine(n, to_light, to_eye, n_dot_l, half_vector=opengl,
+                one_minus_cos = specular_one_minus_cosine(n, to_light, toward_eye, half_vector=opengl,
                                                           safe_gradients=safe)
                 # No highlight from a light below the horizon; none behind the mirror direction
                 # (the power is 0 where the cosine is <= 0).
