@@ -7,8 +7,9 @@ point light, Phong shading, no culling. Each configuration runs in a fresh proce
 the peak resident memory it reports is its own (with the process's size before the first
 render, which holds torch itself, beside it).
 With ``moderngl`` and Mesa's EGL installed, the same scene is drawn by Mesa llvmpipe (a
-native software OpenGL rasterizer) in the same run, for the ratio; and a brute-force
-pixels x faces rasterizer gives the other bound.
+native software OpenGL rasterizer) in the same run, for the ratios: warm (set up once)
+and with its set-up per frame (see :func:`mesa_seconds`); and a brute-force pixels x
+faces rasterizer gives the other bound.
 """
 
 from __future__ import annotations
@@ -18,10 +19,15 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _timing import median_seconds  # noqa: E402
+
+if TYPE_CHECKING:
+    import moderngl
 
 SUBDIVISIONS = {1280: 3, 20480: 5, 81920: 6}
 
@@ -50,18 +56,36 @@ def run_one(faces: int, size: int, batch: int, repeats: int) -> dict:
     return {"seconds_per_frame": seconds / batch, "setup_mb": setup / 1024, "peak_mb": peak / 1024}
 
 
-def mesa_seconds(faces: int, size: int, repeats: int) -> float | None:
-    """Median seconds per frame of Mesa llvmpipe drawing the same Phong scene, or None."""
+def mesa_seconds(faces: int, size: int, repeats: int) -> tuple[float, float] | None:
+    """Median seconds per frame of Mesa llvmpipe drawing the same Phong scene, or None.
+
+    Two figures: *warm* (the shader program, buffers and framebuffer made once, then each
+    frame cleared, drawn and read back) and *set-up per frame* (each frame also compiles
+    the program and makes the buffers and framebuffer, in a context made beforehand).
+    """
     try:
         import moderngl
-        import numpy as np
-        import trimesh
     except ImportError:
         return None
     try:
         context = moderngl.create_standalone_context(backend="egl")
     except Exception:
         return None
+    draw = _mesa_scene(context, faces, size)
+    warm = median_seconds(draw, repeats)
+    cold = median_seconds(lambda: _mesa_scene(context, faces, size)(), repeats)
+    context.release()
+    return warm, cold
+
+
+def _mesa_scene(context: moderngl.Context, faces: int, size: int) -> Callable[[], None]:
+    """The scene set up in ``context``: a function that clears, draws and reads back one frame."""
+    import moderngl
+    import numpy as np
+    import trimesh
+
+    from torchphong.camera import Camera
+
     sphere = trimesh.creation.icosphere(subdivisions=SUBDIVISIONS[faces])
     program = context.program(
         vertex_shader="""#version 330
@@ -75,8 +99,6 @@ def mesa_seconds(faces: int, size: int, repeats: int) -> float | None:
             float s = d > 0.0 ? pow(max(dot(reflect(-L, N), V), 0.0), 32.0) : 0.0;
             color = vec4(vec3(0.8, 0.3, 0.2) * d + 0.5 * s, 1.0);
         }""")
-    from torchphong.camera import Camera
-
     camera = Camera.look_at([0, 0, 3], [0, 0, 0], [0, 1, 0], aspect=1.0)
     program["clip_from_world"].write((camera.clip_from_view[0] @ camera.view_from_world[0]).T.float().numpy().tobytes())
     normals = np.asarray(sphere.vertex_normals, dtype="f4")
@@ -93,7 +115,7 @@ def mesa_seconds(faces: int, size: int, repeats: int) -> float | None:
         vao.render()
         target.read(components=3, dtype="f4")  # include the read-back, as render returns an image
 
-    return median_seconds(frame, repeats)
+    return frame
 
 
 def brute_force_seconds(faces: int, size: int) -> float:
@@ -139,8 +161,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     print("$ python examples/benchmark_render.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"medians of {args.repeats}; per frame; peak RSS of the process, and before the first render\n")
-    print("| faces | size | batch | torchphong s/frame | peak RSS MB (set-up) | Mesa llvmpipe s/frame | ratio |")
-    print("|---|---|---|---|---|---|---|")
+    print("| faces | size | batch | torchphong s/frame | peak RSS MB (set-up) | Mesa llvmpipe s/frame | ratio "
+          "| Mesa, set-up per frame | ratio |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for faces in args.faces:
         for size in args.sizes:
             mesa = mesa_seconds(faces, size, args.repeats)
@@ -149,7 +172,8 @@ def main(argv: list[str] | None = None) -> None:
                            "--repeats", str(args.repeats)]
                 result = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
                 ours = result["seconds_per_frame"]
-                mesa_cells = f"{mesa:.4f} | {ours / mesa:.1f}x" if mesa and batch == 1 else "- | -"
+                mesa_cells = " | ".join(f"{m:.4f} | {ours / m:.1f}x" for m in mesa) if mesa and batch == 1 else \
+                    "- | - | - | -"
                 memory = f"{result['peak_mb']:.0f} ({result['setup_mb']:.0f})"
                 print(f"| {faces} | {size} | {batch} | {ours:.4f} | {memory} | {mesa_cells} |")
     if 1280 in args.faces:

@@ -331,7 +331,8 @@ def rasterize(
 
         pixels = batch_size * height * width
         key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
-        winner_bary = torch.zeros(pixels, 3, dtype=torch.float64, device=device)  # rows: copied in fast
+        # Rows (copied in fast), in the float32 of Fragments.bary: half the memory to fill and write.
+        winner_bary = torch.zeros(pixels, 3, dtype=torch.float32, device=device)
         winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
         boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
@@ -378,14 +379,14 @@ def rasterize(
             if corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
                 face_bary = torch.bmm(face_bary[:, None, :],
                                       corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
-            winner_bary.index_copy_(0, won_pixel, face_bary)
+            winner_bary.index_copy_(0, won_pixel, face_bary.to(torch.float32))
 
         mask = winner_face >= 0
         depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
         shape = (batch_size, height, width)
         return Fragments(
             face_id=winner_face.view(shape).unsqueeze(1),
-            bary=winner_bary.float().view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
+            bary=winner_bary.view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
             depth=depth_image.view(shape).unsqueeze(1),
             mask=mask.view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
@@ -395,7 +396,8 @@ def rasterize(
 def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
     """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
     batch, _, height, width = fragments.face_id.shape
-    out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy(1, hit, on_hits)
+    # In place into fresh zeros: out of place, index_copy would copy the zeros first.
+    out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy_(1, hit, on_hits)
     return out.view(-1, batch, height, width).transpose(0, 1).contiguous()
 
 
@@ -417,9 +419,10 @@ def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
 
 def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Tensor, face: Tensor) -> Tensor:
     """``sum_i bary_i * values[face_i]`` at the covered pixels ``hit`` of :func:`covered`: ``(C, N)``."""
-    corners = faces.index_select(0, face).t().contiguous()  # (3, N)
+    # One column at a time, with int32 indices: 1-D gathers of half the index traffic. A
+    # gather of rows and its transpose to (3, N) took 3x as long, a strided gather ~4x.
+    corners = [column.index_select(0, face) for column in faces.t().to(torch.int32).contiguous()]  # 3 x (N,)
     bary = fragments.bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(values.dtype)  # (3, N)
-    # One channel at a time: a 1-D gather is ~4x faster than a strided or 2-D one on CPU.
     return torch.stack([bary[0] * channel.index_select(0, corners[0]) + bary[1] * channel.index_select(0, corners[1])
                         + bary[2] * channel.index_select(0, corners[2]) for channel in values.t().contiguous()])
 
