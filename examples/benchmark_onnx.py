@@ -1,6 +1,6 @@
 """Benchmark of the ONNX shading stage in onnxruntime against the PyTorch stage.
 
-    python examples/benchmark_onnx.py [--sizes 512 1024] [--lights 1 4 16] [--repeats 5]
+    python examples/benchmark_onnx.py [--sizes 512 1024] [--lights 1 4 16] [--repeats 5] [--no-compile] [--no-graphs]
 
 The same G-buffer (the analytic sphere, specular material) and point lights for every
 row: the C loop, onnxruntime on the CPU with 2 threads, eager ``tp.relight`` and the
@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lights", type=int, nargs="+", default=[1, 4, 16])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--no-graphs", action="store_true", help="skip the node counts and the float16 model")
     args = parser.parse_args(argv)
     import onnxruntime
 
@@ -73,6 +74,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"| {size} | {count} | {ms['c']:.1f} | {ms['onnx']:.1f} | {ms['onnx'] / ms['c']:.1f}x | "
                       f"{ms['eager']:.1f} | {compiled_cell} |")
 
+        if args.no_graphs:
+            return
         print("\nExported graphs (static lights):\n")
         print("| scene | inputs | ONNX nodes |")
         print("|---|---|---|")

@@ -4,8 +4,10 @@
 
 The inputs are raw float32 vectors (a normal, ``light - p``, ``eye - p``), as a G-buffer
 holds them. torchphong normalises them in float32, takes ``1 - r.v`` as half the squared
-chord ``|r - v|^2 / 2`` and evaluates ``exp(alpha * log1p(-u))``; the textbook evaluation
-normalises the same way and takes ``pow(max(r.v, 0), alpha)``. Both are compared with
+chord ``|l - r_v|^2 / 2`` against the mirrored eye ``r_v = reflect(v, n)`` (as
+``reflection.specular_one_minus_cosine`` does) and evaluates ``exp(alpha * log1p(-u))``;
+the textbook evaluation normalises the same way and takes ``pow(max(r.v, 0), alpha)``.
+Both are compared with
 float64 arithmetic on the same float32 inputs, where the highlight is at least 1e-3 of its
 peak. Each shininess gets 200k random configurations.
 """
@@ -14,8 +16,8 @@ from __future__ import annotations
 
 import torch
 
-from torchphong._numerics import one_minus_cosine, power_of_cosine, unit, unit_field
-from torchphong.reflection import reflect
+from torchphong._numerics import power_of_cosine, unit, unit_field
+from torchphong.reflection import reflect, specular_one_minus_cosine
 from torchphong.vectors import Vectors
 
 
@@ -39,7 +41,7 @@ def main() -> None:
         raw = highlight_cases(alpha, 200_000, generator)
         n, l, v = (unit(Vectors.of(x)) for x in raw)
         exponent = torch.tensor(alpha)
-        ours = power_of_cosine(one_minus_cosine(reflect(l, n), v), exponent).double()
+        ours = power_of_cosine(specular_one_minus_cosine(n, l, reflect(v, n), half_vector=False), exponent).double()
         naive = reflect(l, n).dot(v).clamp(0, 1).pow(exponent).double()
         n64, l64, v64 = (unit(Vectors.of(x.double())) for x in raw)
         exact = reflect(l64, n64).dot(v64).clamp(0, 1).pow(alpha)

@@ -71,6 +71,15 @@ def test_benchmark_smoke(capsys):
     assert "| 16 point |" in out and "diffuse-only directional time ratio" in out and "| png |" in out
 
 
+def test_onnx_benchmark_smoke(capsys):
+    """The onnxruntime benchmark runs at a tiny size and prints its table (no timing is asserted;
+    the node counts and the float16 model it can add are the export tests' subject)."""
+    namespace = runpy.run_path("examples/benchmark_onnx.py")
+    namespace["main"](["--sizes", "16", "--lights", "1", "--repeats", "1", "--no-compile", "--no-graphs"])
+    out = capsys.readouterr().out
+    assert "| 16 | 1 |" in out and "onnxruntime / C" in out
+
+
 def test_specular_precision_smoke(capsys, monkeypatch):
     namespace = runpy.run_path("examples/specular_precision.py")
     monkeypatch.setitem(namespace["main"].__globals__, "highlight_cases",
