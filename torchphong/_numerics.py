@@ -94,9 +94,9 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     """
     length_sq = v.dot(v)
     if not safe_gradients:
-        length = torch.sqrt(length_sq.clamp_min(_tiny(v)))
+        unit, length = _over_clamped_length(v, length_sq)
         # length_sq / length, not length: exactly 0 for a zero vector.
-        return Vectors(v.x / length, v.y / length, v.z / length), length_sq / length, length_sq
+        return unit, length_sq / length, length_sq
     nonzero = length_sq > _tiny(v)
     safe_length = torch.sqrt(torch.where(nonzero, length_sq, torch.ones_like(length_sq)))
     zero = torch.zeros((), dtype=v.dtype, device=v.device)
@@ -104,9 +104,18 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     return unit, torch.where(nonzero, safe_length, zero), torch.where(nonzero, length_sq, zero)
 
 
+def _over_clamped_length(v: Vectors, length_sq: Tensor) -> tuple[Vectors, Tensor]:
+    """The fast form's ``v / sqrt(max(|v|^2, tiny))`` (0 for a zero vector), and that divisor."""
+    length = torch.sqrt(length_sq.clamp_min(_tiny(v)))
+    return Vectors(v.x / length, v.y / length, v.z / length), length
+
+
 def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
-    """Unit vectors, zero-length vectors mapped to 0 (see :func:`unit_and_length`)."""
-    return unit_and_length(v, safe_gradients=safe_gradients)[0]
+    """Unit vectors, zero-length vectors mapped to 0 (see :func:`unit_and_length`; the fast
+    form computes no length beside them)."""
+    if not safe_gradients:
+        return _over_clamped_length(v, v.dot(v))[0]
+    return unit_and_length(v, safe_gradients=True)[0]
 
 
 def unit_field(field: Tensor) -> Tensor:
