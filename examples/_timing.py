@@ -18,7 +18,12 @@ def median_seconds(run: Callable[[], object], repeats: int) -> float:
     return statistics.median(times)
 
 
-def interleaved_medians(runs: dict[str, Callable[[], object]], repeats: int, *, rounds: int = 3) -> dict[str, float]:
+#: How many alternating rounds :func:`interleaved_medians` times (the benchmarks print it).
+ROUNDS = 3
+
+
+def interleaved_medians(runs: dict[str, Callable[[], object]], repeats: int, *,
+                        rounds: int = ROUNDS) -> dict[str, float]:
     """Median wall time of each of ``runs``, timed in ``rounds`` alternating blocks.
 
     Each round gives every candidate an untimed call, then ``repeats`` timed ones; the

@@ -25,7 +25,7 @@ from torchphong.export.export_shading import export_shading, run_onnxruntime, sy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _c_loop import CLoop, build  # noqa: E402
-from _timing import interleaved_medians, point_lights  # noqa: E402
+from _timing import ROUNDS, interleaved_medians, point_lights  # noqa: E402
 
 
 def scene(lights: list[dict], material: dict | None = None) -> tp.Scene:
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print("$ python examples/benchmark_onnx.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"onnxruntime {onnxruntime.__version__} (CPU, 2 threads), torch {torch.__version__}; ms per frame, "
-          f"medians of 3 alternating rounds of {args.repeats}\n")
+          f"medians of {ROUNDS} alternating rounds of {args.repeats}\n")
     library = build()
     print("| size | lights | C loop | onnxruntime | onnxruntime / C | eager | compiled |")
     print("|---|---|---|---|---|---|---|")

@@ -24,7 +24,7 @@ from torchphong.shading import count_compute_ops
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
 from _c_loop import CFLAGS, CLoop, build  # noqa: E402
-from _timing import interleaved_medians, median_seconds, point_lights  # noqa: E402
+from _timing import ROUNDS, interleaved_medians, median_seconds, point_lights  # noqa: E402
 
 
 FULL = [{"type": "ambient", "color": 0.05},
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(0)
     print(f"$ python examples/benchmark_relight.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.size}x{args.size}, batch 1, "
-          f"medians of {args.repeats} (of 3 alternating rounds of {args.repeats} for the C-loop ratios)")
+          f"medians of {args.repeats} (of {ROUNDS} alternating rounds of {args.repeats} for the C-loop ratios)")
     gbuffer = tp.sphere_gbuffer(height=args.size, width=args.size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
                                 ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
 

@@ -185,7 +185,8 @@ def phong_illumination(
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None
     terms = [name for name, value in (("ka", ka), ("kd", kd), ("ks", ks)) if value is not None]
-    view = uses_view(lights, specular=ks is not None, two_sided=two_sided)
+    highlights = uses_view(lights, specular=ks is not None, two_sided=False)
+    view = highlights or two_sided
     if uses_position(lights, view=view, terms=terms, opengl=opengl):
         if position is None:
             raise InputError("position is needed for positional lights and highlights, got None")
@@ -201,7 +202,7 @@ def phong_illumination(
     if two_sided:
         # Normals facing away from the viewer are flipped, so back faces are lit like fronts.
         n = n.scaled(1.0 - 2.0 * step(-n.dot(to_eye)))
-    if uses_view(lights, specular=ks is not None, two_sided=False):  # highlights
+    if highlights:
         # What each light's highlight cosine is taken against: see specular_one_minus_cosine.
         toward_eye = to_eye if opengl else reflect(to_eye, n)
 
