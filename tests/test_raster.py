@@ -11,6 +11,7 @@ import trimesh
 import torchphong as tp
 from torchphong.camera import Camera
 from torchphong.mesh import Mesh, MeshBatch
+from torchphong import raster
 from torchphong.raster import interpolate, rasterize
 from torchphong.renderer import gbuffer_from_fragments, rasterize_meshes
 
@@ -22,6 +23,15 @@ def _batch(vertices, faces, material=None) -> MeshBatch:
     f = torch.as_tensor(np.asarray(faces, np.int64))
     mesh = Mesh(v, f, tp.mesh.average_vertex_normals(v, f))
     return MeshBatch.pack([[(mesh, material or {"kd": 1.0})]])
+
+
+@pytest.fixture(params=["rows", "tiles"])
+def drawn_by(request, monkeypatch):
+    """Every triangle drawn on the centres of its rows, or (compiled) tile by tile."""
+    if request.param == "tiles":
+        monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+        monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1)
+    return request.param
 
 
 def _random_soup(rng, count=40):
@@ -56,7 +66,7 @@ def _reference(vertices, faces, spec, height, width, near=0.5):
 
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("spec", CAMERAS, ids=["front", "oblique", "orthographic"])
-def test_matches_ray_casting(spec, seed):
+def test_matches_ray_casting(spec, seed, drawn_by):
     """Face ids, depth and barycentrics agree with ray casting wherever the pixel centre is
     more than 0.01 pixel from every edge (closer, the 1/256-pixel snap may decide)."""
     vertices, faces = _random_soup(np.random.default_rng(seed))
@@ -131,7 +141,7 @@ def test_top_left_rule_on_exact_ties():
     assert cols.min() == 0 and cols.max() == 3
 
 
-def test_near_plane_clips_instead_of_dropping():
+def test_near_plane_clips_instead_of_dropping(drawn_by):
     """A triangle crossing the near plane draws exactly its part beyond near."""
     vertices = np.array([[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]])  # one corner behind the eye's near
     spec = dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=90.0)
@@ -146,7 +156,7 @@ def test_near_plane_clips_instead_of_dropping():
     np.testing.assert_allclose(fragments.bary[0].permute(1, 2, 0).numpy()[same], bary[same], atol=1e-3)
 
 
-def test_interpolation_is_perspective_correct():
+def test_interpolation_is_perspective_correct(drawn_by):
     """Interpolated positions of a steep plane lie on their pixels' rays; affine ones would not."""
     vertices = np.array([[-2.0, -1.0, 1.0], [2.0, -1.0, 1.0], [2.0, 1.0, -6.0], [-2.0, 1.0, -6.0]])
     faces = [[0, 1, 2], [0, 2, 3]]
@@ -170,7 +180,7 @@ def test_interpolation_is_perspective_correct():
     assert np.linalg.norm(np.cross(affine_position - origins, directions), axis=-1)[hit].max() > 1e-2
 
 
-def test_heterogeneous_batch_matches_separate_renders():
+def test_heterogeneous_batch_matches_separate_renders(drawn_by):
     """Two images with different meshes and cameras in one call equal two separate calls."""
     sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=2))
     box = Mesh.from_trimesh(trimesh.creation.box(extents=[1, 2, 0.5]))
@@ -185,7 +195,7 @@ def test_heterogeneous_batch_matches_separate_renders():
     torch.testing.assert_close(together.bary[1], second.bary[0])
 
 
-def test_chunk_size_changes_nothing_and_bounds_work():
+def test_chunk_size_changes_nothing_and_bounds_work(drawn_by):
     """A triangle larger than the image, with tiny chunks, gives the same fragments."""
     vertices = np.array([[-50.0, -50.0, 0.0], [50.0, -50.0, 0.0], [0.0, 60.0, 0.0], [-0.5, -0.5, 0.5],
                          [0.5, -0.4, 0.5], [0.0, 0.6, 0.5]])
@@ -197,7 +207,7 @@ def test_chunk_size_changes_nothing_and_bounds_work():
     assert big.mask.all() and (big.face_id == 1).any()
 
 
-def test_depth_ties_go_to_the_lower_face():
+def test_depth_ties_go_to_the_lower_face(drawn_by):
     vertices = np.array([[-1.0, -1, 0], [1, -1, 0], [0, 1, 0]])
     meshes = _batch(np.concatenate([vertices, vertices]), [[3, 4, 5], [0, 1, 2]])
     fragments = rasterize_meshes(meshes, _camera(CAMERAS[0], 16, 16), 16, 16)
@@ -240,10 +250,11 @@ def test_rasterize_raises_on_tiny_chunks():
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_matches_the_loop_reference_exactly_on_ties(seed):
+def test_matches_the_loop_reference_exactly_on_ties(seed, drawn_by):
     """Against tests/reference.rasterize_loops, face id for face id, on tiny scenes full of
     exact ties: vertices on a half-pixel grid, shared edges, and each triangle at its own
-    depth, seen by an orthographic camera that maps world (x, y) to pixels one to one."""
+    depth, seen by an orthographic camera that maps world (x, y) to pixels one to one;
+    drawn on rows and tile by tile."""
     rng = np.random.default_rng(seed)
     height, width = 9, 11
     count = 8
@@ -263,8 +274,9 @@ def test_matches_the_loop_reference_exactly_on_ties(seed):
 
 def test_compiled_kernels_give_the_same_fragments(monkeypatch):
     """The rasterizer's compiled steps (from their second sizeable call, see
-    ``torchphong.compiled.run_kernel``) give the eager fragments bit for bit: a batch of two
-    images, one mesh crossing the near plane, small chunks."""
+    ``torchphong.compiled.run_kernel``), large triangles drawn tile by tile, give the eager
+    fragments (every triangle on its rows) bit for bit: a batch of two images, one mesh
+    crossing the near plane, small chunks."""
     sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=3))
     near_cut = _batch(np.array([[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]]), [[0, 1, 2]])
     meshes = MeshBatch.pack([[(sphere, {})], [(Mesh(near_cut.vertices, near_cut.faces, near_cut.vertex_normals), {})]])
@@ -277,10 +289,28 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
     eager, compiled = results["0"], results["1"]
     from torchphong import compiled as policy
 
-    assert {("kernel", "raster.inside"), ("kernel", "raster.fragments")} <= policy._compiled_configurations
+    assert {("kernel", f"raster.{name}") for name in ("rows", "tiles", "bary")} <= policy._compiled_configurations
     assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
     for name in ("face_id", "bary", "depth", "mask"):
         assert torch.equal(getattr(eager, name), getattr(compiled, name)), name
+
+
+def test_compiled_interpolation_gives_the_eager_values(monkeypatch):
+    """Interpolation compiled (one loop over every pixel) equals the eager gathers of the
+    covered pixels bit for bit, background zeros included; with gradients it stays eager."""
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    meshes = _batch(sphere.vertices, sphere.faces)
+    fragments = rasterize_meshes(meshes, _camera(CAMERAS[1], 30, 41), 30, 41)
+    values = torch.cat([meshes.vertices, meshes.vertex_normals], dim=1).float()
+    results = {}
+    for setting in ("0", "1"):
+        monkeypatch.setenv("TORCHPHONG_COMPILE", setting)
+        results[setting] = interpolate(values, meshes.faces, fragments)
+    assert fragments.mask.any() and not fragments.mask.all()
+    assert torch.equal(results["0"], results["1"])
+    learned = values.clone().requires_grad_()
+    interpolate(learned, meshes.faces, fragments).sum().backward()  # TORCHPHONG_COMPILE=1 still
+    assert learned.grad is not None and learned.grad.abs().sum() > 0
 
 
 def test_uniform_materials_fill_the_covered_pixels_and_varying_ones_interpolate():

@@ -16,7 +16,8 @@ cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
 
 and falls back to eager (with one warning) when compilation fails, for example without
 a C++ compiler. :func:`run_kernel` applies the same settings to smaller pieces (the
-rasterizer's per-chunk tests), compiled from their second sizeable call. Compiled code is shared by every stage of the same configuration (light
+rasterizer's kernels, the interpolation of vertex attributes), compiled from their second
+sizeable call, never with gradients. Compiled code is shared by every stage of the same configuration (light
 kinds and counts, convention, fields read, dtype, device): light *values* are inputs, so
 new lights or variants recompile nothing, and shapes are dynamic.
 """
@@ -106,26 +107,41 @@ def _failed(what: str, error: Exception) -> None:
                   RuntimeWarning, stacklevel=3)
 
 
-def run_kernel(name: str, eager: Callable, compiled: Callable, *args: Tensor, work: int):
-    """``eager(*args)``, or ``compiled(*args)`` (the same function under ``torch.compile``,
-    dynamic shapes) from the second call of ``name`` in this process that handles at least
-    :data:`REPEAT_MIN_WORK` elements (``work``): a part of the rasterizer, say, which a loop
-    over frames calls again and again. ``TORCHPHONG_COMPILE`` and a failed compiler are
-    honoured as for :func:`run_stage`."""
+def kernel_compiles(name: str, *, work: int, args: tuple = ()) -> bool:
+    """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call (and note the
+    call): from its second call in this process that handles at least
+    :data:`REPEAT_MIN_WORK` elements (``work``), when none of ``args`` needs gradients.
+    ``TORCHPHONG_COMPILE`` and a failed compiler are honoured as for :func:`run_stage`."""
     setting = _setting()
     key = ("kernel", name)
     wanted = setting == "1" or key in _compiled_configurations or (
         setting == "" and key in _seen_configurations and work >= REPEAT_MIN_WORK)
     _seen_configurations.add(key)
-    if setting == "0" or not wanted or _compile_failure is not None:
+    return setting != "0" and wanted and _compile_failure is None and not gradients_needed(
+        arg for arg in args if isinstance(arg, Tensor))
+
+
+def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
+    """``compiled(*args)`` (``eager`` under ``torch.compile``, dynamic shapes), or ``eager(*args)``
+    (the same values) if compiling fails: then with one warning, and never compiled again."""
+    if _compile_failure is not None:
         return eager(*args)
     try:
         result = compiled(*args)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
         _failed(name, error)
         return eager(*args)
-    _compiled_configurations.add(key)
+    _compiled_configurations.add(("kernel", name))
     return result
+
+
+def run_kernel(name: str, eager: Callable, compiled: Callable, *args, work: int):
+    """``eager(*args)``, or ``compiled(*args)`` (the same values, under ``torch.compile``,
+    dynamic shapes, without gradients) where :func:`kernel_compiles`: a part of the
+    rasterizer, say, which a loop over frames calls again and again."""
+    if kernel_compiles(name, work=work, args=args):
+        return run_compiled(name, eager, compiled, *args)
+    return eager(*args)
 
 
 def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], Tensor],

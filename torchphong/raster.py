@@ -9,15 +9,21 @@ It reads top to bottom as the classic steps:
    implementations do. The snap makes the edge functions below exact in float64.
 3. **Candidates**: for each row of pixel centres a triangle spans, the centres between its
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
-   so memory is bounded whatever the size of a triangle or an image.
+   so memory is bounded whatever the size of a triangle or an image. Large triangles
+   (a box of :data:`TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled,
+   instead take every centre of the ``TILE x TILE`` tiles their box overlaps: one
+   compiled loop per group of tiles keeps each centre's nearest fragment in a register.
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
-5. **Perspective-correct barycentrics** (:func:`perspective_correct`) and the view depth,
-   from the exact (unsnapped) screen positions: snapping decides coverage only.
-6. **Depth test**: the nearest fragment wins, ties to the lower face index, by one
-   ``scatter_reduce('amin')`` on a packed (depth bits, face index) key per chunk; fragments
-   outside ``[near, far]`` are discarded.
+5. **Depth test**: the view depth from two planes over the screen (``sum_i l_i d_i / w_i``
+   and ``sum_i l_i / w_i`` for screen barycentrics ``l``), evaluated in the same steps
+   either way a triangle is drawn (:func:`_plane_value`), so the fragments are the same
+   bits whichever way; the nearest fragment wins, ties to the lower face index, by a
+   minimum of packed (depth bits, triangle) keys; fragments outside ``[near, far]`` are
+   discarded.
+6. **Perspective-correct barycentrics** (:func:`perspective_correct`) of each pixel's
+   winner, from the exact (unsnapped) screen positions: snapping decides coverage only.
 
 The output :class:`Fragments` name, per pixel, the face hit and its barycentrics with
 respect to that *original* face (clipping is invisible to the caller). Nothing here is
@@ -26,13 +32,14 @@ differentiable: gradients reach vertex attributes through :func:`interpolate`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from ._checks import InputError
-from .compiled import run_kernel
+from .compiled import kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -44,6 +51,13 @@ TIE_QUANTUM = 1.0 / SUBPIXEL**2
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
+#: Pixels are grouped in square tiles of TILE x TILE centres (see :func:`_plane_value`).
+TILE = 8
+#: Triangles whose pixel box holds at least this many centres are drawn tile by tile
+#: (where that kernel is compiled); smaller ones on the centres of their rows.
+TILED_MIN_PIXELS = 256
+#: Triangles per tile that one call of the tile kernel tests (the padding of each tile's list).
+TILE_TRIANGLES = 8
 
 
 @dataclass(frozen=True)
@@ -75,15 +89,14 @@ def perspective_correct(screen_bary: Tensor, w: Tensor) -> Tensor:
     an orthographic camera, where this is the identity).
 
     Args:
-        screen_bary: ``(N, 3)``; w: ``(N, 3)``, positive.
+        screen_bary: ``(3, N)``; w: ``(3, N)``, positive.
 
     Example:
-        >>> perspective_correct(torch.tensor([[0.5, 0.5, 0.0]]), torch.tensor([[1.0, 3.0, 1.0]])).tolist()
-        [[0.75, 0.25, 0.0]]
+        >>> perspective_correct(torch.tensor([[0.5], [0.5], [0.0]]), torch.tensor([[1.0], [3.0], [1.0]])).flatten().tolist()
+        [0.75, 0.25, 0.0]
     """
     weighted = screen_bary / w
-    total = weighted[..., 0:1] + weighted[..., 1:2] + weighted[..., 2:3]  # a sum over a size-3 dim, unrolled
-    return weighted / total
+    return weighted / (weighted[0] + weighted[1] + weighted[2])  # a sum over a size-3 dim, unrolled
 
 
 def _clip_near(
@@ -198,45 +211,288 @@ def _row_spans(x: Tensor, y: Tensor, row_y: Tensor) -> tuple[Tensor, Tensor]:
     return lo, hi
 
 
-def _inside(test_table: Tensor, row_of: Tensor, px: Tensor) -> Tensor:
-    """Step 4: whether each candidate's pixel centre is inside its triangle, ``(N,)`` bool.
+#: Sentinel depth-test key of a pixel no triangle reached.
+NEVER = torch.iinfo(torch.int64).max
 
-    ``test_table`` ``(R, 6)``: each row's edge functions ``A (3)``, ``K (3)`` (ties folded
-    into ``K``); ``row_of`` ``(N,)`` each candidate's row; ``px`` ``(N,)`` int64 its column.
+
+def _plane_value(origin: Tensor, a: Tensor, b: Tensor, dx: Tensor, dy: Tensor) -> Tensor:
+    """A plane ``a x + b y + c`` at the centre offset ``(dx, dy)`` pixels from the first centre
+    of its tile, from its value ``origin`` there. Both ways of drawing (row spans and tiles)
+    evaluate the depth planes in exactly these steps, so a triangle gives the same depth
+    bits either way. (The edge functions are exact, so their steps do not matter.)"""
+    return origin + a * dx + b * dy
+
+
+def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: Tensor, near: Tensor,
+          far: Tensor) -> Tensor:
+    """Steps 4 and 5 at candidates: the depth-test key, ``(depth float32 bits << 32) | tri``, or
+    :data:`NEVER` outside the triangle or ``[near, far]``.
+
+    ``edges``: the three edge functions (exact, positive inside, the top-left rule folded in);
+    ``numerator / denominator`` the view depth (each affine in screen space).
     """
-    row = test_table.index_select(0, row_of)  # (N, 6)
-    e = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]  # (N, 3), exact
-    return e.amin(dim=1) > 0
+    inside = torch.minimum(torch.minimum(edges[0], edges[1]), edges[2]) > 0
+    depth = numerator / denominator
+    bits = depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as their bits
+    return torch.where(inside & (depth >= near) & (depth <= far), (bits << 32) | tri, NEVER)
 
 
-def _fragments(hit_table: Tensor, local: Tensor, px: Tensor, tri: Tensor, img: Tensor, source: Tensor,
-               near: Tensor, far: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Steps 5 and 6 for ``M`` covered candidates: ``(bary, key, face)``.
-
-    ``bary`` ``(M, 3)`` perspective-correct in the drawn triangle; ``key`` ``(M,)`` int64,
-    the depth's float32 bits above the face index (nearest wins, ties to the lower index),
-    or the largest int64 outside ``[near, far]``; ``face`` ``(M,)`` the source face.
+def _row_keys(row_table: Tensor, row_of: Tensor, px: Tensor, row_tri: Tensor, row_near: Tensor,
+              row_far: Tensor) -> Tensor:
+    """:func:`_keys` of ``N`` candidates on row spans: ``(N,)``.
 
     Args:
-        hit_table: ``(R, 12)`` each row's screen-barycentric ``A (3)``, ``K (3)``, clip ``w (3)``
-            and view depth ``(3)``; local: ``(M,)`` each candidate's row; px: ``(M,)`` columns;
-        tri, img: ``(M,)`` the drawn triangle and its image; source: ``(T,)`` each triangle's
-            face; near, far: ``(B,)``.
+        row_table: ``(R, 13)`` per row: each edge's ``a`` and ``b y + c`` at the row's centres
+            (6); each depth plane's ``a``, ``b`` and ``b oy + c`` at the row's tile origin (6);
+            ``dy``, the row's offset in its tile.
+        row_of: ``(N,)`` each candidate's row; px: ``(N,)`` int64 its column.
+        row_tri, row_near, row_far: ``(R,)`` each row's triangle and its image's clipping distances.
     """
-    row = hit_table.index_select(0, local)  # (M, 12)
-    screen_bary = row[:, 0:3] * (px.double() + 0.5)[:, None] + row[:, 3:6]
-    bary = perspective_correct(screen_bary, row[:, 6:9])
-    frag_depth = bary[:, 0] * row[:, 9] + bary[:, 1] * row[:, 10] + bary[:, 2] * row[:, 11]
-    visible = (frag_depth >= near.index_select(0, img)) & (frag_depth <= far.index_select(0, img))
-    depth_bits = frag_depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as ints
-    face = source.index_select(0, tri)
-    return bary, torch.where(visible, (depth_bits << 32) | face, torch.iinfo(torch.int64).max), face
+    row = row_table.index_select(0, row_of)  # (N, 13)
+    centre = px.double() + 0.5
+    dx = (px % TILE).double()
+    origin_x = centre - dx
+    edges = [row[:, 2 * i] * centre + row[:, 2 * i + 1] for i in range(3)]
+    depth = [_plane_value(row[:, k] * origin_x + row[:, k + 2], row[:, k], row[:, k + 1], dx, row[:, 12])
+             for k in (6, 9)]
+    return _keys(edges, *depth, row_tri.index_select(0, row_of), row_near.index_select(0, row_of),
+                 row_far.index_select(0, row_of))
+
+
+def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
+               tile_far: Tensor) -> Tensor:
+    """The nearest :func:`_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
+    triangles each: ``(n, TILE * TILE)``.
+
+    Compiled, this is one loop over the centres with the triangles innermost, which keeps
+    the nearest key in a register: no candidate is written to memory.
+
+    Args:
+        pair_table: ``(n, K, 15)`` for each triangle and plane (3 edges, the depth's
+            numerator and denominator), the plane's value on the tile's first centre and its
+            ``a``, ``b``; pair_tri: ``(n, K)``.
+        dx, dy: ``(TILE * TILE, 1)`` the centres' offsets in the tile (float64).
+        tile_near, tile_far: ``(n, 1, 1)`` the clipping distances of each tile's image.
+    """
+    pair = pair_table[:, None]  # (n, 1, K, 15)
+    planes = [_plane_value(pair[..., 3 * i], pair[..., 3 * i + 1], pair[..., 3 * i + 2], dx, dy)
+              for i in range(5)]  # 5 x (n, TILE * TILE, K)
+    return _keys(planes[:3], planes[3], planes[4], pair_tri[:, None], tile_near, tile_far).amin(dim=2)
+
+
+def _winner_bary(bary_table: Tensor, clip_w: Tensor, tri: Tensor, hit: Tensor, height: int, width: int) -> Tensor:
+    """Step 6 at the ``M`` pixels ``hit`` (flat indices) won by triangles ``tri`` ``(M,)``:
+    ``(3, M)`` perspective-correct barycentrics in the drawn triangle, from its exact
+    (unsnapped) screen barycentrics.
+
+    ``bary_table`` ``(T, 9)`` the ``(a, b, c)`` of each triangle's three screen barycentrics;
+    ``clip_w`` ``(T, 3)``.
+    """
+    px, py = (hit % width).double() + 0.5, (hit // width % height).double() + 0.5
+    a, b, c = (bary_table[:, 3 * k:3 * k + 3].index_select(0, tri).t() for k in range(3))  # 3 x (3, M)
+    return perspective_correct(a * px + (b * py + c), clip_w.index_select(0, tri).t())
 
 
 # Each a few fused loops where eager takes a dozen passes; compiled from their second
 # sizeable call (see torchphong.compiled.run_kernel).
-_compiled_inside = torch.compile(_inside, dynamic=True)
-_compiled_fragments = torch.compile(_fragments, dynamic=True)
+_compiled_row_keys = torch.compile(_row_keys, dynamic=True)
+_compiled_tile_keys = torch.compile(_tile_keys, dynamic=True)
+_compiled_winner_bary = torch.compile(_winner_bary, dynamic=True)
+
+
+@dataclass(frozen=True)
+class _Triangles:
+    """The ``T`` triangles to draw, in screen space, in the order of their source faces.
+
+    Attributes:
+        planes: ``(T, 5, 3)`` the ``(a, b, c)`` of ``a x + b y + c`` over the screen: the three
+            edge functions of the snapped corners (times the orientation, so positive inside;
+            edge ``i`` opposite corner ``i``; the top-left rule folded into ``c``), then the
+            numerator and denominator of the view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
+        bary: ``(T, 9)`` the screen barycentrics of the exact corners: the ``a`` of each of
+            the three, then their ``b``, then their ``c``.
+        clip_w: ``(T, 3)``; box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
+            snapped triangle's bounding box holds (empty where ``x0 > x1``).
+        source, image: ``(T,)`` the face each came from and the image it is drawn into.
+        corner_bary: ``(T, 3, 3)`` barycentrics of each corner in its face, or None when no
+            triangle was clipped.
+        x, y: ``(T, 3)`` the snapped corners.
+    """
+
+    planes: Tensor
+    bary: Tensor
+    clip_w: Tensor
+    box: Tensor
+    source: Tensor
+    image: Tensor
+    corner_bary: Tensor | None
+    x: Tensor
+    y: Tensor
+
+
+def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
+                      width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
+    """Steps 1 and 2, and each triangle's planes and box (see :class:`_Triangles`)."""
+    # 1. Clip against the near plane; drop what lies wholly beyond far.
+    corners_depth = verts_depth[faces]
+    beyond = (corners_depth > far[face_batch][:, None]).all(dim=1)
+    kept = torch.nonzero(~beyond).squeeze(1)
+    clip, depth, source, corner_bary = _clip_near(
+        verts_clip[faces[kept]], corners_depth[kept], faces[kept], near[face_batch[kept]]
+    )
+    source = kept[source]
+
+    # 2. Screen space; the coverage test uses positions snapped to 1/SUBPIXEL pixel,
+    #    the barycentrics the exact ones (so depth and attributes carry no snapping error).
+    ndc = clip[..., :2] / clip[..., 3:4]
+    exact_x, exact_y = (ndc[..., 0] + 1.0) * (0.5 * width), (1.0 - ndc[..., 1]) * (0.5 * height)
+    x = torch.round(exact_x * SUBPIXEL) / SUBPIXEL
+    y = torch.round(exact_y * SUBPIXEL) / SUBPIXEL
+    area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
+    exact_area = _edge(exact_x[:, 0], exact_y[:, 0], exact_x[:, 1], exact_y[:, 1], exact_x[:, 2], exact_y[:, 2])
+    # Edge functions times the orientation are positive inside either winding. With y
+    # down, counter-clockwise in NDC (front facing) has negative area here.
+    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0)
+    # In the order of the source faces (clipping appends its pieces): the depth test's
+    # ties then go to the lower face.
+    order = torch.nonzero(drawn).squeeze(1)
+    order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
+    x, y, orientation = x.index_select(0, order), y.index_select(0, order), torch.sign(area.index_select(0, order))
+    exact_x, exact_y = exact_x.index_select(0, order), exact_y.index_select(0, order)
+    exact_area, source = exact_area.index_select(0, order), source.index_select(0, order)
+    clip_w, depth = clip[..., 3].index_select(0, order), depth.index_select(0, order)
+
+    edges = _edge_coefficients(x, y, orientation)  # (T, 3, 3), exact for snapped coordinates
+    # The top-left rule folded into c: the edge functions of snapped positions at pixel
+    # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
+    # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
+    edges[..., 2] += _owns_tie(edges[..., 0], edges[..., 1]) * (0.5 * TIE_QUANTUM)
+    bary = _edge_coefficients(exact_x, exact_y, 1.0 / exact_area[:, None])  # (T, 3 barycentrics, 3)
+    per_w = bary / clip_w[:, :, None]  # l_i / w_i is affine in screen space
+    per_w_depth = per_w * depth[:, :, None]
+    depth_planes = torch.stack([per_w_depth[:, 0] + per_w_depth[:, 1] + per_w_depth[:, 2],
+                                per_w[:, 0] + per_w[:, 1] + per_w[:, 2]], dim=1)  # (T, 2, 3)
+    box = torch.stack([torch.ceil(x.min(dim=1).values - 0.5).clamp(min=0), torch.floor(x.max(dim=1).values - 0.5)
+                       .clamp(max=width - 1), torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0),
+                       torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1)], dim=1).to(torch.int64)
+    return _Triangles(planes=torch.cat([edges, depth_planes], dim=1), bary=bary.transpose(1, 2).reshape(-1, 9),
+                      clip_w=clip_w, box=box, source=source, image=face_batch[source],
+                      corner_bary=None if corner_bary is None else corner_bary[order], x=x, y=y)
+
+
+def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
+               near: Tensor, far: Tensor, chunk_pixels: int) -> None:
+    """Steps 3-5 for the triangles ``chosen`` ``(S,)``: the centres on each row of pixels
+    they span, in chunks of about ``chunk_pixels``, min-reduced into ``key`` ``(B*H*W,)``
+    (and counted into ``coverage``)."""
+    device = key.device
+    y0, y1 = tris.box[chosen, 2], tris.box[chosen, 3]
+    rows = (y1 - y0 + 1).clamp(min=0)
+    item_tri = torch.repeat_interleave(chosen, rows)
+    item_y = torch.repeat_interleave(y0, rows) + torch.arange(len(item_tri), device=device) \
+        - torch.repeat_interleave(torch.cumsum(rows, 0) - rows, rows)
+    item_x0, item_x1 = _row_spans(tris.x.index_select(0, item_tri), tris.y.index_select(0, item_tri),
+                                  item_y.double() + 0.5)
+    spanned = item_x0 <= item_x1  # a row can miss its triangle by rounding: no candidates
+    item_x0 = torch.where(spanned, torch.ceil(item_x0 - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
+    item_x1 = torch.where(spanned, torch.floor(item_x1 - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
+    item_count = (item_x1 - item_x0 + 1).clamp(min=0)
+    item_chunk = (torch.cumsum(item_count, 0) - item_count) // chunk_pixels
+    boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
+                                                                device=device)).tolist()
+    for lo, hi in zip(boundaries[:-1], boundaries[1:]):
+        if lo == hi:
+            continue
+        # Each row's planes along the row (see _row_keys).
+        rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
+        centre_y = row_y.double()[:, None] + 0.5
+        dy = (row_y % TILE).double()[:, None]
+        planes = tris.planes.index_select(0, rows_tri)  # (R, 5, 3)
+        a, b, c = planes[..., 0], planes[..., 1], planes[..., 2]
+        row_table = torch.cat([torch.stack([a[:, :3], b[:, :3] * centre_y + c[:, :3]], dim=2).reshape(-1, 6),
+                               torch.stack([a[:, 3:], b[:, 3:], b[:, 3:] * (centre_y - dy) + c[:, 3:]], dim=2)
+                               .reshape(-1, 6), dy], dim=1)
+        counts = item_count[lo:hi]
+        row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
+        # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
+        start_x = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
+        px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
+        row_image = tris.image.index_select(0, rows_tri)
+        frag_key = run_kernel("raster.rows", _row_keys, _compiled_row_keys, row_table, row_of, px, rows_tri,
+                              near.index_select(0, row_image), far.index_select(0, row_image), work=len(px))
+        pixel = ((row_image * height + row_y).index_select(0, row_of)) * width + px
+        key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
+        if coverage is not None:  # inside the triangle, before the depth test
+            inside = _row_keys(row_table, row_of, px, rows_tri, torch.full_like(row_y, -torch.inf, dtype=near.dtype),
+                               torch.full_like(row_y, torch.inf, dtype=near.dtype)) != NEVER
+            coverage.index_add_(0, pixel, inside.to(torch.int64))
+
+
+def _tile_count(box: Tensor) -> Tensor:
+    """``(S,)`` the number of ``TILE x TILE`` tiles each pixel box ``(S, 4)`` overlaps."""
+    tiles = box // TILE
+    return (tiles[:, 1] - tiles[:, 0] + 1) * (tiles[:, 3] - tiles[:, 2] + 1)
+
+
+def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, *, height: int, width: int,
+                near: Tensor, far: Tensor, chunk_pixels: int) -> None:
+    """Steps 3-5 for the triangles ``chosen`` ``(S,)`` tile by tile: every centre of every
+    ``TILE x TILE`` tile their boxes overlap, min-reduced into ``key`` ``(B*H*W,)``. Groups
+    of triangles with at most ``chunk_pixels`` (triangle, tile) pairs at a time (each of
+    ``chosen`` has no more)."""
+    device = key.device
+    tiles_x, tiles_y = -(-width // TILE), -(-height // TILE)
+    nearest = torch.full((batch_size * tiles_y * tiles_x, TILE * TILE), NEVER, dtype=torch.int64, device=device)
+    offsets = torch.arange(TILE * TILE, device=device)
+    dx, dy = (offsets % TILE).double()[:, None], (offsets // TILE).double()[:, None]
+    slots = torch.arange(TILE_TRIANGLES, device=device)
+    per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
+    # A triangle that covers nothing pads each tile's list to a multiple of TILE_TRIANGLES.
+    never_inside = torch.tensor([-1.0, 0.0, 0.0] * 3 + [0.0, 0.0, 0.0, 1.0, 0.0, 0.0], dtype=torch.float64,
+                                device=device)
+    count = _tile_count(tris.box.index_select(0, chosen))
+    group = (torch.cumsum(count, 0) - count) // chunk_pixels
+    for members in torch.split(chosen, torch.bincount(group).tolist()):
+        if len(members) == 0:
+            continue
+        box = tris.box.index_select(0, members) // TILE
+        count = _tile_count(tris.box.index_select(0, members))
+        across = box[:, 1] - box[:, 0] + 1
+        pair_tri = torch.repeat_interleave(members, count)  # (P,), in triangle order
+        within = torch.arange(len(pair_tri), device=device) - torch.repeat_interleave(torch.cumsum(count, 0) - count,
+                                                                                     count)
+        across = torch.repeat_interleave(across, count)
+        tile_x = torch.repeat_interleave(box[:, 0], count) + within % across
+        tile_y = torch.repeat_interleave(box[:, 2], count) + within // across
+        tile, by_tile = torch.sort((tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x,
+                                   stable=True)  # each tile's triangles stay in order
+        pair_tri = pair_tri.index_select(0, by_tile)
+        # Each pair's planes on its tile's first centre, in _plane_value's steps.
+        origin_x = (tile_x.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
+        origin_y = (tile_y.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
+        planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
+        a, b = planes[..., 0], planes[..., 1]
+        pair_table = torch.stack([a * origin_x + (b * origin_y + planes[..., 2]), a, b], dim=2).reshape(-1, 15)
+        pair_table = torch.cat([pair_table, never_inside[None]])
+        pair_tri = torch.cat([pair_tri, pair_tri.new_zeros(1)])
+        tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
+        first = torch.cumsum(per_tile, 0) - per_tile
+        for step in range(int(-(-per_tile.max() // TILE_TRIANGLES))):
+            for part in torch.nonzero(per_tile > step * TILE_TRIANGLES).squeeze(1).split(per_call):
+                slot = slots + step * TILE_TRIANGLES
+                pair = torch.where(slot < per_tile.index_select(0, part)[:, None],
+                                   first.index_select(0, part)[:, None] + slot, len(pair_tri) - 1)  # (n, K)
+                at = tiles.index_select(0, part)
+                image = at // (tiles_y * tiles_x)
+                found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys, pair_table[pair],
+                                     pair_tri[pair], dx, dy, near.index_select(0, image)[:, None, None],
+                                     far.index_select(0, image)[:, None, None])
+                nearest.index_copy_(0, at, torch.minimum(nearest.index_select(0, at), found))
+    # Tiles to rows of pixels (a view), cropped to the image, into key in place.
+    nearest = nearest.view(batch_size, tiles_y, tiles_x, TILE, TILE).transpose(2, 3)
+    nearest = nearest.reshape(batch_size, tiles_y * TILE, tiles_x * TILE)[:, :height, :width]
+    image_key = key.view(batch_size, height, width)
+    torch.minimum(image_key, nearest, out=image_key)
 
 
 def rasterize(
@@ -274,119 +530,41 @@ def rasterize(
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
     device = verts_clip.device
     with torch.no_grad():
-        verts_clip, verts_depth = verts_clip.detach().double(), verts_depth.detach().double()
         near, far = near.double().to(device), far.double().to(device)
-        # 1. Clip against the near plane; drop what lies wholly beyond far.
-        corners_depth = verts_depth[faces]
-        beyond = (corners_depth > far[face_batch][:, None]).all(dim=1)
-        kept = torch.nonzero(~beyond).squeeze(1)
-        clip, depth, source, corner_bary = _clip_near(
-            verts_clip[faces[kept]], corners_depth[kept], faces[kept], near[face_batch[kept]]
-        )
-        source = kept[source]
-        image = face_batch[source]
-
-        # 2. Screen space; the coverage test uses positions snapped to 1/SUBPIXEL pixel,
-        #    the barycentrics the exact ones (so depth and attributes carry no snapping error).
-        ndc = clip[..., :2] / clip[..., 3:4]
-        exact_x, exact_y = (ndc[..., 0] + 1.0) * (0.5 * width), (1.0 - ndc[..., 1]) * (0.5 * height)
-        x = torch.round(exact_x * SUBPIXEL) / SUBPIXEL
-        y = torch.round(exact_y * SUBPIXEL) / SUBPIXEL
-        area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
-        exact_area = _edge(exact_x[:, 0], exact_y[:, 0], exact_x[:, 1], exact_y[:, 1], exact_x[:, 2], exact_y[:, 2])
-        # Edge functions times the orientation are positive inside either winding. With y
-        # down, counter-clockwise in NDC (front facing) has negative area here.
-        orientation = torch.sign(area)
-        drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0)
-        order = torch.nonzero(drawn).squeeze(1)
-        x, y, area, orientation = x[order], y[order], area[order], orientation[order]
-        exact_x, exact_y, exact_area = exact_x[order], exact_y[order], exact_area[order]
-        clip_w, depth, source, image = clip[order, :, 3], depth[order], source[order], image[order]
-        corner_bary = None if corner_bary is None else corner_bary[order]
-
-        # Each edge function as A x + B y + C per triangle, times the orientation (so that it is
-        # positive inside); exact for snapped coordinates. Edge i is opposite corner i.
-        edge_coef = _edge_coefficients(x, y, orientation)  # (T, 3, 3)
-        # The top-left rule folded into C: the edge functions of snapped positions at pixel
-        # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
-        # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
-        edge_coef[..., 2] += _owns_tie(edge_coef[..., 0], edge_coef[..., 1]) * (0.5 * TIE_QUANTUM)
-        bary_coef = _edge_coefficients(exact_x, exact_y, 1.0 / exact_area[:, None])  # screen barycentrics
-
-        # 3. Candidate pixels: for every row of pixel centres a triangle spans, the centres
-        #    between its edges on that row (widened by 1e-6 px: the exact test decides).
-        y0 = torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0).to(torch.int64)
-        y1 = torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1).to(torch.int64)
-        rows = (y1 - y0 + 1).clamp(min=0)
-        item_tri = torch.repeat_interleave(torch.arange(len(rows), device=device), rows)
-        item_y = y0.index_select(0, item_tri) + torch.arange(len(item_tri), device=device) \
-            - (torch.cumsum(rows, 0) - rows).index_select(0, item_tri)
-        item_x0, item_x1 = _row_spans(x.index_select(0, item_tri), y.index_select(0, item_tri), item_y.double() + 0.5)
-        spanned = item_x0 <= item_x1  # a row can miss its triangle by rounding: no candidates
-        item_x0 = torch.where(spanned, torch.ceil(item_x0 - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
-        item_x1 = torch.where(spanned, torch.floor(item_x1 - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
-        item_count = (item_x1 - item_x0 + 1).clamp(min=0)
-        item_start = torch.cumsum(item_count, 0) - item_count
-        item_chunk = item_start // chunk_pixels
-
+        tris = _screen_triangles(verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch,
+                                 height=height, width=width, near=near, far=far, cull_backfaces=cull_backfaces)
         pixels = batch_size * height * width
-        key = torch.full((pixels,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=device)
-        # Rows (copied in fast), in the float32 of Fragments.bary: half the memory to fill and write.
-        winner_bary = torch.zeros(pixels, 3, dtype=torch.float32, device=device)
-        winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
+        key = torch.full((pixels,), NEVER, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
-        boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
-                                                                    device=device)).tolist()
-        never = torch.iinfo(torch.int64).max
-        for lo, hi in zip(boundaries[:-1], boundaries[1:]):
-            if lo == hi:
-                continue
-            # Per-row tables of this chunk, so that each candidate needs one row of one table.
-            # Along a row the edge function is A x + K with K = B y + C (still exact).
-            # ``test_table``: A (3), K (3); ``hit_table``: screen-barycentric A (3) and K (3),
-            # clip w (3), view depth (3).
-            rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi].double()[:, None] + 0.5
-            row_coef, row_bary = edge_coef.index_select(0, rows_tri), bary_coef.index_select(0, rows_tri)
-            test_table = torch.cat([row_coef[..., 0], row_coef[..., 1] * row_y + row_coef[..., 2]], 1)
-            hit_table = torch.cat([row_bary[..., 0], row_bary[..., 1] * row_y + row_bary[..., 2],
-                                   clip_w.index_select(0, rows_tri), depth.index_select(0, rows_tri)], 1)
-            counts = item_count[lo:hi]
-            row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
-            # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
-            start_x = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
-            px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
+        # Large triangles tile by tile where that kernel is compiled (eager, it would write
+        # every candidate to memory many times over); the others on rows of pixels.
+        # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
+        box_pixels = (tris.box[:, 1] - tris.box[:, 0] + 1).clamp(min=0) * (tris.box[:, 3] - tris.box[:, 2] + 1)
+        tiled = box_pixels >= TILED_MIN_PIXELS
+        tiled &= _tile_count(tris.box) <= chunk_pixels
+        if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles", work=pixels):
+            tiled = torch.zeros_like(tiled)
+        options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
+        _draw_rows(tris, torch.nonzero(~tiled & (box_pixels > 0)).squeeze(1), key, coverage, **options)
+        if bool(tiled.any()):
+            _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
 
-            # 4. Inside test at pixel centres, top-left rule on ties (folded into K).
-            inside = run_kernel("raster.inside", _inside, _compiled_inside, test_table, row_of, px, work=len(px))
-            hit = torch.nonzero(inside).squeeze(1)
-            local = row_of.index_select(0, hit)  # the row of each hit
-            px = px.index_select(0, hit)
-            tri = rows_tri.index_select(0, local)
-            img = image.index_select(0, tri)
-            pixel = (img * height + item_y[lo:hi].index_select(0, local)) * width + px
-            if coverage is not None:
-                coverage.index_add_(0, pixel, torch.ones_like(px))
-            # 5. Perspective-correct barycentrics and depth; 6. their depth-test keys.
-            bary, frag_key, frag_face = run_kernel("raster.fragments", _fragments, _compiled_fragments, hit_table,
-                                                   local, px, tri, img, source, near, far, work=len(px))
-            visible = frag_key != never
-            # 6. Depth test: nearest wins, ties to the lower face index; outside [near, far] never.
-            key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
-            won = torch.nonzero((frag_key == key.index_select(0, pixel)) & visible).squeeze(1)
-            won_pixel = pixel.index_select(0, won)
-            winner_face.index_copy_(0, won_pixel, frag_face.index_select(0, won))
-            face_bary = bary.index_select(0, won)
-            if corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
-                face_bary = torch.bmm(face_bary[:, None, :],
-                                      corner_bary.index_select(0, tri.index_select(0, won))).squeeze(1)
-            winner_bary.index_copy_(0, won_pixel, face_bary.to(torch.float32))
-
+        # 6. The winners' perspective-correct barycentrics, in their faces.
+        hit = torch.nonzero(key != NEVER).squeeze(1)
+        tri = key.index_select(0, hit) & 0xFFFFFFFF
+        bary = run_kernel("raster.bary", _winner_bary, _compiled_winner_bary, tris.bary, tris.clip_w, tri, hit,
+                          height, width, work=len(hit))  # (3, M)
+        if tris.corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
+            bary = torch.bmm(bary.t()[:, None, :], tris.corner_bary.index_select(0, tri)).squeeze(1).t()
+        winner_bary = torch.zeros(3, pixels, dtype=torch.float32, device=device).index_copy_(1, hit, bary.float())
+        winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
+        winner_face.index_copy_(0, hit, tris.source.index_select(0, tri))
         mask = winner_face >= 0
         depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
         shape = (batch_size, height, width)
         return Fragments(
             face_id=winner_face.view(shape).unsqueeze(1),
-            bary=winner_bary.view(*shape, 3).permute(0, 3, 1, 2).contiguous(),
+            bary=winner_bary.view(3, *shape).transpose(0, 1).contiguous(),
             depth=depth_image.view(shape).unsqueeze(1),
             mask=mask.view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
@@ -427,15 +605,37 @@ def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Ten
                         + bary[2] * channel.index_select(0, corners[2]) for channel in values.t().contiguous()])
 
 
+def _interpolate_covered(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
+    """:func:`interpolate` in eager passes: the covered pixels only, gathered and scattered back."""
+    hit, face = covered(fragments)
+    return scatter_hits(interpolate_at(values, faces, fragments, hit, face), hit, fragments)
+
+
+def _interpolate_every_pixel(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
+    """:func:`interpolate` as one loop over every pixel (for ``torch.compile``): no gathers of
+    the covered pixels and no scatter back, which in eager passes cost more than the sums."""
+    hit = fragments.face_id >= 0  # (B, 1, H, W)
+    corners = faces.index_select(0, fragments.face_id.clamp(min=0).flatten())  # (B*H*W, 3)
+    bary = fragments.bary.to(values.dtype)
+    batch, _, height, width = bary.shape
+    corner = [values.index_select(0, corners[:, i]).view(batch, height, width, -1).permute(0, 3, 1, 2) for i in range(3)]
+    total = bary[:, 0:1] * corner[0] + bary[:, 1:2] * corner[1] + bary[:, 2:3] * corner[2]
+    return torch.where(hit, total, 0.0)
+
+
+_compiled_interpolate = torch.compile(_interpolate_every_pixel, dynamic=True)
+
+
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     """Per-pixel values from per-vertex ``values`` ``(V, C)``: ``sum_i bary_i * values[face_i]``.
 
-    Only covered pixels are computed, channels first throughout (no image-sized
-    transposes); background pixels are 0. Differentiable with respect to ``values`` (not
-    through coverage).
+    Background pixels are 0. Differentiable with respect to ``values`` (not through
+    coverage): with gradients, only covered pixels are computed, channels first throughout
+    (no image-sized transposes); without, from the second sizeable call, one compiled loop
+    (:func:`torchphong.compiled.run_kernel`), with the same values.
 
     Returns:
         ``(B, C, H, W)``.
     """
-    hit, face = covered(fragments)
-    return scatter_hits(interpolate_at(values, faces, fragments, hit, face), hit, fragments)
+    return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments,
+                      work=fragments.face_id.numel())
