@@ -51,13 +51,15 @@ TIE_QUANTUM = 1.0 / SUBPIXEL**2
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
-#: Pixels are grouped in square tiles of TILE x TILE centres (see :func:`_plane_value`).
+#: Pixels are grouped in square tiles of TILE x TILE centres (see :func:`_plane_value`); a
+#: power of two.
 TILE = 8
 #: Triangles whose pixel box holds at least this many centres are drawn tile by tile
 #: (where that kernel is compiled); smaller ones on the centres of their rows.
-TILED_MIN_PIXELS = 256
-#: Triangles per tile that one call of the tile kernel tests (the padding of each tile's list).
-TILE_TRIANGLES = 8
+TILED_MIN_PIXELS = 64
+#: The most triangles per tile that one call of the tile kernel tests; a tile with more takes
+#: several calls.
+TILE_TRIANGLES = 64
 
 
 @dataclass(frozen=True)
@@ -250,7 +252,7 @@ def _row_keys(row_table: Tensor, row_of: Tensor, px: Tensor, row_tri: Tensor, ro
     """
     row = row_table.index_select(0, row_of)  # (N, 13)
     centre = px.double() + 0.5
-    dx = (px % TILE).double()
+    dx = (px & (TILE - 1)).double()  # px % TILE (a power of two), vectorised
     origin_x = centre - dx
     edges = [row[:, 2 * i] * centre + row[:, 2 * i + 1] for i in range(3)]
     depth = [_plane_value(row[:, k] * origin_x + row[:, k + 2], row[:, k], row[:, k + 1], dx, row[:, 12])
@@ -280,24 +282,53 @@ def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, til
     return _keys(planes[:3], planes[3], planes[4], pair_tri[:, None], tile_near, tile_far).amin(dim=2)
 
 
-def _winner_bary(bary_table: Tensor, clip_w: Tensor, tri: Tensor, hit: Tensor, height: int, width: int) -> Tensor:
+def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> Tensor:
     """Step 6 at the ``M`` pixels ``hit`` (flat indices) won by triangles ``tri`` ``(M,)``:
-    ``(3, M)`` perspective-correct barycentrics in the drawn triangle, from its exact
-    (unsnapped) screen barycentrics.
+    ``(3, M)`` perspective-correct barycentrics in the winner's face, from the drawn
+    triangle's exact (unsnapped) screen barycentrics."""
+    # Rows and columns in float64 (exact below 2^52): integer division is not vectorised.
+    row = torch.floor((hit.double() + 0.5) / width)  # the row among all images' rows
+    px = hit.double() - row * width + 0.5
+    py = row - torch.floor((row + 0.5) / height) * height + 0.5
+    a, b, c = (tris.bary[:, 3 * k:3 * k + 3].index_select(0, tri).t() for k in range(3))  # 3 x (3, M)
+    bary = perspective_correct(a * px + (b * py + c), tris.clip_w.index_select(0, tri).t())
+    if tris.corner_bary is None:
+        return bary
+    # Clipped triangles: back to the barycentrics of their face.
+    corner = tris.corner_bary.index_select(0, tri)  # (M, 3 corners, 3)
+    return torch.stack([bary[0] * corner[:, 0, j] + bary[1] * corner[:, 1, j] + bary[2] * corner[:, 2, j]
+                        for j in range(3)])
 
-    ``bary_table`` ``(T, 9)`` the ``(a, b, c)`` of each triangle's three screen barycentrics;
-    ``clip_w`` ``(T, 3)``.
-    """
-    px, py = (hit % width).double() + 0.5, (hit // width % height).double() + 0.5
-    a, b, c = (bary_table[:, 3 * k:3 * k + 3].index_select(0, tri).t() for k in range(3))  # 3 x (3, M)
-    return perspective_correct(a * px + (b * py + c), clip_w.index_select(0, tri).t())
+
+def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Step 6 from the depth-test keys ``(P,)`` of ``P`` pixels, at the covered ones only:
+    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` float32 and
+    ``(P,)`` float32 (0 on the background)."""
+    hit = torch.nonzero(key != NEVER).squeeze(1)
+    tri = key.index_select(0, hit) & 0xFFFFFFFF
+    bary = torch.zeros(3, len(key), dtype=torch.float32, device=key.device)
+    bary.index_copy_(1, hit, _winner_bary(tris, tri, hit, height, width).float())
+    face = torch.full_like(key, -1).index_copy_(0, hit, tris.source.index_select(0, tri))
+    depth = torch.where(face >= 0, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
+    return face, bary, depth
+
+
+def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`_winners_covered` as one loop over every pixel (for ``torch.compile``): the
+    same values, without gathering the covered pixels and scattering back."""
+    hit = key != NEVER
+    tri = torch.where(hit, key & 0xFFFFFFFF, 0)
+    bary = torch.where(hit, _winner_bary(tris, tri, torch.arange(len(key), device=key.device), height, width), 0.0)
+    face = torch.where(hit, tris.source.index_select(0, tri), -1)
+    depth = torch.where(hit, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
+    return face, bary.float(), depth
 
 
 # Each a few fused loops where eager takes a dozen passes; compiled from their second
 # sizeable call (see torchphong.compiled.run_kernel).
 _compiled_row_keys = torch.compile(_row_keys, dynamic=True)
 _compiled_tile_keys = torch.compile(_tile_keys, dynamic=True)
-_compiled_winner_bary = torch.compile(_winner_bary, dynamic=True)
+_compiled_winners = torch.compile(_winners_every_pixel, dynamic=True)
 
 
 @dataclass(frozen=True)
@@ -445,16 +476,12 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     nearest = torch.full((batch_size * tiles_y * tiles_x, TILE * TILE), NEVER, dtype=torch.int64, device=device)
     offsets = torch.arange(TILE * TILE, device=device)
     dx, dy = (offsets % TILE).double()[:, None], (offsets // TILE).double()[:, None]
-    slots = torch.arange(TILE_TRIANGLES, device=device)
     per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
-    # A triangle that covers nothing pads each tile's list to a multiple of TILE_TRIANGLES.
-    never_inside = torch.tensor([-1.0, 0.0, 0.0] * 3 + [0.0, 0.0, 0.0, 1.0, 0.0, 0.0], dtype=torch.float64,
-                                device=device)
     count = _tile_count(tris.box.index_select(0, chosen))
     group = (torch.cumsum(count, 0) - count) // chunk_pixels
-    for members in torch.split(chosen, torch.bincount(group).tolist()):
-        if len(members) == 0:
-            continue
+    groups = [members for members in torch.split(chosen, torch.bincount(group).tolist()) if len(members)]
+    for index, members in enumerate(groups):
+        merge = index > 0  # tiles may hold an earlier group's keys
         box = tris.box.index_select(0, members) // TILE
         count = _tile_count(tris.box.index_select(0, members))
         across = box[:, 1] - box[:, 0] + 1
@@ -473,21 +500,28 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
         planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
         a, b = planes[..., 0], planes[..., 1]
         pair_table = torch.stack([a * origin_x + (b * origin_y + planes[..., 2]), a, b], dim=2).reshape(-1, 15)
-        pair_table = torch.cat([pair_table, never_inside[None]])
-        pair_tri = torch.cat([pair_tri, pair_tri.new_zeros(1)])
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
         first = torch.cumsum(per_tile, 0) - per_tile
-        for step in range(int(-(-per_tile.max() // TILE_TRIANGLES))):
-            for part in torch.nonzero(per_tile > step * TILE_TRIANGLES).squeeze(1).split(per_call):
-                slot = slots + step * TILE_TRIANGLES
-                pair = torch.where(slot < per_tile.index_select(0, part)[:, None],
-                                   first.index_select(0, part)[:, None] + slot, len(pair_tri) - 1)  # (n, K)
-                at = tiles.index_select(0, part)
-                image = at // (tiles_y * tiles_x)
-                found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys, pair_table[pair],
-                                     pair_tri[pair], dx, dy, near.index_select(0, image)[:, None, None],
+        # Tiles with about as many triangles side by side, so that each call pads its
+        # tiles' lists to its longest (at least 2: a size of 1 would compile anew).
+        by_count = torch.argsort(per_tile)
+        for part in by_count.split(per_call):
+            count, start, at = per_tile.index_select(0, part), first.index_select(0, part), tiles.index_select(0, part)
+            longest = int(count[-1])
+            size = max(2, min(longest, TILE_TRIANGLES))
+            image = at // (tiles_y * tiles_x)
+            for step in range(0, longest, size):
+                # Past the end of a tile's list, its first triangle again (the minimum is the same).
+                slot = torch.arange(step, step + size, device=device)
+                pair = (start[:, None] + torch.where(slot < count[:, None], slot, 0)).flatten()  # (n * size,)
+                found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys,
+                                     pair_table.index_select(0, pair).view(len(part), size, 15),
+                                     pair_tri.index_select(0, pair).view(len(part), size), dx, dy,
+                                     near.index_select(0, image)[:, None, None],
                                      far.index_select(0, image)[:, None, None])
-                nearest.index_copy_(0, at, torch.minimum(nearest.index_select(0, at), found))
+                if merge or step:
+                    found = torch.minimum(nearest.index_select(0, at), found)
+                nearest.index_copy_(0, at, found)
     # Tiles to rows of pixels (a view), cropped to the image, into key in place.
     nearest = nearest.view(batch_size, tiles_y, tiles_x, TILE, TILE).transpose(2, 3)
     nearest = nearest.reshape(batch_size, tiles_y * TILE, tiles_x * TILE)[:, :height, :width]
@@ -550,23 +584,17 @@ def rasterize(
             _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
 
         # 6. The winners' perspective-correct barycentrics, in their faces.
-        hit = torch.nonzero(key != NEVER).squeeze(1)
-        tri = key.index_select(0, hit) & 0xFFFFFFFF
-        bary = run_kernel("raster.bary", _winner_bary, _compiled_winner_bary, tris.bary, tris.clip_w, tri, hit,
-                          height, width, work=len(hit))  # (3, M)
-        if tris.corner_bary is not None:  # clipped triangles: back to the barycentrics of their face
-            bary = torch.bmm(bary.t()[:, None, :], tris.corner_bary.index_select(0, tri)).squeeze(1).t()
-        winner_bary = torch.zeros(3, pixels, dtype=torch.float32, device=device).index_copy_(1, hit, bary.float())
-        winner_face = torch.full((pixels,), -1, dtype=torch.int64, device=device)
-        winner_face.index_copy_(0, hit, tris.source.index_select(0, tri))
-        mask = winner_face >= 0
-        depth_image = torch.where(mask, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
+        if len(tris.source) == 0:  # nothing drawn (the compiled loop would gather from empty tables)
+            face, bary, depth = _winners_covered(tris, key, height, width)
+        else:
+            face, bary, depth = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key, height,
+                                           width, work=pixels)
         shape = (batch_size, height, width)
         return Fragments(
-            face_id=winner_face.view(shape).unsqueeze(1),
-            bary=winner_bary.view(3, *shape).transpose(0, 1).contiguous(),
-            depth=depth_image.view(shape).unsqueeze(1),
-            mask=mask.view(shape).unsqueeze(1),
+            face_id=face.view(shape).unsqueeze(1),
+            bary=bary.view(3, *shape).transpose(0, 1).contiguous(),
+            depth=depth.view(shape).unsqueeze(1),
+            mask=(face >= 0).view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
         )
 
