@@ -239,26 +239,25 @@ def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: 
     return torch.where(inside & (depth >= near) & (depth <= far), (bits << 32) | tri, NEVER)
 
 
-def _row_keys(row_table: Tensor, row_of: Tensor, px: Tensor, row_tri: Tensor, row_near: Tensor,
-              row_far: Tensor) -> Tensor:
+def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_of: Tensor,
+              px: Tensor) -> Tensor:
     """:func:`_keys` of ``N`` candidates on row spans: ``(N,)``.
 
     Args:
-        row_table: ``(R, 13)`` per row: each edge's ``a`` and ``b y + c`` at the row's centres
-            (6); each depth plane's ``a``, ``b`` and ``b oy + c`` at the row's tile origin (6);
-            ``dy``, the row's offset in its tile.
+        planes: ``(T, 15)`` the triangles' planes (:class:`_Triangles`), ``a, b, c`` of each;
+            tri_near, tri_far: ``(T,)`` the clipping distances of each triangle's image.
+        row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels.
         row_of: ``(N,)`` each candidate's row; px: ``(N,)`` int64 its column.
-        row_tri, row_near, row_far: ``(R,)`` each row's triangle and its image's clipping distances.
     """
-    row = row_table.index_select(0, row_of)  # (N, 13)
-    centre = px.double() + 0.5
-    dx = (px & (TILE - 1)).double()  # px % TILE (a power of two), vectorised
-    origin_x = centre - dx
-    edges = [row[:, 2 * i] * centre + row[:, 2 * i + 1] for i in range(3)]
-    depth = [_plane_value(row[:, k] * origin_x + row[:, k + 2], row[:, k], row[:, k + 1], dx, row[:, 12])
-             for k in (6, 9)]
-    return _keys(edges, *depth, row_tri.index_select(0, row_of), row_near.index_select(0, row_of),
-                 row_far.index_select(0, row_of))
+    tri, y = row_tri.index_select(0, row_of), row_y.index_select(0, row_of)
+    plane = planes.index_select(0, tri)  # (N, 15)
+    a, b, c = (plane[:, k::3] for k in range(3))  # 3 x (N, 5)
+    centre_x, centre_y = px.double() + 0.5, y.double() + 0.5
+    dx, dy = (px & (TILE - 1)).double(), (y & (TILE - 1)).double()  # % TILE (a power of two), vectorised
+    edges = [a[:, i] * centre_x + (b[:, i] * centre_y + c[:, i]) for i in range(3)]
+    depth = [_plane_value(a[:, k] * (centre_x - dx) + (b[:, k] * (centre_y - dy) + c[:, k]), a[:, k], b[:, k], dx, dy)
+             for k in (3, 4)]
+    return _keys(edges, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri))
 
 
 def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
@@ -417,6 +416,8 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     they span, in chunks of about ``chunk_pixels``, min-reduced into ``key`` ``(B*H*W,)``
     (and counted into ``coverage``)."""
     device = key.device
+    planes = tris.planes.reshape(-1, 15)
+    tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
     y0, y1 = tris.box[chosen, 2], tris.box[chosen, 3]
     rows = (y1 - y0 + 1).clamp(min=0)
     item_tri = torch.repeat_interleave(chosen, rows)
@@ -434,28 +435,19 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
             continue
-        # Each row's planes along the row (see _row_keys).
         rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
-        centre_y = row_y.double()[:, None] + 0.5
-        dy = (row_y % TILE).double()[:, None]
-        planes = tris.planes.index_select(0, rows_tri)  # (R, 5, 3)
-        a, b, c = planes[..., 0], planes[..., 1], planes[..., 2]
-        row_table = torch.cat([torch.stack([a[:, :3], b[:, :3] * centre_y + c[:, :3]], dim=2).reshape(-1, 6),
-                               torch.stack([a[:, 3:], b[:, 3:], b[:, 3:] * (centre_y - dy) + c[:, 3:]], dim=2)
-                               .reshape(-1, 6), dy], dim=1)
         counts = item_count[lo:hi]
         row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
         # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
         start_x = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
         px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
-        row_image = tris.image.index_select(0, rows_tri)
-        frag_key = run_kernel("raster.rows", _row_keys, _compiled_row_keys, row_table, row_of, px, rows_tri,
-                              near.index_select(0, row_image), far.index_select(0, row_image), work=len(px))
-        pixel = ((row_image * height + row_y).index_select(0, row_of)) * width + px
+        frag_key = run_kernel("raster.rows", _row_keys, _compiled_row_keys, planes, tri_near, tri_far, rows_tri,
+                              row_y, row_of, px, work=len(px))
+        pixel = ((tris.image.index_select(0, rows_tri) * height + row_y).index_select(0, row_of)) * width + px
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
-            inside = _row_keys(row_table, row_of, px, rows_tri, torch.full_like(row_y, -torch.inf, dtype=near.dtype),
-                               torch.full_like(row_y, torch.inf, dtype=near.dtype)) != NEVER
+            unclipped = torch.full_like(tri_near, torch.inf)
+            inside = _row_keys(planes, -unclipped, unclipped, rows_tri, row_y, row_of, px) != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
