@@ -545,7 +545,8 @@ def rasterize(
         face_batch: ``(F,)`` int64 image each face is drawn into.
         near, far: ``(batch_size,)`` clipping distances along the viewing axis.
         cull_backfaces: drop triangles that are clockwise on screen.
-        chunk_pixels: bound on candidate (triangle, pixel) pairs examined at once.
+        chunk_pixels: bound on candidate (triangle, pixel) pairs examined at once on rows,
+            on (triangle, tile) pairs tile by tile, and on tiles per call of the tile kernel.
         count_coverage: also count the triangles covering each pixel centre (for tests of
             the fill rule: a closed mesh culled to its front faces covers each centre once).
 
