@@ -9,9 +9,10 @@ import torch
 import trimesh
 
 import torchphong as tp
+from torchphong import compiled as policy
+from torchphong import raster
 from torchphong.camera import Camera
 from torchphong.mesh import Mesh, MeshBatch
-from torchphong import raster
 from torchphong.raster import interpolate, rasterize
 from torchphong.renderer import gbuffer_from_fragments, rasterize_meshes
 
@@ -31,7 +32,8 @@ def drawn_by(request, monkeypatch):
     if request.param == "tiles":
         monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
         monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1)
-    return request.param
+    yield request.param
+    assert policy._compile_failure is None  # else the tiles fell back to rows
 
 
 def _random_soup(rng, count=40):
@@ -287,8 +289,6 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
         monkeypatch.setenv("TORCHPHONG_COMPILE", setting)
         results[setting] = rasterize_meshes(meshes, camera, 40, 52, chunk_pixels=700)
     eager, compiled = results["0"], results["1"]
-    from torchphong import compiled as policy
-
     assert {("kernel", f"raster.{name}") for name in ("rows", "tiles", "winners")} <= policy._compiled_configurations
     assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
     for name in ("face_id", "bary", "depth", "mask"):
@@ -297,7 +297,8 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
 
 def test_compiled_interpolation_gives_the_eager_values(monkeypatch):
     """Interpolation compiled (one loop over every pixel) equals the eager gathers of the
-    covered pixels bit for bit, background zeros included; with gradients it stays eager."""
+    covered pixels bit for bit, background zeros included; values that need gradients get
+    them (compiling or not)."""
     sphere = trimesh.creation.icosphere(subdivisions=2)
     meshes = _batch(sphere.vertices, sphere.faces)
     fragments = rasterize_meshes(meshes, _camera(CAMERAS[1], 30, 41), 30, 41)
