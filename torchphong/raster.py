@@ -451,10 +451,34 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
-def _tile_count(box: Tensor) -> Tensor:
-    """``(S,)`` the number of ``TILE x TILE`` tiles each pixel box ``(S, 4)`` overlaps."""
-    tiles = box // TILE
-    return (tiles[:, 1] - tiles[:, 0] + 1) * (tiles[:, 3] - tiles[:, 2] + 1)
+def _tile_count(tile_box: Tensor) -> Tensor:
+    """``(S,)`` the number of tiles in each box of tiles ``(S, 4)`` (a pixel box ``// TILE``)."""
+    return (tile_box[:, 1] - tile_box[:, 0] + 1) * (tile_box[:, 3] - tile_box[:, 2] + 1)
+
+
+def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tensor, tiles_x: int,
+                tiles_y: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The (triangle, tile) pairs of the triangles ``members`` ``(S,)``, whose boxes overlap
+    the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), sorted by tile with
+    each tile's triangles in order: ``(tile, pair_tri, pair_table)``, ``(P,)``, ``(P,)`` and
+    ``(P, 15)`` each pair's planes on its tile's first centre and their ``a``, ``b``."""
+    device = members.device
+    pair_tri = torch.repeat_interleave(members, count)  # (P,), in triangle order
+    within = torch.arange(len(pair_tri), device=device) - torch.repeat_interleave(torch.cumsum(count, 0) - count,
+                                                                                 count)
+    across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count)
+    tile_x = torch.repeat_interleave(tile_box[:, 0], count) + within % across
+    tile_y = torch.repeat_interleave(tile_box[:, 2], count) + within // across
+    tile, by_tile = torch.sort((tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x,
+                               stable=True)  # each tile's triangles stay in order
+    pair_tri = pair_tri.index_select(0, by_tile)
+    # Each pair's planes on its tile's first centre, in _plane_value's steps.
+    origin_x = (tile_x.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
+    origin_y = (tile_y.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
+    planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
+    a, b = planes[..., 0], planes[..., 1]
+    pair_table = torch.stack([a * origin_x + (b * origin_y + planes[..., 2]), a, b], dim=2).reshape(-1, 15)
+    return tile, pair_tri, pair_table
 
 
 def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, *, height: int, width: int,
@@ -469,49 +493,31 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     offsets = torch.arange(TILE * TILE, device=device)
     dx, dy = (offsets % TILE).double()[:, None], (offsets // TILE).double()[:, None]
     per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
-    count = _tile_count(tris.box.index_select(0, chosen))
-    group = (torch.cumsum(count, 0) - count) // chunk_pixels
-    groups = [members for members in torch.split(chosen, torch.bincount(group).tolist()) if len(members)]
-    for index, members in enumerate(groups):
-        merge = index > 0  # tiles may hold an earlier group's keys
-        box = tris.box.index_select(0, members) // TILE
-        count = _tile_count(tris.box.index_select(0, members))
-        across = box[:, 1] - box[:, 0] + 1
-        pair_tri = torch.repeat_interleave(members, count)  # (P,), in triangle order
-        within = torch.arange(len(pair_tri), device=device) - torch.repeat_interleave(torch.cumsum(count, 0) - count,
-                                                                                     count)
-        across = torch.repeat_interleave(across, count)
-        tile_x = torch.repeat_interleave(box[:, 0], count) + within % across
-        tile_y = torch.repeat_interleave(box[:, 2], count) + within // across
-        tile, by_tile = torch.sort((tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x,
-                                   stable=True)  # each tile's triangles stay in order
-        pair_tri = pair_tri.index_select(0, by_tile)
-        # Each pair's planes on its tile's first centre, in _plane_value's steps.
-        origin_x = (tile_x.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
-        origin_y = (tile_y.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
-        planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
-        a, b = planes[..., 0], planes[..., 1]
-        pair_table = torch.stack([a * origin_x + (b * origin_y + planes[..., 2]), a, b], dim=2).reshape(-1, 15)
+    tile_box = tris.box.index_select(0, chosen) // TILE  # the tiles each box overlaps
+    count = _tile_count(tile_box)
+    sizes = torch.bincount((torch.cumsum(count, 0) - count) // chunk_pixels).tolist()
+    groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
+    for index, group in enumerate(groups):
+        tile, pair_tri, pair_table = _tile_pairs(tris, *group, tiles_x, tiles_y)
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
         first = torch.cumsum(per_tile, 0) - per_tile
         # Tiles with about as many triangles side by side, so that each call pads its
         # tiles' lists to its longest (at least 2: a size of 1 would compile anew).
-        by_count = torch.argsort(per_tile)
-        for part in by_count.split(per_call):
-            count, start, at = per_tile.index_select(0, part), first.index_select(0, part), tiles.index_select(0, part)
-            longest = int(count[-1])
+        for part in torch.argsort(per_tile).split(per_call):
+            listed, start, at = per_tile.index_select(0, part), first.index_select(0, part), tiles.index_select(0, part)
+            longest = int(listed[-1])
             size = max(2, min(longest, TILE_TRIANGLES))
             image = at // (tiles_y * tiles_x)
             for step in range(0, longest, size):
                 # Past the end of a tile's list, its first triangle again (the minimum is the same).
                 slot = torch.arange(step, step + size, device=device)
-                pair = (start[:, None] + torch.where(slot < count[:, None], slot, 0)).flatten()  # (n * size,)
+                pair = (start[:, None] + torch.where(slot < listed[:, None], slot, 0)).flatten()  # (n * size,)
                 found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys,
                                      pair_table.index_select(0, pair).view(len(part), size, 15),
                                      pair_tri.index_select(0, pair).view(len(part), size), dx, dy,
                                      near.index_select(0, image)[:, None, None],
                                      far.index_select(0, image)[:, None, None])
-                if merge or step:
+                if index or step:  # tiles may hold an earlier group's or call's keys
                     found = torch.minimum(nearest.index_select(0, at), found)
                 nearest.index_copy_(0, at, found)
     # Tiles to rows of pixels (a view), cropped to the image, into key in place.
@@ -568,7 +574,7 @@ def rasterize(
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
         box_pixels = (tris.box[:, 1] - tris.box[:, 0] + 1).clamp(min=0) * (tris.box[:, 3] - tris.box[:, 2] + 1)
         tiled = box_pixels >= TILED_MIN_PIXELS
-        tiled &= _tile_count(tris.box) <= chunk_pixels
+        tiled &= _tile_count(tris.box // TILE) <= chunk_pixels
         if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles", work=pixels):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
