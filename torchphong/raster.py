@@ -22,8 +22,8 @@ It reads top to bottom as the classic steps:
    bits whichever way; the nearest fragment wins, ties to the lower face index, by a
    minimum of packed (depth bits, triangle) keys; fragments outside ``[near, far]`` are
    discarded.
-6. **Perspective-correct barycentrics** (:func:`perspective_correct`) of each pixel's
-   winner, from the exact (unsnapped) screen positions: snapping decides coverage only.
+6. **Perspective-correct barycentrics** of each pixel's winner (:func:`_winner_bary`),
+   from the exact (unsnapped) screen positions: snapping decides coverage only.
 
 The output :class:`Fragments` name, per pixel, the face hit and its barycentrics with
 respect to that *original* face (clipping is invisible to the caller). Nothing here is
@@ -80,25 +80,6 @@ class Fragments:
     depth: Tensor
     mask: Tensor
     coverage: Tensor | None = None
-
-
-def perspective_correct(screen_bary: Tensor, w: Tensor) -> Tensor:
-    """Barycentrics in the triangle itself from barycentrics in its screen-space image.
-
-    A quantity that is affine over the 3D triangle is not affine over its perspective
-    image; ``value / w`` is. So the 3D barycentrics are ``(l_i / w_i) / sum_j (l_j / w_j)``
-    for screen barycentrics ``l`` and clip ``w`` (the view depth under perspective, 1 under
-    an orthographic camera, where this is the identity).
-
-    Args:
-        screen_bary: ``(3, N)``; w: ``(3, N)``, positive.
-
-    Example:
-        >>> perspective_correct(torch.tensor([[0.5], [0.5], [0.0]]), torch.tensor([[1.0], [3.0], [1.0]])).flatten().tolist()
-        [0.75, 0.25, 0.0]
-    """
-    weighted = screen_bary / w
-    return weighted / (weighted[0] + weighted[1] + weighted[2])  # a sum over a size-3 dim, unrolled
 
 
 def _clip_near(
@@ -281,22 +262,28 @@ def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, til
     return _keys(planes[:3], planes[3], planes[4], pair_tri[:, None], tile_near, tile_far).amin(dim=2)
 
 
-def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> Tensor:
+def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> list[Tensor]:
     """Step 6 at the ``M`` pixels ``hit`` (flat indices) won by triangles ``tri`` ``(M,)``:
-    ``(3, M)`` perspective-correct barycentrics in the winner's face, from the drawn
-    triangle's exact (unsnapped) screen barycentrics."""
+    ``3 x (M,)`` float64 perspective-correct barycentrics in the winner's face.
+
+    A quantity affine over the 3D triangle is not affine over its perspective image;
+    ``value / w`` is (``w`` the clip w, the view depth under perspective). So the 3D
+    barycentrics are ``(l_i / w_i) / sum_j (l_j / w_j)``, from the planes of ``l_i / w_i``
+    over the screen (:class:`_Triangles`), ``l`` the exact screen barycentrics.
+    """
     # Rows and columns in float64 (exact below 2^52): integer division is not vectorised.
     row = torch.floor((hit.double() + 0.5) / width)  # the row among all images' rows
     px = hit.double() - row * width + 0.5
     py = row - torch.floor((row + 0.5) / height) * height + 0.5
-    a, b, c = (tris.bary[:, 3 * k:3 * k + 3].index_select(0, tri).t() for k in range(3))  # 3 x (3, M)
-    bary = perspective_correct(a * px + (b * py + c), tris.clip_w.index_select(0, tri).t())
+    plane = tris.bary_over_w.index_select(0, tri)  # (M, 9)
+    weighted = [plane[:, i] * px + (plane[:, 3 + i] * py + plane[:, 6 + i]) for i in range(3)]
+    total = weighted[0] + weighted[1] + weighted[2]
+    bary = [value / total for value in weighted]
     if tris.corner_bary is None:
         return bary
     # Clipped triangles: back to the barycentrics of their face.
     corner = tris.corner_bary.index_select(0, tri)  # (M, 3 corners, 3)
-    return torch.stack([bary[0] * corner[:, 0, j] + bary[1] * corner[:, 1, j] + bary[2] * corner[:, 2, j]
-                        for j in range(3)])
+    return [bary[0] * corner[:, 0, j] + bary[1] * corner[:, 1, j] + bary[2] * corner[:, 2, j] for j in range(3)]
 
 
 def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -306,7 +293,7 @@ def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> 
     hit = torch.nonzero(key != NEVER).squeeze(1)
     tri = key.index_select(0, hit) & 0xFFFFFFFF
     bary = torch.zeros(3, len(key), dtype=torch.float32, device=key.device)
-    bary.index_copy_(1, hit, _winner_bary(tris, tri, hit, height, width).float())
+    bary.index_copy_(1, hit, torch.stack(_winner_bary(tris, tri, hit, height, width)).float())
     face = torch.full_like(key, -1).index_copy_(0, hit, tris.source.index_select(0, tri))
     depth = torch.where(face >= 0, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
     return face, bary, depth
@@ -317,10 +304,12 @@ def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int)
     same values, without gathering the covered pixels and scattering back."""
     hit = key != NEVER
     tri = torch.where(hit, key & 0xFFFFFFFF, 0)
-    bary = torch.where(hit, _winner_bary(tris, tri, torch.arange(len(key), device=key.device), height, width), 0.0)
+    # Channel by channel: a (3, P) expression would be one loop per channel, each redoing the gathers.
+    bary = torch.stack([torch.where(hit, channel.float(), 0.0) for channel in
+                        _winner_bary(tris, tri, torch.arange(len(key), device=key.device), height, width)])
     face = torch.where(hit, tris.source.index_select(0, tri), -1)
     depth = torch.where(hit, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
-    return face, bary.float(), depth
+    return face, bary, depth
 
 
 # Each a few fused loops where eager takes a dozen passes; compiled from their second
@@ -339,9 +328,10 @@ class _Triangles:
             edge functions of the snapped corners (times the orientation, so positive inside;
             edge ``i`` opposite corner ``i``; the top-left rule folded into ``c``), then the
             numerator and denominator of the view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
-        bary: ``(T, 9)`` the screen barycentrics of the exact corners: the ``a`` of each of
-            the three, then their ``b``, then their ``c``.
-        clip_w: ``(T, 3)``; box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
+        bary_over_w: ``(T, 9)`` the screen barycentrics of the exact corners, each over its
+            corner's clip ``w`` (see :func:`_winner_bary`): the ``a`` of each of the three,
+            then their ``b``, then their ``c``.
+        box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
             snapped triangle's bounding box holds (empty where ``x0 > x1``).
         source, image: ``(T,)`` the face each came from and the image it is drawn into.
         corner_bary: ``(T, 3, 3)`` barycentrics of each corner in its face, or None when no
@@ -350,8 +340,7 @@ class _Triangles:
     """
 
     planes: Tensor
-    bary: Tensor
-    clip_w: Tensor
+    bary_over_w: Tensor
     box: Tensor
     source: Tensor
     image: Tensor
@@ -405,9 +394,8 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     box = torch.stack([torch.ceil(x.min(dim=1).values - 0.5).clamp(min=0), torch.floor(x.max(dim=1).values - 0.5)
                        .clamp(max=width - 1), torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0),
                        torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1)], dim=1).to(torch.int64)
-    return _Triangles(planes=torch.cat([edges, depth_planes], dim=1), bary=bary.transpose(1, 2).reshape(-1, 9),
-                      clip_w=clip_w, box=box, source=source, image=face_batch[source],
-                      corner_bary=None if corner_bary is None else corner_bary[order], x=x, y=y)
+    return _Triangles(planes=torch.cat([edges, depth_planes], dim=1), bary_over_w=per_w.transpose(1, 2).reshape(-1, 9),
+                      box=box, source=source, image=face_batch[source], corner_bary=None if corner_bary is None else corner_bary[order], x=x, y=y)
 
 
 def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
