@@ -101,6 +101,8 @@ def _clip_near(
     """
     faces = torch.arange(len(corners_clip), device=corners_clip.device)
     behind = corners_depth < near[:, None]
+    if not bool(behind.any()):
+        return corners_clip, corners_depth, faces, None
     count = behind.sum(dim=1)
     identity = torch.eye(3, dtype=corners_clip.dtype, device=corners_clip.device)
     keep = count == 0
@@ -155,15 +157,16 @@ def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor
     return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
-def _edge_coefficients(x: Tensor, y: Tensor, scale: Tensor | float) -> Tensor:
-    """``(T, 3, 3)``: for edge ``i`` (corners ``i+1 -> i+2``) the ``(A, B, C)`` of
-    ``scale * _edge(a, b, p) = A p_x + B p_y + C``, for corners ``x, y`` ``(T, 3)``."""
-    a, b = [1, 2, 0], [2, 0, 1]
-    ax, ay, bx, by = x[:, a], y[:, a], x[:, b], y[:, b]
-    scale = torch.as_tensor(scale, dtype=x.dtype, device=x.device)
-    scale = scale if scale.ndim == 0 else scale.reshape(-1, 1)
-    coef_x, coef_y = -(by - ay), bx - ax
-    return torch.stack([coef_x, coef_y, -(coef_x * ax + coef_y * ay)], dim=2) * scale[..., None]
+def _edge_planes(x: Sequence[Tensor], y: Sequence[Tensor], scale: Tensor) -> list[list[Tensor]]:
+    """For edge ``i`` (corners ``i+1 -> i+2``) the ``[A, B, C]`` of
+    ``scale * _edge(a, b, p) = A p_x + B p_y + C``, from the corners' ``x, y`` (3 x ``(T,)``)
+    and ``scale`` ``(T,)``: ``3 x 3 x (T,)``."""
+    planes = []
+    for i in range(3):
+        ax, ay, bx, by = x[(i + 1) % 3], y[(i + 1) % 3], x[(i + 2) % 3], y[(i + 2) % 3]
+        coef_x, coef_y = -(by - ay), bx - ax
+        planes.append([coef_x * scale, coef_y * scale, -(coef_x * ax + coef_y * ay) * scale])
+    return planes
 
 
 def _owns_tie(normal_x: Tensor, normal_y: Tensor) -> Tensor:
@@ -194,6 +197,19 @@ def _row_spans(x: Tensor, y: Tensor, row_y: Tensor) -> tuple[Tensor, Tensor]:
     return lo, hi
 
 
+def _row_span_pixels(x: Tensor, y: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
+    """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
+    that their triangles ``row_tri`` ``(R,)`` span, from the triangles' corners ``(T, 3)``
+    (with a margin: the inside test decides): ``(R,)`` int64 each."""
+    lo, hi = _row_spans(x.index_select(0, row_tri), y.index_select(0, row_tri), row_y.double() + 0.5)
+    spanned = lo <= hi  # a row can miss its triangle by rounding: no candidates
+    first = torch.where(spanned, torch.ceil(lo - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
+    last = torch.where(spanned, torch.floor(hi - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
+    return first, (last - first + 1).clamp(min=0)
+
+
+_compiled_row_span_pixels = torch.compile(_row_span_pixels, dynamic=True)
+
 #: Sentinel depth-test key of a pixel no triangle reached.
 NEVER = torch.iinfo(torch.int64).max
 
@@ -220,25 +236,29 @@ def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: 
     return torch.where(inside & (depth >= near) & (depth <= far), (bits << 32) | tri, NEVER)
 
 
-def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_of: Tensor,
-              px: Tensor) -> Tensor:
-    """:func:`_keys` of ``N`` candidates on row spans: ``(N,)``.
+def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_start: Tensor,
+              row_of: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`_keys` of ``N`` candidates on row spans, and their columns: ``(N,)`` each.
 
     Args:
         planes: ``(T, 15)`` the triangles' planes (:class:`_Triangles`), ``a, b, c`` of each;
             tri_near, tri_far: ``(T,)`` the clipping distances of each triangle's image.
-        row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels.
-        row_of: ``(N,)`` each candidate's row; px: ``(N,)`` int64 its column.
+        row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels; row_start:
+            ``(R,)`` the column of its first candidate minus that candidate's index.
+        row_of: ``(N,)`` each candidate's row.
     """
     tri, y = row_tri.index_select(0, row_of), row_y.index_select(0, row_of)
-    plane = planes.index_select(0, tri)  # (N, 15)
-    a, b, c = (plane[:, k::3] for k in range(3))  # 3 x (N, 5)
+    px = row_start.index_select(0, row_of) + torch.arange(len(row_of), device=row_of.device)
+    # Compiled, each candidate's row of planes is gathered in the loop; eager passes are
+    # faster over contiguous columns.
+    plane = planes.index_select(0, tri).t() if torch.compiler.is_compiling() else planes.t().index_select(1, tri)
+    a, b, c = (plane[k::3] for k in range(3))  # 3 x (5, N)
     centre_x, centre_y = px.double() + 0.5, y.double() + 0.5
     dx, dy = (px & (TILE - 1)).double(), (y & (TILE - 1)).double()  # % TILE (a power of two), vectorised
-    edges = [a[:, i] * centre_x + (b[:, i] * centre_y + c[:, i]) for i in range(3)]
-    depth = [_plane_value(a[:, k] * (centre_x - dx) + (b[:, k] * (centre_y - dy) + c[:, k]), a[:, k], b[:, k], dx, dy)
+    edges = [a[i] * centre_x + (b[i] * centre_y + c[i]) for i in range(3)]
+    depth = [_plane_value(a[k] * (centre_x - dx) + (b[k] * (centre_y - dy) + c[k]), a[k], b[k], dx, dy)
              for k in (3, 4)]
-    return _keys(edges, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri))
+    return _keys(edges, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
 
 
 def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
@@ -353,13 +373,15 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
     """Steps 1 and 2, and each triangle's planes and box (see :class:`_Triangles`)."""
     # 1. Clip against the near plane; drop what lies wholly beyond far.
-    corners_depth = verts_depth[faces]
-    beyond = (corners_depth > far[face_batch][:, None]).all(dim=1)
+    corners_depth = verts_depth.index_select(0, faces.flatten()).view(-1, 3)
+    beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
     kept = torch.nonzero(~beyond).squeeze(1)
+    kept_faces = faces.index_select(0, kept)
     clip, depth, source, corner_bary = _clip_near(
-        verts_clip[faces[kept]], corners_depth[kept], faces[kept], near[face_batch[kept]]
+        verts_clip.index_select(0, kept_faces.flatten()).view(-1, 3, 4), corners_depth.index_select(0, kept),
+        kept_faces, near.index_select(0, face_batch.index_select(0, kept))
     )
-    source = kept[source]
+    source = kept.index_select(0, source)
 
     # 2. Screen space; the coverage test uses positions snapped to 1/SUBPIXEL pixel,
     #    the barycentrics the exact ones (so depth and attributes carry no snapping error).
@@ -375,27 +397,54 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     # In the order of the source faces (clipping appends its pieces): the depth test's
     # ties then go to the lower face.
     order = torch.nonzero(drawn).squeeze(1)
-    order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
-    x, y, orientation = x.index_select(0, order), y.index_select(0, order), torch.sign(area.index_select(0, order))
-    exact_x, exact_y = exact_x.index_select(0, order), exact_y.index_select(0, order)
-    exact_area, source = exact_area.index_select(0, order), source.index_select(0, order)
-    clip_w, depth = clip[..., 3].index_select(0, order), depth.index_select(0, order)
+    if corner_bary is not None:
+        order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
+    planes, bary_over_w, box, x, y = run_kernel(
+        "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
+        exact_area, clip[..., 3].contiguous(), depth, height, width, work=len(order))
+    source = source.index_select(0, order)
+    return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
+                      image=face_batch.index_select(0, source),
+                      corner_bary=None if corner_bary is None else corner_bary.index_select(0, order), x=x, y=y)
 
-    edges = _edge_coefficients(x, y, orientation)  # (T, 3, 3), exact for snapped coordinates
-    # The top-left rule folded into c: the edge functions of snapped positions at pixel
-    # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
-    # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
-    edges[..., 2] += _owns_tie(edges[..., 0], edges[..., 1]) * (0.5 * TIE_QUANTUM)
-    bary = _edge_coefficients(exact_x, exact_y, 1.0 / exact_area[:, None])  # (T, 3 barycentrics, 3)
-    per_w = bary / clip_w[:, :, None]  # l_i / w_i is affine in screen space
-    per_w_depth = per_w * depth[:, :, None]
-    depth_planes = torch.stack([per_w_depth[:, 0] + per_w_depth[:, 1] + per_w_depth[:, 2],
-                                per_w[:, 0] + per_w[:, 1] + per_w[:, 2]], dim=1)  # (T, 2, 3)
-    box = torch.stack([torch.ceil(x.min(dim=1).values - 0.5).clamp(min=0), torch.floor(x.max(dim=1).values - 0.5)
-                       .clamp(max=width - 1), torch.ceil(y.min(dim=1).values - 0.5).clamp(min=0),
-                       torch.floor(y.max(dim=1).values - 0.5).clamp(max=height - 1)], dim=1).to(torch.int64)
-    return _Triangles(planes=torch.cat([edges, depth_planes], dim=1), bary_over_w=per_w.transpose(1, 2).reshape(-1, 9),
-                      box=box, source=source, image=face_batch[source], corner_bary=None if corner_bary is None else corner_bary[order], x=x, y=y)
+
+def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
+                     exact_area: Tensor, clip_w: Tensor, depth: Tensor, height: int,
+                     width: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The planes, barycentric planes and boxes of the triangles ``order`` ``(T,)`` (see
+    :class:`_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
+    exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
+
+    Column by column (each a ``(T,)`` tensor, stacked at the end): compiled, that is one
+    loop over the triangles, where ``(T, 3, 3)`` expressions redo their shared terms per
+    element.
+
+    Returns:
+        ``(planes, bary_over_w, box, x, y)``: ``(T, 5, 3)``, ``(T, 9)``, ``(T, 4)`` and the
+        snapped corners of the triangles, ``(T, 3)`` each.
+    """
+    x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
+    xs, ys, ws, depths = x.unbind(1), y.unbind(1), clip_w.unbind(1), depth.unbind(1)
+    edges = _edge_planes(xs, ys, torch.sign(area.index_select(0, order)))  # exact for snapped coordinates
+    for edge in edges:
+        # The top-left rule folded into C: the edge functions of snapped positions at pixel
+        # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
+        # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
+        edge[2] = edge[2] + _owns_tie(edge[0], edge[1]) * (0.5 * TIE_QUANTUM)
+    bary = _edge_planes(exact_x.unbind(1), exact_y.unbind(1), 1.0 / exact_area.index_select(0, order))
+    per_w = [[coef / ws[i] for coef in bary[i]] for i in range(3)]  # l_i / w_i is affine in screen space
+    numerator = [per_w[0][k] * depths[0] + per_w[1][k] * depths[1] + per_w[2][k] * depths[2] for k in range(3)]
+    denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
+    lowest = lambda t: torch.minimum(torch.minimum(t[0], t[1]), t[2])  # noqa: E731
+    highest = lambda t: torch.maximum(torch.maximum(t[0], t[1]), t[2])  # noqa: E731
+    box = [torch.ceil(lowest(xs) - 0.5).clamp(min=0), torch.floor(highest(xs) - 0.5).clamp(max=width - 1),
+           torch.ceil(lowest(ys) - 0.5).clamp(min=0), torch.floor(highest(ys) - 0.5).clamp(max=height - 1)]
+    planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
+    bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
+    return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64), x, y
+
+
+_compiled_triangle_planes = torch.compile(_triangle_planes, dynamic=True)
 
 
 def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
@@ -411,31 +460,27 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     item_tri = torch.repeat_interleave(chosen, rows)
     item_y = torch.repeat_interleave(y0, rows) + torch.arange(len(item_tri), device=device) \
         - torch.repeat_interleave(torch.cumsum(rows, 0) - rows, rows)
-    item_x0, item_x1 = _row_spans(tris.x.index_select(0, item_tri), tris.y.index_select(0, item_tri),
-                                  item_y.double() + 0.5)
-    spanned = item_x0 <= item_x1  # a row can miss its triangle by rounding: no candidates
-    item_x0 = torch.where(spanned, torch.ceil(item_x0 - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
-    item_x1 = torch.where(spanned, torch.floor(item_x1 - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
-    item_count = (item_x1 - item_x0 + 1).clamp(min=0)
+    item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, tris.x, tris.y,
+                                     item_tri, item_y, width, work=len(item_tri))
     item_chunk = (torch.cumsum(item_count, 0) - item_count) // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
             continue
-        rows_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
         counts = item_count[lo:hi]
         row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
-        # px = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
-        start_x = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
-        px = start_x.index_select(0, row_of) + torch.arange(len(row_of), device=device)
-        frag_key = run_kernel("raster.rows", _row_keys, _compiled_row_keys, planes, tri_near, tri_far, rows_tri,
-                              row_y, row_of, px, work=len(px))
-        pixel = ((tris.image.index_select(0, rows_tri) * height + row_y).index_select(0, row_of)) * width + px
+        # column = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
+        row_start = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
+        row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
+        rows = (row_tri, row_y, row_start, row_of)
+        frag_key, px = run_kernel("raster.rows", _row_keys, _compiled_row_keys, planes, tri_near, tri_far, *rows,
+                                  work=len(row_of))
+        pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
             unclipped = torch.full_like(tri_near, torch.inf)
-            inside = _row_keys(planes, -unclipped, unclipped, rows_tri, row_y, row_of, px) != NEVER
+            inside = _row_keys(planes, -unclipped, unclipped, *rows)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
