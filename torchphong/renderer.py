@@ -39,12 +39,14 @@ def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int,
 
 
 def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Camera, fields: Iterable[str], *,
-                           face_normal: bool = False) -> GBuffer:
+                           face_normal: bool = False, unit_normals: bool = True) -> GBuffer:
     """The requested G-buffer ``fields`` by interpolating the meshes' vertex attributes.
 
-    ``normal`` is the interpolated vertex normal renormalised at every pixel, or with
-    ``face_normal`` the face's geometric normal. A material term no mesh has is a map of
-    zeros. Differentiable with respect to the meshes' vertex attributes.
+    ``normal`` is the interpolated vertex normal renormalised at every pixel (left as
+    interpolated without ``unit_normals``, for a consumer that normalises it, as the
+    reflection model does), or with ``face_normal`` the face's geometric normal. A
+    material term no mesh has is a map of zeros. Differentiable with respect to the
+    meshes' vertex attributes.
     """
     fields = set(fields)
     dtype = meshes.vertices.dtype
@@ -76,7 +78,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     if "normal" in fields:
         if face_normal:
             out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)
-        else:
+        elif unit_normals:
             out["normal"] = unit_field(out["normal"])
     if "mask" in fields:
         out["mask"] = covered
@@ -129,7 +131,8 @@ class Renderer(nn.Module):
         if self.mode == "phong":  # no maps (and no work) for material terms no mesh has
             stage = self.shading.specialized(material_terms=meshes.material_terms,
                                              shininess=known_shininess(meshes.materials))
-            gbuffer = gbuffer_from_fragments(fragments, meshes, camera, stage.requires)
+            # The reflection model normalises the normals itself.
+            gbuffer = gbuffer_from_fragments(fragments, meshes, camera, stage.requires, unit_normals=False)
             # Compiled when it pays (a loop over frames without gradients), as tp.relight is.
             return run_stage(stage, gbuffer, eager=lambda: shade_in_tiles(stage, gbuffer))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
