@@ -146,3 +146,22 @@ def test_kernels_compile_from_their_second_sizeable_call(calls, monkeypatch):
     with pytest.warns(RuntimeWarning, match="no compiler"):
         assert compiled.run_kernel("third", eager, broken, x, work=1) is x
     assert compiled.run_kernel("other", eager, fake, x, work=1) is x and ran[-1] == "eager"  # not tried again
+
+
+def test_one_frame_in_many_chunks_is_one_call_of_the_row_kernel(calls, monkeypatch):
+    """A frame whose candidates take many chunks runs the row kernel eagerly throughout
+    (its chunks are not a loop over frames, and a cold compilation costs seconds); the next
+    such frame compiles it."""
+    from torchphong import raster
+
+    ran = []
+    monkeypatch.setattr(raster, "_compiled_row_keys", lambda *args: ran.append("compiled") or raster._row_keys(*args))
+    monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1 << 30)  # rows only
+    clip = torch.tensor([[-1.0, -1.0, 0.0, 1.0], [3.0, -1.0, 0.0, 1.0], [-1.0, 3.0, 0.0, 1.0]], dtype=torch.float64)
+    size = int(compiled.REPEAT_MIN_WORK ** 0.5) + 8  # the triangle covers the whole image
+    options = dict(batch_size=1, height=size, width=size, near=torch.tensor([0.1]), far=torch.tensor([10.0]),
+                   chunk_pixels=4 * size)
+    first = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    assert ran == [] and bool(first.mask.all())
+    second = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    assert len(ran) == -(-size // 4) and torch.equal(first.face_id, second.face_id)

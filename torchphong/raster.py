@@ -462,9 +462,14 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         - torch.repeat_interleave(torch.cumsum(rows, 0) - rows, rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, tris.x, tris.y,
                                      item_tri, item_y, width, work=len(item_tri))
-    item_chunk = (torch.cumsum(item_count, 0) - item_count) // chunk_pixels
+    before = torch.cumsum(item_count, 0) - item_count  # candidates before each row
+    item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
+    # Compiled or not for the whole call: a frame's chunks are not a loop over frames.
+    compiled = kernel_compiles("raster.rows", work=int(before[-1] + item_count[-1]) if len(before) else 0)
+    row_keys = (lambda *args: run_compiled("raster.rows", _row_keys, _compiled_row_keys, *args)) if compiled \
+        else _row_keys
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
             continue
@@ -474,8 +479,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         row_start = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
         rows = (row_tri, row_y, row_start, row_of)
-        frag_key, px = run_kernel("raster.rows", _row_keys, _compiled_row_keys, planes, tri_near, tri_far, *rows,
-                                  work=len(row_of))
+        frag_key, px = row_keys(planes, tri_near, tri_far, *rows)
         pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
