@@ -26,9 +26,15 @@ from .textures import check_gltf_references, file_material, obj_materials
 NORMAL_SOURCES = ("average", "file")
 
 
+def face_corners(values: Tensor, faces: Tensor) -> Tensor:
+    """Per-vertex ``values`` ``(V, C)`` at each face's corners: ``(F, 3, C)`` (one 1-D gather;
+    advanced indexing by the ``(F, 3)`` faces was ~4x slower)."""
+    return values.index_select(0, faces.reshape(-1)).view(len(faces), 3, values.shape[1])
+
+
 def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     """Unit geometric normals ``(F, 3)`` (counter-clockwise = front); 0 for degenerate faces."""
-    corners = vertices[faces]
+    corners = face_corners(vertices, faces)
     cross = torch.linalg.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], dim=-1)
     return unit_field(cross.T[None])[0].T
 
@@ -265,7 +271,10 @@ class MeshBatch:
         return slot, int(counts.max()) if len(batch) else 0
 
     def padded(self, values: Tensor, batch: Tensor) -> Tensor:
-        """Per-element values ``(N, C)`` with image ``batch`` ``(N,)`` as ``(B, C, N_max)``, zero-padded."""
+        """Per-element values ``(N, C)`` with image ``batch`` ``(N,)`` as ``(B, C, N_max)``, zero-padded
+        (a view for a single image)."""
+        if self.batch_size == 1:
+            return values.t().unsqueeze(0)
         slot, size = self._slots(batch)
         out = values.new_zeros(self.batch_size, values.shape[1], size)
         out[batch, :, slot] = values
@@ -273,6 +282,8 @@ class MeshBatch:
 
     def packed(self, padded: Tensor, batch: Tensor) -> Tensor:
         """The inverse of :meth:`padded`: ``(B, C, N_max)`` back to ``(N, C)``."""
+        if self.batch_size == 1:
+            return padded[0].t()
         slot, _ = self._slots(batch)
         return padded[batch, :, slot]
 

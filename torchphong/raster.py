@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 from torch import Tensor
@@ -468,8 +469,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
                                                                 device=device)).tolist()
     # Compiled or not for the whole call: a frame's chunks are not a loop over frames.
     compiled = kernel_compiles("raster.rows", work=int(before[-1] + item_count[-1]) if len(before) else 0)
-    row_keys = (lambda *args: run_compiled("raster.rows", _row_keys, _compiled_row_keys, *args)) if compiled \
-        else _row_keys
+    row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else _row_keys
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
             continue

@@ -19,7 +19,7 @@ from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
-from .mesh import MeshBatch, face_normals
+from .mesh import MeshBatch, face_corners, face_normals
 from .raster import Fragments, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 from .specular_power import SPECULAR_POWERS, shared_shininess
@@ -303,9 +303,8 @@ class FlatShading(_MeshShading):
 
     def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
         batch = meshes.face_batch
-        corners = meshes.vertices[meshes.faces]  # (F, 3, 3)
-        materials = {name: value[meshes.faces].mean(dim=1) for name, value in meshes.materials.items()}
-        rgb = self._illuminate(meshes.padded(corners.mean(dim=1), batch),
+        materials = {name: face_corners(value, meshes.faces).mean(dim=1) for name, value in meshes.materials.items()}
+        rgb = self._illuminate(meshes.padded(face_corners(meshes.vertices, meshes.faces).mean(dim=1), batch),
                                meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
                                eye, _material(materials, meshes, batch))
         return self._composite(face_values(meshes.packed(rgb, batch), fragments), fragments, meshes)
