@@ -164,6 +164,7 @@ def plot(rows: list[dict], path: str, shininess: float) -> None:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         print("(matplotlib is not installed: no plot)")
         return
@@ -176,6 +177,11 @@ def plot(rows: list[dict], path: str, shininess: float) -> None:
     axes.plot([r["seconds"] * 1e3 for r in front], [r["interior_max"] for r in front], "k--", label="Pareto front")
     axes.set(xscale="log", yscale="log", xlabel="ms per frame", ylabel="interior max abs error",
              title=f"Speed vs accuracy, shininess {shininess:g} (every dtype and samples per pixel)")
+    # Plain numbers at 1-2-5 steps: the log axis's own labels overlap over a decade or two.
+    times = [r["seconds"] * 1e3 for r in rows]
+    axes.set_xticks([t for t in (1, 2, 5, 10, 20, 50, 100, 200, 500) if min(times) <= t <= max(times)])
+    axes.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    axes.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axes.legend()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=110, bbox_inches="tight")
