@@ -21,15 +21,10 @@ from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import unit_field
+from .raster import face_corners
 from .textures import check_gltf_references, file_material, obj_materials
 
 NORMAL_SOURCES = ("average", "file")
-
-
-def face_corners(values: Tensor, faces: Tensor) -> Tensor:
-    """Per-vertex ``values`` ``(V, C)`` at each face's corners: ``(F, 3, C)`` (one 1-D gather;
-    advanced indexing by the ``(F, 3)`` faces was ~4x slower)."""
-    return values.index_select(0, faces.reshape(-1)).view(len(faces), 3, values.shape[1])
 
 
 def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:

@@ -153,6 +153,23 @@ def _clip_near(
     return tuple(torch.cat(parts) for parts in zip(*pieces))
 
 
+def face_corners(values: Tensor, faces: Tensor) -> Tensor:
+    """Per-vertex ``values`` ``(V, *C)`` at each face's corners: ``(F, 3, *C)`` (one 1-D gather;
+    advanced indexing by the ``(F, 3)`` faces was ~4x slower)."""
+    return values.index_select(0, faces.reshape(-1)).view(len(faces), 3, *values.shape[1:])
+
+
+def _starts(counts: Tensor) -> Tensor:
+    """``(G,)`` where each of ``G`` groups of ``counts`` items starts in their concatenation."""
+    return torch.cumsum(counts, 0) - counts
+
+
+def _index_in_group(counts: Tensor) -> Tensor:
+    """``(sum(counts),)`` each item's index within its group, for groups of ``counts`` ``(G,)``."""
+    total = int(counts.sum()) if len(counts) else 0
+    return torch.arange(total, device=counts.device) - torch.repeat_interleave(_starts(counts), counts)
+
+
 def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor) -> Tensor:
     """Twice the signed area of (a, b, p); positive when p is to the left of a -> b with y down."""
     return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
@@ -374,12 +391,12 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
     """Steps 1 and 2, and each triangle's planes and box (see :class:`_Triangles`)."""
     # 1. Clip against the near plane; drop what lies wholly beyond far.
-    corners_depth = verts_depth.index_select(0, faces.flatten()).view(-1, 3)
+    corners_depth = face_corners(verts_depth, faces)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
     kept = torch.nonzero(~beyond).squeeze(1)
     kept_faces = faces.index_select(0, kept)
     clip, depth, source, corner_bary = _clip_near(
-        verts_clip.index_select(0, kept_faces.flatten()).view(-1, 3, 4), corners_depth.index_select(0, kept),
+        face_corners(verts_clip, kept_faces), corners_depth.index_select(0, kept),
         kept_faces, near.index_select(0, face_batch.index_select(0, kept))
     )
     source = kept.index_select(0, source)
@@ -456,14 +473,14 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     device = key.device
     planes = tris.planes.reshape(-1, 15)
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
-    y0, y1 = tris.box[chosen, 2], tris.box[chosen, 3]
-    rows = (y1 - y0 + 1).clamp(min=0)
+    box = tris.box.index_select(0, chosen)
+    y0 = box[:, 2]
+    rows = (box[:, 3] - y0 + 1).clamp(min=0)
     item_tri = torch.repeat_interleave(chosen, rows)
-    item_y = torch.repeat_interleave(y0, rows) + torch.arange(len(item_tri), device=device) \
-        - torch.repeat_interleave(torch.cumsum(rows, 0) - rows, rows)
+    item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, tris.x, tris.y,
                                      item_tri, item_y, width, work=len(item_tri))
-    before = torch.cumsum(item_count, 0) - item_count  # candidates before each row
+    before = _starts(item_count)  # candidates before each row
     item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
@@ -476,7 +493,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         counts = item_count[lo:hi]
         row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
         # column = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
-        row_start = item_x0[lo:hi] - (torch.cumsum(counts, 0) - counts)
+        row_start = item_x0[lo:hi] - _starts(counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
         rows = (row_tri, row_y, row_start, row_of)
         frag_key, px = row_keys(planes, tri_near, tri_far, *rows)
@@ -499,10 +516,8 @@ def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tens
     the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), sorted by tile with
     each tile's triangles in order: ``(tile, pair_tri, pair_table)``, ``(P,)``, ``(P,)`` and
     ``(P, 15)`` each pair's planes on its tile's first centre and their ``a``, ``b``."""
-    device = members.device
     pair_tri = torch.repeat_interleave(members, count)  # (P,), in triangle order
-    within = torch.arange(len(pair_tri), device=device) - torch.repeat_interleave(torch.cumsum(count, 0) - count,
-                                                                                 count)
+    within = _index_in_group(count)
     across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count)
     tile_x = torch.repeat_interleave(tile_box[:, 0], count) + within % across
     tile_y = torch.repeat_interleave(tile_box[:, 2], count) + within // across
@@ -532,12 +547,12 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
     tile_box = tris.box.index_select(0, chosen) // TILE  # the tiles each box overlaps
     count = _tile_count(tile_box)
-    sizes = torch.bincount((torch.cumsum(count, 0) - count) // chunk_pixels).tolist()
+    sizes = torch.bincount(_starts(count) // chunk_pixels).tolist()
     groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
     for index, group in enumerate(groups):
         tile, pair_tri, pair_table = _tile_pairs(tris, *group, tiles_x, tiles_y)
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
-        first = torch.cumsum(per_tile, 0) - per_tile
+        first = _starts(per_tile)
         # Tiles with about as many triangles side by side, so that each call pads its
         # tiles' lists to its longest (at least 2: a size of 1 would compile anew).
         for part in torch.argsort(per_tile).split(per_call):

@@ -19,8 +19,8 @@ from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
-from .mesh import MeshBatch, face_corners, face_normals
-from .raster import Fragments, face_values, interpolate
+from .mesh import MeshBatch, face_normals
+from .raster import Fragments, face_corners, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
 from .specular_power import SPECULAR_POWERS, shared_shininess
 from .textures import texture_images
