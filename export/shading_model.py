@@ -60,6 +60,8 @@ class ShadingModel(nn.Module):
         self.dynamic_lights = dynamic_lights
         self.gbuffer_names = shading.requires
         self.light_specs = light_inputs(shading.lights) if dynamic_lights else []
+        #: A black background needs no compositing term in the graph.
+        self.black_background = not bool(shading.background.any())
 
     @property
     def input_names(self) -> list[str]:
@@ -85,7 +87,8 @@ class ShadingModel(nn.Module):
         gbuffer = GBuffer(**dict(zip(self.gbuffer_names, inputs[:count])))
         return shade_gbuffer(gbuffer, self._lights(inputs[count:]), required=self.gbuffer_names,
                              convention=self.shading.convention, two_sided=self.shading.two_sided,
-                             background=self.shading.background, specular_power=self.shading.specular_power)
+                             background=None if self.black_background else self.shading.background,
+                             specular_power=self.shading.specular_power)
 
     def example_inputs(self, gbuffer: GBuffer) -> tuple[Tensor, ...]:
         """The model's inputs for ``gbuffer`` (and the scene's own lights, batched like it)."""

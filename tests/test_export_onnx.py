@@ -22,7 +22,7 @@ from torchphong.cli import main
 from . import reference
 
 onnx = pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
+onnxruntime = pytest.importorskip("onnxruntime")
 
 from torchphong.export.export_shading import (  # noqa: E402
     check_onnxruntime,
@@ -178,3 +178,36 @@ def test_light_positions_keep_their_precision(tmp_path):
         gbuffer = gbuffer.replace(position=torch.where(gbuffer.mask > 0, near.float(), 0.0))  # next to the light
         assert check_onnxruntime(tmp_path / "m.onnx", model, gbuffer) < 1e-4
     assert nodes[True] == nodes[False] - 3
+
+
+@pytest.mark.parametrize("background", [(0.0, 0.0, 0.0), (0.1, 0.2, 0.3)])
+def test_background_is_exact_over_garbage(tmp_path, capfd, background):
+    """Background pixels are the background exactly, whether they hold zeros (the arithmetic
+    compositing) or NaN and infinities (the ``where`` the model falls back to); hit pixels
+    are the same either way. The model survives ``onnx.compose``'s renaming, and
+    onnxruntime loads it without a warning."""
+    scene = _scene(image={"width": 8, "height": 8, "background": list(background)})
+    model = export_shading(scene, tmp_path / "m.onnx")
+    prefixed = onnx.compose.add_prefix(onnx.load(str(tmp_path / "m.onnx")), "chained/")
+    onnx.checker.check_model(prefixed)
+    prefixed_session = onnxruntime.InferenceSession(prefixed.SerializeToString(), providers=["CPUExecutionProvider"])
+    clean = synthetic_gbuffer(2, 9, 7, seed=11)
+    hit = clean.mask > 0.5
+    garbage = clean.replace(**{name: torch.where(hit, getattr(clean, name), value)
+                               for name, value in (("position", float("inf")), ("normal", float("nan")),
+                                                   ("kd", float("-inf")), ("shininess", float("nan")))})
+    outputs = []
+    for gbuffer in (clean, garbage):
+        feeds = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))}
+        outputs.append(run_onnxruntime(tmp_path / "m.onnx", feeds))
+        (prefixed_rgb,) = prefixed_session.run(None, {f"chained/{n}": v for n, v in feeds.items()})
+        np.testing.assert_array_equal(prefixed_rgb, outputs[-1])
+    assert "onnxruntime" not in capfd.readouterr().err
+    shape = outputs[0].shape
+    background_pixels = np.broadcast_to(~hit.numpy(), shape)
+    expected = np.broadcast_to(np.asarray(background, np.float32).reshape(1, 3, 1, 1), shape)[background_pixels]
+    for rgb in outputs:
+        assert np.isfinite(rgb).all()
+        np.testing.assert_array_equal(rgb[background_pixels], expected)
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+    torch.testing.assert_close(torch.from_numpy(outputs[0]), scene_shading(scene)(clean), rtol=1e-5, atol=1e-6)

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_choice
-from ._numerics import gradients_needed
+from ._numerics import gradients_needed, is_exporting
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
@@ -48,9 +48,38 @@ def background_buffer(background: Sequence[float] | Tensor) -> Tensor:
 
 def over_background(rgb: Tensor, mask: Tensor, background: Tensor | None) -> Tensor:
     """``rgb`` ``(B, 3, H, W)`` where ``mask`` (bool) is set, ``background`` ``(3,)`` (or black) elsewhere."""
+    if is_exporting():
+        return _over_background_exported(rgb, mask, background)
     if background is None:
         return torch.where(mask, rgb, torch.zeros((), dtype=rgb.dtype, device=rgb.device))
     return torch.where(mask, rgb, background.to(rgb.dtype).view(1, 3, 1, 1))
+
+
+def _over_background_exported(rgb: Tensor, mask: Tensor, background: Tensor | None) -> Tensor:
+    """:func:`over_background` for exported graphs: ``rgb * hit + background * (1 - hit)``
+    when every value of ``rgb`` is finite, the ``where`` otherwise (an ONNX ``If``).
+
+    onnxruntime's ``Where`` is neither vectorised nor threaded (about 8x a ``Mul`` over the
+    same planes). The products are exact for finite ``rgb`` (``x * 1 + 0 = x``,
+    ``x * 0 + b = b``), but background garbage (NaN, infinite positions) shaded into NaN or
+    infinity would stay NaN through them; one scalar check, the sum of ``rgb``, sends such
+    frames to the ``where``. The branches read the outer graph's computed values, never its
+    constants (``onnx.compose`` renames a branch's references to those too late), nor a
+    ``Cast`` that onnxruntime would like to remove (it warns when it cannot).
+    """
+    # What background pixels get, (B, 1 or 3, H, W); hit pixels ignore it.
+    fill = (torch.zeros_like(mask, dtype=rgb.dtype) if background is None
+            else background.to(rgb.dtype).view(1, 3, 1, 1) * (1.0 - mask.to(rgb.dtype)))
+
+    def arithmetic(rgb: Tensor, mask: Tensor, fill: Tensor) -> Tensor:
+        masked = rgb * mask.to(rgb.dtype)
+        return masked if background is None else masked + fill
+
+    def selected(rgb: Tensor, mask: Tensor, fill: Tensor) -> Tensor:
+        return torch.where(mask, rgb, fill)
+
+    finite = torch.isfinite(rgb.sum(dtype=torch.float32))
+    return torch.cond(finite, arithmetic, selected, (rgb, mask, fill))
 
 
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
