@@ -199,31 +199,30 @@ def _owns_tie(normal_x: Tensor, normal_y: Tensor) -> Tensor:
     return (normal_x > 0) | ((normal_x == 0) & (normal_y > 0))
 
 
-def _row_spans(x: Tensor, y: Tensor, row_y: Tensor) -> tuple[Tensor, Tensor]:
-    """The x extent ``(lo, hi)`` of triangles ``(N, 3)`` on the horizontal lines ``row_y`` ``(N,)``
-    (empty, ``lo > hi``, where a line misses its triangle)."""
-    lo = torch.full_like(row_y, float("inf"))
-    hi = torch.full_like(row_y, float("-inf"))
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        ya, yb, xa, xb = y[:, a], y[:, b], x[:, a], x[:, b]
-        crosses = (torch.minimum(ya, yb) <= row_y) & (row_y <= torch.maximum(ya, yb))
-        flat = ya == yb
-        t = torch.where(flat, torch.zeros_like(ya), (row_y - ya) / torch.where(flat, torch.ones_like(ya), yb - ya))
-        at = xa + t * (xb - xa)
-        lo = torch.where(crosses, torch.minimum(lo, torch.where(flat, torch.minimum(xa, xb), at)), lo)
-        hi = torch.where(crosses, torch.maximum(hi, torch.where(flat, torch.maximum(xa, xb), at)), hi)
-    return lo, hi
-
-
-def _row_span_pixels(x: Tensor, y: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
+def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
     """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
-    that their triangles ``row_tri`` ``(R,)`` span, from the triangles' corners ``(T, 3)``
-    (with a margin: the inside test decides): ``(R,)`` int64 each."""
-    lo, hi = _row_spans(x.index_select(0, row_tri), y.index_select(0, row_tri), row_y.double() + 0.5)
-    spanned = lo <= hi  # a row can miss its triangle by rounding: no candidates
-    first = torch.where(spanned, torch.ceil(lo - 0.5 - 1e-6), 0.0).clamp(min=0).to(torch.int64)
-    last = torch.where(spanned, torch.floor(hi - 0.5 + 1e-6), -1.0).clamp(max=width - 1).to(torch.int64)
-    return first, (last - first + 1).clamp(min=0)
+    that their triangles ``row_tri`` ``(R,)`` span, from the triangles' planes ``(T, 15)``
+    (:class:`_Triangles`; with a margin: the inside test decides): ``(R,)`` int64 each.
+
+    On the row's centres, edge ``a x + b y + c > 0`` bounds ``x`` from below where
+    ``a > 0``, from above where ``a < 0``, and holds everywhere or nowhere where ``a = 0``.
+    """
+    edges = (planes[:, :9].index_select(0, row_tri).t() if torch.compiler.is_compiling()
+             else planes[:, :9].t().index_select(1, row_tri))  # (9, R): a, b, c of each edge
+    centre_y = row_y.double() + 0.5
+    below, above, holds = [], [], []  # per edge (R,): the lower and upper bounds, and a = 0 edges' verdict
+    for a, b, c in (edges[3 * i:3 * i + 3] for i in range(3)):
+        on_row = b * centre_y + c
+        crossing = -on_row / torch.where(a == 0, 1.0, a)  # the x where a sloped edge is 0
+        below.append(torch.where(a > 0, crossing, -torch.inf))
+        above.append(torch.where(a < 0, crossing, torch.inf))
+        holds.append((a != 0) | (on_row > 0))
+    lo = torch.maximum(torch.maximum(below[0], below[1]), below[2])
+    hi = torch.minimum(torch.minimum(above[0], above[1]), above[2])
+    open_row = holds[0] & holds[1] & holds[2]
+    first = torch.ceil(lo - 0.5 - 1e-6).clamp(0, width).to(torch.int64)
+    last = torch.floor(hi - 0.5 + 1e-6).clamp(-1, width - 1).to(torch.int64)
+    return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)
 
 
 _compiled_row_span_pixels = torch.compile(_row_span_pixels, dynamic=True)
@@ -374,7 +373,6 @@ class _Triangles:
         source, image: ``(T,)`` the face each came from and the image it is drawn into.
         corner_bary: ``(T, 3, 3)`` barycentrics of each corner in its face, or None when no
             triangle was clipped.
-        x, y: ``(T, 3)`` the snapped corners.
     """
 
     planes: Tensor
@@ -383,8 +381,6 @@ class _Triangles:
     source: Tensor
     image: Tensor
     corner_bary: Tensor | None
-    x: Tensor
-    y: Tensor
 
 
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
@@ -417,18 +413,18 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     order = torch.nonzero(drawn).squeeze(1)
     if corner_bary is not None:
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
-    planes, bary_over_w, box, x, y = run_kernel(
+    planes, bary_over_w, box = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
         exact_area, clip[..., 3].contiguous(), depth, height, width, work=len(order))
     source = source.index_select(0, order)
     return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
                       image=face_batch.index_select(0, source),
-                      corner_bary=None if corner_bary is None else corner_bary.index_select(0, order), x=x, y=y)
+                      corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
 
 
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
                      exact_area: Tensor, clip_w: Tensor, depth: Tensor, height: int,
-                     width: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+                     width: int) -> tuple[Tensor, Tensor, Tensor]:
     """The planes, barycentric planes and boxes of the triangles ``order`` ``(T,)`` (see
     :class:`_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
     exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
@@ -438,8 +434,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     element.
 
     Returns:
-        ``(planes, bary_over_w, box, x, y)``: ``(T, 5, 3)``, ``(T, 9)``, ``(T, 4)`` and the
-        snapped corners of the triangles, ``(T, 3)`` each.
+        ``(planes, bary_over_w, box)``: ``(T, 5, 3)``, ``(T, 9)`` and ``(T, 4)``.
     """
     x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
     xs, ys, ws, depths = x.unbind(1), y.unbind(1), clip_w.unbind(1), depth.unbind(1)
@@ -459,7 +454,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
            torch.ceil(lowest(ys) - 0.5).clamp(min=0), torch.floor(highest(ys) - 0.5).clamp(max=height - 1)]
     planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
     bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
-    return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64), x, y
+    return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64)
 
 
 _compiled_triangle_planes = torch.compile(_triangle_planes, dynamic=True)
@@ -478,8 +473,8 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     rows = (box[:, 3] - y0 + 1).clamp(min=0)
     item_tri = torch.repeat_interleave(chosen, rows)
     item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
-    item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, tris.x, tris.y,
-                                     item_tri, item_y, width, work=len(item_tri))
+    item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
+                                     item_y, width, work=len(item_tri))
     before = _starts(item_count)  # candidates before each row
     item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
