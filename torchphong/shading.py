@@ -78,7 +78,8 @@ def _over_background_exported(rgb: Tensor, mask: Tensor, background: Tensor | No
     def selected(rgb: Tensor, mask: Tensor, fill: Tensor) -> Tensor:
         return torch.where(mask, rgb, fill)
 
-    finite = torch.isfinite(rgb.sum(dtype=torch.float32))
+    total = rgb.sum(dtype=torch.float32)
+    finite = (total - total) == 0  # isfinite in two nodes (onnx has it as five): inf - inf and NaN are NaN
     return torch.cond(finite, arithmetic, selected, (rgb, mask, fill))
 
 
