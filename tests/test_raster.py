@@ -333,3 +333,22 @@ def test_uniform_materials_fill_the_covered_pixels_and_varying_ones_interpolate(
     assert torch.equal(gbuffer.kd, interpolate(varying, meshes.faces, fragments))
     gbuffer.ks.sum().backward()
     assert (learned.grad[:, 0] > 0).sum() > 1  # gradient reaches every visible vertex, not one row
+
+
+def test_camera_projection_matches_kornia():
+    """Clip coordinates are ``clip_from_view`` times kornia's view-space points, and depth is
+    minus their view ``z``, for one camera and for a batch of cameras (each point by its own)."""
+    import kornia
+
+    cameras = [Camera.look_at([0.3, 0.2, 3.0], [0, 0, 0], [0, 1, 0], aspect=1.5, fov_y=50.0),
+               Camera.look_at([-2.0, 1.0, -1.0], [0.1, 0, 0.2], [0, 0, 1], aspect=0.8, fov_y=30.0)]
+    generator = torch.Generator().manual_seed(3)
+    points = torch.rand(50, 3, generator=generator, dtype=torch.float64) * 4 - 2
+    batch = torch.randint(0, 2, (50,), generator=generator)
+    for camera, owner in ((cameras[0], torch.zeros_like(batch)), (Camera.cat(cameras), batch)):
+        view = kornia.geometry.linalg.transform_points(camera.view_from_world.double()[owner], points[:, None])[:, 0]
+        expected = (camera.clip_from_view.double()[owner]
+                    @ kornia.geometry.conversions.convert_points_to_homogeneous(view)[:, :, None])[..., 0]
+        clip, depth = camera.project(points, owner)
+        torch.testing.assert_close(clip, expected, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(depth, -view[:, 2], rtol=1e-12, atol=1e-12)

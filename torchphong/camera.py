@@ -153,9 +153,16 @@ class Camera:
         return Camera(*(torch.cat([getattr(c, f.name) for c in cameras]) for f in dataclasses.fields(Camera)))
 
     def project(self, points_world: Tensor, batch: Tensor) -> tuple[Tensor, Tensor]:
-        """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``."""
-        view_from_world = self.view_from_world.to(points_world)[batch]
-        points_view = kornia.geometry.linalg.transform_points(view_from_world, points_world[:, None, :])
-        homogeneous = kornia.geometry.conversions.convert_points_to_homogeneous(points_view)  # (N, 1, 4)
-        clip = (self.clip_from_view.to(points_world)[batch] @ homogeneous.transpose(1, 2)).squeeze(-1)
-        return clip, -points_view[:, 0, 2]
+        """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``.
+
+        One matrix product for a single camera; with several, each point's matrix is
+        gathered (``clip_from_world`` and the view's ``z`` row, ``(B, 4, 4)`` and ``(B, 4)``).
+        """
+        homogeneous = kornia.geometry.conversions.convert_points_to_homogeneous(points_world)  # (N, 4)
+        view_from_world = self.view_from_world.to(points_world)
+        clip_from_world = self.clip_from_view.to(points_world) @ view_from_world
+        minus_view_z = -view_from_world[:, 2]  # the depth is -z in the view frame
+        if len(clip_from_world) == 1:
+            return homogeneous @ clip_from_world[0].T, homogeneous @ minus_view_z[0]
+        clip = (clip_from_world.index_select(0, batch) @ homogeneous[:, :, None]).squeeze(-1)
+        return clip, (minus_view_z.index_select(0, batch) * homogeneous).sum(dim=1)
