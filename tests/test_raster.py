@@ -14,7 +14,7 @@ from torchphong import raster
 from torchphong.camera import Camera
 from torchphong.mesh import Mesh, MeshBatch
 from torchphong.raster import interpolate, rasterize
-from torchphong.renderer import gbuffer_from_fragments, rasterize_meshes
+from torchphong.renderer import Renderer, gbuffer_from_fragments, rasterize_meshes
 
 from . import reference
 
@@ -195,6 +195,19 @@ def test_heterogeneous_batch_matches_separate_renders(drawn_by):
     assert torch.equal(together.face_id[0], first.face_id[0])
     assert torch.equal(together.face_id[1], torch.where(second.face_id[0] >= 0, second.face_id[0] + offset, -1))
     torch.testing.assert_close(together.bary[1], second.bary[0])
+
+
+def test_one_camera_sees_every_image_of_a_batch():
+    """A single camera serves a whole batch (as PyTorch3D broadcasts it): the same image as
+    that camera repeated; a camera count that is neither 1 nor the batch is a clear error."""
+    sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=2))
+    meshes = MeshBatch.pack([[(sphere, {"kd": 0.5})], [(sphere, {"kd": 0.8})]])
+    camera = _camera(CAMERAS[0], 20, 24)
+    renderer = Renderer(tp.load_lights([{"type": "point", "position": [2, 2, 3], "color": 1}]))
+    torch.testing.assert_close(renderer(meshes, camera, 20, 24), renderer(meshes, Camera.cat([camera, camera]), 20, 24),
+                               rtol=0, atol=0)
+    with pytest.raises(tp.InputError, match="3 cameras for 2 images"):
+        renderer(meshes, Camera.cat([camera] * 3), 20, 24)
 
 
 def test_chunk_size_changes_nothing_and_bounds_work(drawn_by):

@@ -152,11 +152,23 @@ class Camera:
         """Concatenate along the batch dimension."""
         return Camera(*(torch.cat([getattr(c, f.name) for c in cameras]) for f in dataclasses.fields(Camera)))
 
+    def for_images(self, count: int) -> Camera:
+        """These cameras for a batch of ``count`` images: themselves when there is one per
+        image, a single camera repeated (as PyTorch3D broadcasts it), else a clear error."""
+        cameras = len(self.view_from_world)
+        if cameras == count:
+            return self
+        if cameras != 1:
+            raise InputError(f"{cameras} cameras for {count} images: give one camera, or one per image")
+        return Camera(*(getattr(self, f.name).expand(count, *getattr(self, f.name).shape[1:])
+                        for f in dataclasses.fields(Camera)))
+
     def project(self, points_world: Tensor, batch: Tensor) -> tuple[Tensor, Tensor]:
         """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``.
 
-        One matrix product for a single camera; with several, each point's matrix is
-        gathered (``clip_from_world`` and the view's ``z`` row, ``(B, 4, 4)`` and ``(B, 4)``).
+        One matrix product for a single camera (which then sees every point, whatever
+        ``batch`` says); with several, each point's matrix is gathered (``clip_from_world``
+        and the view's ``z`` row, ``(B, 4, 4)`` and ``(B, 4)``).
         """
         homogeneous = kornia.geometry.conversions.convert_points_to_homogeneous(points_world)  # (N, 4)
         view_from_world = self.view_from_world.to(points_world)

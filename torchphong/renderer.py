@@ -31,7 +31,9 @@ GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "
 
 def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
                      chunk_pixels: int = DEFAULT_CHUNK_PIXELS, count_coverage: bool = False) -> Fragments:
-    """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``."""
+    """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``
+    (or every image by a single camera)."""
+    camera = camera.for_images(meshes.batch_size)
     clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
     return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
                      width=width, near=camera.near, far=camera.far, cull_backfaces=cull_backfaces,
@@ -105,7 +107,8 @@ class Renderer(nn.Module):
 
     Shape:
         - Input: a :class:`~torchphong.mesh.MeshBatch` of ``B`` images, a ``B``-camera
-          :class:`~torchphong.camera.Camera`, and the image size.
+          :class:`~torchphong.camera.Camera` (or one camera for every image), and the
+          image size.
         - Output: ``(B, 3, H, W)`` linear RGB in the meshes' dtype.
     """
 
@@ -138,4 +141,5 @@ class Renderer(nn.Module):
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
+        camera = camera.for_images(meshes.batch_size)
         return self.shade(self.fragments(meshes, camera, height, width), meshes, camera)
