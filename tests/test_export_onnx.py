@@ -188,6 +188,7 @@ def test_background_is_exact_over_garbage(tmp_path, capfd, background):
     onnxruntime loads it without a warning."""
     scene = _scene(image={"width": 8, "height": 8, "background": list(background)})
     model = export_shading(scene, tmp_path / "m.onnx")
+    capfd.readouterr()  # what the exporter printed; from here on, only onnxruntime's loading and runs
     prefixed = onnx.compose.add_prefix(onnx.load(str(tmp_path / "m.onnx")), "chained/")
     onnx.checker.check_model(prefixed)
     prefixed_session = onnxruntime.InferenceSession(prefixed.SerializeToString(), providers=["CPUExecutionProvider"])

@@ -199,6 +199,15 @@ def _owns_tie(normal_x: Tensor, normal_y: Tensor) -> Tensor:
     return (normal_x > 0) | ((normal_x == 0) & (normal_y > 0))
 
 
+def _plane_columns(planes: Tensor, tri: Tensor) -> Tensor:
+    """The plane coefficients ``(T, K)`` of triangles ``tri`` ``(N,)`` as ``K`` columns ``(K, N)``.
+
+    Compiled, each triangle's row is gathered inside the loop; eager passes are faster over
+    contiguous columns, so eagerly the columns are gathered as such.
+    """
+    return planes.index_select(0, tri).t() if torch.compiler.is_compiling() else planes.t().index_select(1, tri)
+
+
 def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
     """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
     that their triangles ``row_tri`` ``(R,)`` span, from the triangles' planes ``(T, 15)``
@@ -207,8 +216,7 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
     On the row's centres, edge ``a x + b y + c > 0`` bounds ``x`` from below where
     ``a > 0``, from above where ``a < 0``, and holds everywhere or nowhere where ``a = 0``.
     """
-    edges = (planes[:, :9].index_select(0, row_tri).t() if torch.compiler.is_compiling()
-             else planes[:, :9].t().index_select(1, row_tri))  # (9, R): a, b, c of each edge
+    edges = _plane_columns(planes[:, :9], row_tri)  # (9, R): a, b, c of each edge
     centre_y = row_y.double() + 0.5
     below, above, holds = [], [], []  # per edge (R,): the lower and upper bounds, and a = 0 edges' verdict
     for a, b, c in (edges[3 * i:3 * i + 3] for i in range(3)):
@@ -266,9 +274,7 @@ def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor
     """
     tri, y = row_tri.index_select(0, row_of), row_y.index_select(0, row_of)
     px = row_start.index_select(0, row_of) + torch.arange(len(row_of), device=row_of.device)
-    # Compiled, each candidate's row of planes is gathered in the loop; eager passes are
-    # faster over contiguous columns.
-    plane = planes.index_select(0, tri).t() if torch.compiler.is_compiling() else planes.t().index_select(1, tri)
+    plane = _plane_columns(planes, tri)
     a, b, c = (plane[k::3] for k in range(3))  # 3 x (5, N)
     centre_x, centre_y = px.double() + 0.5, y.double() + 0.5
     dx, dy = (px & (TILE - 1)).double(), (y & (TILE - 1)).double()  # % TILE (a power of two), vectorised
