@@ -39,6 +39,7 @@ from functools import partial
 import torch
 from torch import Tensor
 
+from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
 from .compiled import kernel_compiles, run_compiled, run_kernel
 
@@ -614,6 +615,8 @@ def rasterize(
     """
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
+    if not torch.compiler.is_compiling():
+        settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
         near, far = near.double().to(device), far.double().to(device)
