@@ -124,7 +124,7 @@ def test_compiled_shading_equals_eager():
 
 def test_kernels_compile_from_their_second_sizeable_call(calls, monkeypatch):
     """run_kernel: eager first, compiled from the second call of at least REPEAT_MIN_WORK
-    elements; never with TORCHPHONG_COMPILE=0, always with =1; a failing compiler warns once."""
+    elements (or the kernel's own ``min_work``); never with TORCHPHONG_COMPILE=0, always with =1; a failing compiler warns once."""
     ran = []
     eager = lambda x: ran.append("eager") or x  # noqa: E731
     fake = lambda x: ran.append("compiled") or x  # noqa: E731
@@ -133,6 +133,10 @@ def test_kernels_compile_from_their_second_sizeable_call(calls, monkeypatch):
     for work in (big, small, big, small):
         compiled.run_kernel("k", eager, fake, x, work=work)
     assert ran == ["eager", "eager", "compiled", "compiled"]  # once compiled, it stays compiled
+    ran.clear()
+    for work in (100, 99, 100):  # a kernel whose eager form is slow per element says so
+        compiled.run_kernel("slow", eager, fake, x, work=work, min_work=100)
+    assert ran == ["eager", "eager", "compiled"]
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     ran.clear()
     compiled.run_kernel("k", eager, fake, x, work=big)

@@ -17,7 +17,8 @@ cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
 and falls back to eager (with one warning) when compilation fails, for example without
 a C++ compiler. :func:`run_kernel` applies the same settings to smaller pieces (the
 rasterizer's kernels, the interpolation of vertex attributes), compiled from their second
-sizeable call, never with gradients. Compiled code is shared by every stage of the same configuration (light
+sizeable call (each kernel says what size its eager form takes about a millisecond at),
+never with gradients. Compiled code is shared by every stage of the same configuration (light
 kinds and counts, convention, fields read, dtype, device): light *values* are inputs, so
 new lights or variants recompile nothing, and shapes are dynamic.
 """
@@ -107,15 +108,16 @@ def _failed(what: str, error: Exception) -> None:
                   RuntimeWarning, stacklevel=3)
 
 
-def kernel_compiles(name: str, *, work: int, args: tuple = ()) -> bool:
+def kernel_compiles(name: str, *, work: int, min_work: int = REPEAT_MIN_WORK, args: tuple = ()) -> bool:
     """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call (and note the
-    call): from its second call in this process that handles at least
-    :data:`REPEAT_MIN_WORK` elements (``work``), when none of ``args`` needs gradients.
-    ``TORCHPHONG_COMPILE`` and a failed compiler are honoured as for :func:`run_stage`."""
+    call): from its second call in this process that handles at least ``min_work``
+    elements (``work``; the kernel's count at which its eager form takes about a
+    millisecond), when none of ``args`` needs gradients. ``TORCHPHONG_COMPILE`` and a
+    failed compiler are honoured as for :func:`run_stage`."""
     setting = _setting()
     key = ("kernel", name)
     wanted = setting == "1" or key in _compiled_configurations or (
-        setting == "" and key in _seen_configurations and work >= REPEAT_MIN_WORK)
+        setting == "" and key in _seen_configurations and work >= min_work)
     _seen_configurations.add(key)
     return setting != "0" and wanted and _compile_failure is None and not gradients_needed(
         arg for arg in args if isinstance(arg, Tensor))
@@ -135,11 +137,11 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
     return result
 
 
-def run_kernel(name: str, eager: Callable, compiled: Callable, *args, work: int):
+def run_kernel(name: str, eager: Callable, compiled: Callable, *args, work: int, min_work: int = REPEAT_MIN_WORK):
     """``eager(*args)``, or ``compiled(*args)`` (the same values, under ``torch.compile``,
     dynamic shapes, without gradients) where :func:`kernel_compiles`: a part of the
     rasterizer, say, which a loop over frames calls again and again."""
-    if kernel_compiles(name, work=work, args=args):
+    if kernel_compiles(name, work=work, min_work=min_work, args=args):
         return run_compiled(name, eager, compiled, *args)
     return eager(*args)
 

@@ -239,6 +239,13 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
 
 _compiled_row_span_pixels = torch.compile(_row_span_pixels, dynamic=True)
 
+#: Triangles from which the set-up kernel compiles on its second call: eagerly it takes
+#: ~0.15-0.2 us a triangle here (about a millisecond at this many), compiled ~10x less.
+TRIANGLES_MIN_WORK = 1 << 13
+#: Rows (the spans' kernel) and candidates (the row keys') from which those kernels
+#: compile on their second call: eagerly ~0.05-0.07 us each (a millisecond at this many).
+ROWS_MIN_WORK = 1 << 14
+
 #: Sentinel depth-test key of a pixel no triangle reached.
 NEVER = torch.iinfo(torch.int64).max
 
@@ -360,7 +367,8 @@ def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int)
 
 
 # Each a few fused loops where eager takes a dozen passes; compiled from their second
-# sizeable call (see torchphong.compiled.run_kernel).
+# sizeable call (see torchphong.compiled.run_kernel): pixels for the winners and tiles,
+# the sizes below for the others.
 _compiled_row_keys = torch.compile(_row_keys, dynamic=True)
 _compiled_tile_keys = torch.compile(_tile_keys, dynamic=True)
 _compiled_winners = torch.compile(_winners_every_pixel, dynamic=True)
@@ -393,6 +401,12 @@ class _Triangles:
     corner_bary: Tensor | None
 
 
+def _centre_range(lowest: Tensor, highest: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """The first and last pixel centre (of ``size``) between coordinates ``lowest`` and
+    ``highest`` ``(T,)``, as float64 ``(T,)`` each: none where the first is after the last."""
+    return torch.ceil(lowest - 0.5).clamp(min=0), torch.floor(highest - 0.5).clamp(max=size - 1)
+
+
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
     """Steps 1 and 2, and each triangle's planes and box (see :class:`_Triangles`)."""
@@ -416,8 +430,11 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
     exact_area = _edge(exact_x[:, 0], exact_y[:, 0], exact_x[:, 1], exact_y[:, 1], exact_x[:, 2], exact_y[:, 2])
     # Edge functions times the orientation are positive inside either winding. With y
-    # down, counter-clockwise in NDC (front facing) has negative area here.
-    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0)
+    # down, counter-clockwise in NDC (front facing) has negative area here. A triangle whose
+    # box holds no centre of the image covers none (small or off-screen ones): no planes.
+    columns, rows = _centre_range(x.amin(1), x.amax(1), width), _centre_range(y.amin(1), y.amax(1), height)
+    holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
+    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
     # In the order of the source faces (clipping appends its pieces): the depth test's
     # ties then go to the lower face.
     order = torch.nonzero(drawn).squeeze(1)
@@ -425,7 +442,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
     planes, bary_over_w, box = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        exact_area, clip[..., 3].contiguous(), depth, height, width, work=len(order))
+        exact_area, clip[..., 3].contiguous(), depth, height, width, work=len(order), min_work=TRIANGLES_MIN_WORK)
     source = source.index_select(0, order)
     return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
                       image=face_batch.index_select(0, source),
@@ -460,8 +477,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
     lowest = lambda t: torch.minimum(torch.minimum(t[0], t[1]), t[2])  # noqa: E731
     highest = lambda t: torch.maximum(torch.maximum(t[0], t[1]), t[2])  # noqa: E731
-    box = [torch.ceil(lowest(xs) - 0.5).clamp(min=0), torch.floor(highest(xs) - 0.5).clamp(max=width - 1),
-           torch.ceil(lowest(ys) - 0.5).clamp(min=0), torch.floor(highest(ys) - 0.5).clamp(max=height - 1)]
+    box = [*_centre_range(lowest(xs), highest(xs), width), *_centre_range(lowest(ys), highest(ys), height)]
     planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
     bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
     return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64)
@@ -484,13 +500,14 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     item_tri = torch.repeat_interleave(chosen, rows)
     item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
-                                     item_y, width, work=len(item_tri))
+                                     item_y, width, work=len(item_tri), min_work=ROWS_MIN_WORK)
     before = _starts(item_count)  # candidates before each row
     item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
     # Compiled or not for the whole call: a frame's chunks are not a loop over frames.
-    compiled = kernel_compiles("raster.rows", work=int(before[-1] + item_count[-1]) if len(before) else 0)
+    compiled = kernel_compiles("raster.rows", work=int(before[-1] + item_count[-1]) if len(before) else 0,
+                               min_work=ROWS_MIN_WORK)
     row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else _row_keys
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
