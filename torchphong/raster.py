@@ -401,10 +401,53 @@ class _Triangles:
     corner_bary: Tensor | None
 
 
+def _lowest(corners: Sequence[Tensor]) -> Tensor:
+    """The least of three corners' coordinates, 3 x ``(T,)``: ``(T,)``."""
+    return torch.minimum(torch.minimum(corners[0], corners[1]), corners[2])
+
+
+def _highest(corners: Sequence[Tensor]) -> Tensor:
+    """The greatest of three corners' coordinates, 3 x ``(T,)``: ``(T,)``."""
+    return torch.maximum(torch.maximum(corners[0], corners[1]), corners[2])
+
+
 def _centre_range(lowest: Tensor, highest: Tensor, size: int) -> tuple[Tensor, Tensor]:
     """The first and last pixel centre (of ``size``) between coordinates ``lowest`` and
     ``highest`` ``(T,)``, as float64 ``(T,)`` each: none where the first is after the last."""
     return torch.ceil(lowest - 0.5).clamp(min=0), torch.floor(highest - 0.5).clamp(max=size - 1)
+
+
+def _screen_corners(clip: Tensor, height: int, width: int,
+                    cull_backfaces: bool) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Step 2 for triangles of clip-space corners ``clip`` ``(N, 3, 4)``: the corners on the
+    screen, snapped to 1/SUBPIXEL pixel for the coverage test and exact for the
+    barycentrics (so depth and attributes carry no snapping error), and which to draw.
+
+    Returns:
+        ``(x, y, area, exact_x, exact_y, exact_area, drawn)``: the snapped corners ``(N, 3)``
+        each and twice their signed area ``(N,)``, the same of the exact corners, and
+        ``(N,)`` bool: the triangles that face the right way (any, without culling), are
+        not degenerate, and whose box holds a pixel centre of the image.
+    """
+    corners = clip.unbind(1)
+    exact_x = [(c[:, 0] / c[:, 3] + 1.0) * (0.5 * width) for c in corners]
+    exact_y = [(1.0 - c[:, 1] / c[:, 3]) * (0.5 * height) for c in corners]
+    x = [torch.round(t * SUBPIXEL) / SUBPIXEL for t in exact_x]
+    y = [torch.round(t * SUBPIXEL) / SUBPIXEL for t in exact_y]
+    area = _edge(x[0], y[0], x[1], y[1], x[2], y[2])
+    exact_area = _edge(exact_x[0], exact_y[0], exact_x[1], exact_y[1], exact_x[2], exact_y[2])
+    # Edge functions times the orientation are positive inside either winding. With y
+    # down, counter-clockwise in NDC (front facing) has negative area here. A triangle whose
+    # box holds no centre of the image covers none (small or off-screen ones): no planes.
+    columns = _centre_range(_lowest(x), _highest(x), width)
+    rows = _centre_range(_lowest(y), _highest(y), height)
+    holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
+    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
+    return (torch.stack(x, 1), torch.stack(y, 1), area, torch.stack(exact_x, 1), torch.stack(exact_y, 1), exact_area,
+            drawn)
+
+
+_compiled_screen_corners = torch.compile(_screen_corners, dynamic=True)
 
 
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
@@ -421,20 +464,10 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     )
     source = kept.index_select(0, source)
 
-    # 2. Screen space; the coverage test uses positions snapped to 1/SUBPIXEL pixel,
-    #    the barycentrics the exact ones (so depth and attributes carry no snapping error).
-    ndc = clip[..., :2] / clip[..., 3:4]
-    exact_x, exact_y = (ndc[..., 0] + 1.0) * (0.5 * width), (1.0 - ndc[..., 1]) * (0.5 * height)
-    x = torch.round(exact_x * SUBPIXEL) / SUBPIXEL
-    y = torch.round(exact_y * SUBPIXEL) / SUBPIXEL
-    area = _edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])
-    exact_area = _edge(exact_x[:, 0], exact_y[:, 0], exact_x[:, 1], exact_y[:, 1], exact_x[:, 2], exact_y[:, 2])
-    # Edge functions times the orientation are positive inside either winding. With y
-    # down, counter-clockwise in NDC (front facing) has negative area here. A triangle whose
-    # box holds no centre of the image covers none (small or off-screen ones): no planes.
-    columns, rows = _centre_range(x.amin(1), x.amax(1), width), _centre_range(y.amin(1), y.amax(1), height)
-    holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
-    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
+    # 2. Screen space.
+    x, y, area, exact_x, exact_y, exact_area, drawn = run_kernel(
+        "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces,
+        work=len(clip), min_work=TRIANGLES_MIN_WORK)
     # In the order of the source faces (clipping appends its pieces): the depth test's
     # ties then go to the lower face.
     order = torch.nonzero(drawn).squeeze(1)
@@ -475,9 +508,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     per_w = [[coef / ws[i] for coef in bary[i]] for i in range(3)]  # l_i / w_i is affine in screen space
     numerator = [per_w[0][k] * depths[0] + per_w[1][k] * depths[1] + per_w[2][k] * depths[2] for k in range(3)]
     denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
-    lowest = lambda t: torch.minimum(torch.minimum(t[0], t[1]), t[2])  # noqa: E731
-    highest = lambda t: torch.maximum(torch.maximum(t[0], t[1]), t[2])  # noqa: E731
-    box = [*_centre_range(lowest(xs), highest(xs), width), *_centre_range(lowest(ys), highest(ys), height)]
+    box = [*_centre_range(_lowest(xs), _highest(xs), width), *_centre_range(_lowest(ys), _highest(ys), height)]
     planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
     bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
     return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64)
