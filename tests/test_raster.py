@@ -302,7 +302,7 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
         monkeypatch.setenv("TORCHPHONG_COMPILE", setting)
         results[setting] = rasterize_meshes(meshes, camera, 40, 52, chunk_pixels=700)
     eager, compiled = results["0"], results["1"]
-    assert ({("kernel", f"raster.{name}") for name in ("triangles", "spans", "rows", "tiles", "winners")}
+    assert ({("kernel", f"raster.{name}") for name in ("screen", "triangles", "spans", "rows", "tiles", "winners")}
             <= policy._compiled_configurations)
     assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
     for name in ("face_id", "bary", "depth", "mask"):
@@ -365,3 +365,25 @@ def test_camera_projection_matches_kornia():
         clip, depth = camera.project(points, owner)
         torch.testing.assert_close(clip, expected, rtol=1e-12, atol=1e-12)
         torch.testing.assert_close(depth, -view[:, 2], rtol=1e-12, atol=1e-12)
+
+
+def test_triangles_that_hold_no_pixel_centre_get_no_planes():
+    """A triangle whose box holds no pixel centre of the image (between centres, or off the
+    image) is dropped before its set-up, and the others are drawn as before."""
+    def corners(points):  # screen pixels (x right, y down) of a 4 x 3 image -> clip, w = 1
+        return [[2 * x / 4 - 1, 1 - 2 * y / 3, 0.0, 1.0] for x, y in points]
+
+    between = corners([(1.6, 1.6), (1.9, 1.6), (1.6, 1.9)])  # inside the centres' 1x1 gap
+    off_image = corners([(5.0, 0.0), (9.0, 0.0), (5.0, 3.0)])
+    covering = corners([(0.0, 0.0), (4.0, 0.0), (0.0, 3.0)])
+    clip = torch.tensor(between + off_image + covering, dtype=torch.float64)
+    faces = torch.arange(9).view(3, 3)
+    options = dict(height=3, width=4, near=torch.tensor([0.1], dtype=torch.float64),
+                   far=torch.tensor([10.0], dtype=torch.float64), cull_backfaces=False)
+    tris = raster._screen_triangles(clip, torch.ones(9, dtype=torch.float64), faces, torch.zeros(3, dtype=torch.int64),
+                                    **options)
+    assert tris.source.tolist() == [2]
+    fragments = rasterize(clip, torch.ones(9), faces, torch.zeros(3, dtype=torch.int64), batch_size=1,
+                          height=3, width=4, near=options["near"], far=options["far"])
+    assert set(fragments.face_id.unique().tolist()) == {-1, 2} and int(fragments.mask.sum()) == 6
+
