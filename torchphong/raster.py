@@ -239,8 +239,9 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
 
 _compiled_row_span_pixels = torch.compile(_row_span_pixels, dynamic=True)
 
-#: Triangles from which the set-up kernel compiles on its second call: eagerly it takes
-#: ~0.15-0.2 us a triangle here (about a millisecond at this many), compiled ~10x less.
+#: Triangles from which the screen-space and set-up kernels compile on their second call:
+#: eagerly they take ~0.2 us a triangle here (about a millisecond at this many), compiled
+#: 3-10x less.
 TRIANGLES_MIN_WORK = 1 << 13
 #: Rows (the spans' kernel) and candidates (the row keys') from which those kernels
 #: compile on their second call: eagerly ~0.05-0.07 us each (a millisecond at this many).
