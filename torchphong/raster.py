@@ -388,7 +388,7 @@ class _Triangles:
             corner's clip ``w`` (see :func:`_winner_bary`): the ``a`` of each of the three,
             then their ``b``, then their ``c``.
         box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
-            snapped triangle's bounding box holds (empty where ``x0 > x1``).
+            snapped triangle's bounding box holds (at least one: the others are not drawn).
         source, image: ``(T,)`` the face each came from and the image it is drawn into.
         corner_bary: ``(T, 3, 3)`` barycentrics of each corner in its face, or None when no
             triangle was clipped.
@@ -419,16 +419,17 @@ def _centre_range(lowest: Tensor, highest: Tensor, size: int) -> tuple[Tensor, T
 
 
 def _screen_corners(clip: Tensor, height: int, width: int,
-                    cull_backfaces: bool) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+                    cull_backfaces: bool) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Step 2 for triangles of clip-space corners ``clip`` ``(N, 3, 4)``: the corners on the
     screen, snapped to 1/SUBPIXEL pixel for the coverage test and exact for the
     barycentrics (so depth and attributes carry no snapping error), and which to draw.
 
     Returns:
-        ``(x, y, area, exact_x, exact_y, exact_area, drawn)``: the snapped corners ``(N, 3)``
-        each and twice their signed area ``(N,)``, the same of the exact corners, and
-        ``(N,)`` bool: the triangles that face the right way (any, without culling), are
-        not degenerate, and whose box holds a pixel centre of the image.
+        ``(x, y, area, exact_x, exact_y, exact_area, box, drawn)``: the snapped corners
+        ``(N, 3)`` each and twice their signed area ``(N,)``, the same of the exact corners,
+        the first and last columns and rows of pixel centres in the snapped corners' box
+        ``(N, 4)`` (float64), and ``(N,)`` bool: the triangles that face the right way (any,
+        without culling), are not degenerate, and whose box holds a pixel centre of the image.
     """
     corners = clip.unbind(1)
     exact_x = [(c[:, 0] / c[:, 3] + 1.0) * (0.5 * width) for c in corners]
@@ -445,7 +446,7 @@ def _screen_corners(clip: Tensor, height: int, width: int,
     holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
     drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
     return (torch.stack(x, 1), torch.stack(y, 1), area, torch.stack(exact_x, 1), torch.stack(exact_y, 1), exact_area,
-            drawn)
+            torch.stack([*columns, *rows], 1), drawn)
 
 
 _compiled_screen_corners = torch.compile(_screen_corners, dynamic=True)
@@ -466,7 +467,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     source = kept.index_select(0, source)
 
     # 2. Screen space.
-    x, y, area, exact_x, exact_y, exact_area, drawn = run_kernel(
+    x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
         "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces,
         work=len(clip), min_work=TRIANGLES_MIN_WORK)
     # In the order of the source faces (clipping appends its pieces): the depth test's
@@ -474,9 +475,10 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     order = torch.nonzero(drawn).squeeze(1)
     if corner_bary is not None:
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
-    planes, bary_over_w, box = run_kernel(
+    planes, bary_over_w = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        exact_area, clip[..., 3].contiguous(), depth, height, width, work=len(order), min_work=TRIANGLES_MIN_WORK)
+        exact_area, clip[..., 3].contiguous(), depth, work=len(order), min_work=TRIANGLES_MIN_WORK)
+    box = box.index_select(0, order).to(torch.int64)  # within the image where drawn
     source = source.index_select(0, order)
     return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
                       image=face_batch.index_select(0, source),
@@ -484,9 +486,8 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
 
 
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
-                     exact_area: Tensor, clip_w: Tensor, depth: Tensor, height: int,
-                     width: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The planes, barycentric planes and boxes of the triangles ``order`` ``(T,)`` (see
+                     exact_area: Tensor, clip_w: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
+    """The planes and barycentric planes of the triangles ``order`` ``(T,)`` (see
     :class:`_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
     exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
 
@@ -495,7 +496,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     element.
 
     Returns:
-        ``(planes, bary_over_w, box)``: ``(T, 5, 3)``, ``(T, 9)`` and ``(T, 4)``.
+        ``(planes, bary_over_w)``: ``(T, 5, 3)`` and ``(T, 9)``.
     """
     x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
     xs, ys, ws, depths = x.unbind(1), y.unbind(1), clip_w.unbind(1), depth.unbind(1)
@@ -509,10 +510,9 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     per_w = [[coef / ws[i] for coef in bary[i]] for i in range(3)]  # l_i / w_i is affine in screen space
     numerator = [per_w[0][k] * depths[0] + per_w[1][k] * depths[1] + per_w[2][k] * depths[2] for k in range(3)]
     denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
-    box = [*_centre_range(_lowest(xs), _highest(xs), width), *_centre_range(_lowest(ys), _highest(ys), height)]
     planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
     bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
-    return planes, bary_over_w, torch.stack(box, dim=1).to(torch.int64)
+    return planes, bary_over_w
 
 
 _compiled_triangle_planes = torch.compile(_triangle_planes, dynamic=True)
@@ -680,13 +680,13 @@ def rasterize(
         # Large triangles tile by tile where that kernel is compiled (eager, it would write
         # every candidate to memory many times over); the others on rows of pixels.
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
-        box_pixels = (tris.box[:, 1] - tris.box[:, 0] + 1).clamp(min=0) * (tris.box[:, 3] - tris.box[:, 2] + 1)
+        box_pixels = (tris.box[:, 1] - tris.box[:, 0] + 1) * (tris.box[:, 3] - tris.box[:, 2] + 1)
         tiled = box_pixels >= TILED_MIN_PIXELS
         tiled &= _tile_count(tris.box // TILE) <= chunk_pixels
         if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles", work=pixels):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
-        _draw_rows(tris, torch.nonzero(~tiled & (box_pixels > 0)).squeeze(1), key, coverage, **options)
+        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage, **options)
         if bool(tiled.any()):
             _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
 
