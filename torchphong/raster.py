@@ -402,19 +402,12 @@ class _Triangles:
     corner_bary: Tensor | None
 
 
-def _lowest(corners: Sequence[Tensor]) -> Tensor:
-    """The least of three corners' coordinates, 3 x ``(T,)``: ``(T,)``."""
-    return torch.minimum(torch.minimum(corners[0], corners[1]), corners[2])
-
-
-def _highest(corners: Sequence[Tensor]) -> Tensor:
-    """The greatest of three corners' coordinates, 3 x ``(T,)``: ``(T,)``."""
-    return torch.maximum(torch.maximum(corners[0], corners[1]), corners[2])
-
-
-def _centre_range(lowest: Tensor, highest: Tensor, size: int) -> tuple[Tensor, Tensor]:
-    """The first and last pixel centre (of ``size``) between coordinates ``lowest`` and
-    ``highest`` ``(T,)``, as float64 ``(T,)`` each: none where the first is after the last."""
+def _centre_range(corners: Sequence[Tensor], size: int) -> tuple[Tensor, Tensor]:
+    """The first and last pixel centre (of ``size``) between the least and greatest of three
+    corners' coordinates, 3 x ``(T,)``: float64 ``(T,)`` each, none where the first is after
+    the last."""
+    lowest = torch.minimum(torch.minimum(corners[0], corners[1]), corners[2])
+    highest = torch.maximum(torch.maximum(corners[0], corners[1]), corners[2])
     return torch.ceil(lowest - 0.5).clamp(min=0), torch.floor(highest - 0.5).clamp(max=size - 1)
 
 
@@ -441,8 +434,7 @@ def _screen_corners(clip: Tensor, height: int, width: int,
     # Edge functions times the orientation are positive inside either winding. With y
     # down, counter-clockwise in NDC (front facing) has negative area here. A triangle whose
     # box holds no centre of the image covers none (small or off-screen ones): no planes.
-    columns = _centre_range(_lowest(x), _highest(x), width)
-    rows = _centre_range(_lowest(y), _highest(y), height)
+    columns, rows = _centre_range(x, width), _centre_range(y, height)
     holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
     drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
     return (torch.stack(x, 1), torch.stack(y, 1), area, torch.stack(exact_x, 1), torch.stack(exact_y, 1), exact_area,
@@ -528,7 +520,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
     box = tris.box.index_select(0, chosen)
     y0 = box[:, 2]
-    rows = (box[:, 3] - y0 + 1).clamp(min=0)
+    rows = box[:, 3] - y0 + 1  # at least one: every drawn triangle's box holds a centre
     item_tri = torch.repeat_interleave(chosen, rows)
     item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
