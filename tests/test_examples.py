@@ -13,6 +13,9 @@ import torch
 
 import torchphong as tp
 
+#: The tiny run of each measurement script, as examples/benchmark.py --quick runs it.
+QUICK = {name: tiny for name, (_, tiny) in runpy.run_path("examples/benchmark.py")["RUNS"].items()}
+
 
 def test_analytic_sphere_example(tmp_path, monkeypatch):
     out = tmp_path / "sphere.npz"
@@ -63,10 +66,28 @@ def test_readme_python_example_runs(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().out.strip() == "torch.Size([1, 1, 3])"
 
 
+def test_benchmark_runs_every_measurement_script(capsys):
+    """examples/benchmark.py lists every benchmark script, each with its README arguments."""
+    from pathlib import Path
+
+    runpy.run_path("examples/benchmark.py")["main"](["--list"])
+    listed = capsys.readouterr().out.splitlines()
+    scripts = {path.stem for path in Path("examples").glob("benchmark_*.py")}
+    assert scripts <= set(QUICK) and len(listed) == len(QUICK)
+    assert "python examples/benchmark_render.py --sizes 128 256 1024 --batches 1 8 --repeats 9" in listed
+    assert all(Path(line.split()[1]).is_file() for line in listed)
+
+
+def test_benchmark_runs_its_scripts_in_fresh_processes():
+    result = subprocess.run([sys.executable, "examples/benchmark.py", "--quick", "--only", "extreme_grid"],
+                            capture_output=True, text=True, check=True)
+    assert result.stdout.startswith("$ python examples/extreme_grid.py --coarse") and "| float16 |" in result.stdout
+
+
 def test_benchmark_smoke(capsys):
     """The benchmark runs at a tiny size and prints every table (no timing is asserted)."""
     namespace = runpy.run_path("examples/benchmark_relight.py")
-    namespace["main"](["--size", "16", "--repeats", "1", "--no-compile"])
+    namespace["main"](QUICK["benchmark_relight"])
     out = capsys.readouterr().out
     assert "| 16 point |" in out and "diffuse-only directional time ratio" in out and "| png |" in out
 
@@ -75,7 +96,7 @@ def test_onnx_benchmark_smoke(capsys):
     """The onnxruntime benchmark runs at a tiny size and prints its table (no timing is asserted;
     the node counts and the float16 model it can add are the export tests' subject)."""
     namespace = runpy.run_path("examples/benchmark_onnx.py")
-    namespace["main"](["--sizes", "16", "--lights", "1", "--repeats", "1", "--no-compile", "--no-graphs"])
+    namespace["main"](QUICK["benchmark_onnx"])
     out = capsys.readouterr().out
     assert "| 16 | 1 |" in out and "onnxruntime / C" in out
 
@@ -92,7 +113,7 @@ def test_specular_precision_smoke(capsys, monkeypatch):
 def test_render_benchmark_smoke(capsys):
     """The render benchmark runs at a tiny size (fresh processes included) and prints its table."""
     namespace = runpy.run_path("examples/benchmark_render.py")
-    namespace["main"](["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"])
+    namespace["main"](QUICK["benchmark_render"])
     out = capsys.readouterr().out
     assert "| 1280 | 16 | 1 |" in out and "brute force" in out
 
@@ -158,8 +179,7 @@ def test_onnx_srgb_chain_example(exported):
 def test_speed_accuracy_smoke(capsys):
     """The speed/accuracy sweep runs tiny, and its Pareto front is non-dominated."""
     namespace = runpy.run_path("examples/speed_accuracy.py")
-    rows = namespace["main"](["--size", "16", "--repeats", "1", "--subdivisions", "1", "2", "--dtypes", "float32",
-                              "--samples", "1", "4", "--shininess", "8"])
+    rows = namespace["main"](QUICK["speed_accuracy"])
     assert len(rows) == 3 * 2 * 2 and "Pareto front" in capsys.readouterr().out
     front = namespace["pareto"](rows)
     for row in rows:  # every configuration is matched or beaten on both axes by the front
@@ -170,16 +190,14 @@ def test_speed_accuracy_smoke(capsys):
 
 def test_memory_bounds_smoke(capsys):
     namespace = runpy.run_path("examples/memory_bounds.py")
-    namespace["main"](["--render-size", "32", "--frames", "3", "--frame-size", "16", "--batch-sizes", "1", "2",
-                       "--workers", "0", "1"])
+    namespace["main"](QUICK["memory_bounds"])
     out = capsys.readouterr().out
     assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2, workers 1 |" in out
 
 
 def test_scaling_smoke(capsys):
     namespace = runpy.run_path("examples/scaling.py")
-    series = namespace["main"](["--repeats", "1", "--sizes", "16", "32", "--lights", "1", "2", "--subdivisions",
-                                "1", "2"])
+    series = namespace["main"](QUICK["scaling"])
     assert len(series) == 4 and all(len(points) == 2 for points in series.values())
     assert "shading vs lights" in capsys.readouterr().out
 
@@ -202,7 +220,7 @@ def test_fit_lights_converges(capsys):
 
 
 def test_extreme_grid_smoke(capsys):
-    rows = runpy.run_path("examples/extreme_grid.py")["main"](["--coarse"])
+    rows = runpy.run_path("examples/extreme_grid.py")["main"](QUICK["extreme_grid"])
     assert "| float16 | 80 |" in capsys.readouterr().out
     measured = [m for pairs in rows.values() for _, m in pairs]
     assert len(measured) == 320 and all(m.gradients_finite for m in measured)
@@ -211,7 +229,7 @@ def test_extreme_grid_smoke(capsys):
 
 def test_specular_benchmark_smoke(capsys):
     namespace = runpy.run_path("examples/benchmark_specular.py")
-    namespace["main"](["--size", "16", "--repeats", "1", "--no-onnx", "--no-compile"])
+    namespace["main"](QUICK["benchmark_specular"])
     out = capsys.readouterr().out
     assert out.count("| exact, shared 32 (squaring) |") == 1 and "| lyon16, map |" in out
 
