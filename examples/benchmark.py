@@ -6,9 +6,8 @@ Runs each script below in a fresh process (so that no run inherits another's com
 code, threads or memory high-water mark), with the arguments that made the output pasted
 in the README; each prints the command that produced it first. ``--quick`` runs them all
 at a tiny size instead (what the CI smoke tests run; no number of it means anything), and
-``--list`` prints the commands without running them. The full set takes about an hour on
-2 cores, most of it the render table (fresh processes, compilation and Mesa) and the
-accuracy sweep.
+``--list`` prints the commands without running them. The accuracy sweep and the render
+table (fresh processes, compilation and Mesa) take most of a full run.
 """
 
 from __future__ import annotations
