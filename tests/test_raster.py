@@ -387,3 +387,28 @@ def test_triangles_that_hold_no_pixel_centre_get_no_planes():
                           height=3, width=4, near=options["near"], far=options["far"])
     assert set(fragments.face_id.unique().tolist()) == {-1, 2} and int(fragments.mask.sum()) == 6
 
+
+
+def test_tiles_wholly_outside_an_edge_get_no_pair():
+    """Drawn tile by tile, a thin diagonal triangle is paired only with tiles that its edges
+    do not wholly exclude: far fewer than its box overlaps, and every tile that holds a
+    centre inside it among them."""
+    size, tile = 96, raster.TILE
+    points = [(2.3, 1.7), (94.1, 90.2), (90.6, 95.4)]  # screen pixels, x right, y down
+    clip = torch.tensor([[2 * x / size - 1, 1 - 2 * y / size, 0.0, 1.0] for x, y in points], dtype=torch.float64)
+    one = torch.tensor([1.0], dtype=torch.float64)
+    tris = raster._screen_triangles(clip, torch.ones(3, dtype=torch.float64), torch.arange(3).view(1, 3),
+                                    torch.zeros(1, dtype=torch.int64), height=size, width=size, near=one / 10,
+                                    far=one * 10, cull_backfaces=False)
+    box = tris.box // tile
+    tiles = -(-size // tile)
+    paired, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._tile_count(box), tiles, tiles)
+    # Brute force: the tiles with a centre strictly inside all three edges (c has the fill rule).
+    centre = torch.arange(size, dtype=torch.float64) + 0.5
+    edges = tris.planes[0, :3]  # (3, [a, b, c])
+    inside = ((edges[:, 0, None, None] * centre[None, None, :] + edges[:, 1, None, None] * centre[None, :, None]
+               + edges[:, 2, None, None]) > 0).all(dim=0)  # (row, column)
+    rows, columns = torch.nonzero(inside, as_tuple=True)
+    covered = set(((rows // tile) * tiles + columns // tile).tolist())
+    assert covered <= set(paired.tolist())
+    assert len(paired) < raster._tile_count(box).item() / 3  # 30 of the 144 tiles in its box

@@ -11,8 +11,9 @@ It reads top to bottom as the classic steps:
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
    so memory is bounded whatever the size of a triangle or an image. Large triangles
    (a box of :data:`TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled,
-   instead take every centre of the ``TILE x TILE`` tiles their box overlaps: one
-   compiled loop per group of tiles keeps each centre's nearest fragment in a register.
+   instead take every centre of the ``TILE x TILE`` tiles their box overlaps, less the
+   tiles wholly outside one of their edges: one compiled loop per group of tiles keeps
+   each centre's nearest fragment in a register.
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
@@ -296,7 +297,7 @@ def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor
     return _keys(edges, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
 
 
-def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
+def _tile_keys(plane: Tensor, origin: Tensor, tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
                tile_far: Tensor) -> Tensor:
     """The nearest :func:`_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
     triangles each: ``(n, TILE * TILE)``.
@@ -305,16 +306,16 @@ def _tile_keys(pair_table: Tensor, pair_tri: Tensor, dx: Tensor, dy: Tensor, til
     the nearest key in a register: no candidate is written to memory.
 
     Args:
-        pair_table: ``(n, K, 15)`` for each triangle and plane (3 edges, the depth's
-            numerator and denominator), the plane's value on the tile's first centre and its
-            ``a``, ``b``; pair_tri: ``(n, K)``.
+        plane: ``(n, K, 5, 3)`` the triangles' planes (:class:`_Triangles`); origin:
+            ``(n, K, 5)`` their values on the tile's first centre (:func:`_tile_pairs`);
+            tri: ``(n, K)`` the triangles.
         dx, dy: ``(TILE * TILE, 1)`` the centres' offsets in the tile (float64).
         tile_near, tile_far: ``(n, 1, 1)`` the clipping distances of each tile's image.
     """
-    pair = pair_table[:, None]  # (n, 1, K, 15)
-    planes = [_plane_value(pair[..., 3 * i], pair[..., 3 * i + 1], pair[..., 3 * i + 2], dx, dy)
+    plane, origin = plane[:, None], origin[:, None]  # (n, 1, K, ...)
+    values = [_plane_value(origin[..., i], plane[..., i, 0], plane[..., i, 1], dx, dy)
               for i in range(5)]  # 5 x (n, TILE * TILE, K)
-    return _keys(planes[:3], planes[3], planes[4], pair_tri[:, None], tile_near, tile_far).amin(dim=2)
+    return _keys(values[:3], values[3], values[4], tri[:, None], tile_near, tile_far).amin(dim=2)
 
 
 def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> list[Tensor]:
@@ -559,24 +560,29 @@ def _tile_count(tile_box: Tensor) -> Tensor:
 def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tensor, tiles_x: int,
                 tiles_y: int) -> tuple[Tensor, Tensor, Tensor]:
     """The (triangle, tile) pairs of the triangles ``members`` ``(S,)``, whose boxes overlap
-    the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), sorted by tile with
-    each tile's triangles in order: ``(tile, pair_tri, pair_table)``, ``(P,)``, ``(P,)`` and
-    ``(P, 15)`` each pair's planes on its tile's first centre and their ``a``, ``b``."""
-    pair_tri = torch.repeat_interleave(members, count)  # (P,), in triangle order
+    the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), less those whose tile
+    lies wholly outside an edge of the triangle, sorted by tile with each tile's triangles
+    in order: ``(tile, pair_tri, pair_origin)``, ``(P,)``, ``(P,)`` and ``(P, 5)`` the
+    values of the triangle's planes on the tile's first centre."""
+    pair_tri = torch.repeat_interleave(members, count)  # in triangle order
     within = _index_in_group(count)
     across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count)
     tile_x = torch.repeat_interleave(tile_box[:, 0], count) + within % across
     tile_y = torch.repeat_interleave(tile_box[:, 2], count) + within // across
-    tile, by_tile = torch.sort((tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x,
-                               stable=True)  # each tile's triangles stay in order
-    pair_tri = pair_tri.index_select(0, by_tile)
-    # Each pair's planes on its tile's first centre, in _plane_value's steps.
-    origin_x = (tile_x.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
-    origin_y = (tile_y.index_select(0, by_tile) * TILE).double()[:, None] + 0.5
+    # The planes on each tile's first centre, in _plane_value's steps.
     planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
     a, b = planes[..., 0], planes[..., 1]
-    pair_table = torch.stack([a * origin_x + (b * origin_y + planes[..., 2]), a, b], dim=2).reshape(-1, 15)
-    return tile, pair_tri, pair_table
+    origin = a * ((tile_x * TILE).double()[:, None] + 0.5) + (b * ((tile_y * TILE).double()[:, None] + 0.5)
+                                                             + planes[..., 2])
+    # An edge function's greatest value over the tile's centres, exactly (the edge planes
+    # of snapped corners are exact at centres): where it is not positive, no centre of the
+    # tile is inside (about half the pairs of a 1.3k-face sphere at 1024x1024).
+    best = origin[:, :3] + (a[:, :3].clamp(min=0) + b[:, :3].clamp(min=0)) * (TILE - 1)
+    kept = torch.nonzero((best > 0).all(dim=1)).squeeze(1)
+    tile = (tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x
+    tile, by_tile = torch.sort(tile.index_select(0, kept), stable=True)  # each tile's triangles stay in order
+    kept = kept.index_select(0, by_tile)
+    return tile, pair_tri.index_select(0, kept), origin.index_select(0, kept)
 
 
 def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, *, height: int, width: int,
@@ -596,7 +602,9 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     sizes = torch.bincount(_starts(count) // chunk_pixels).tolist()
     groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
     for index, group in enumerate(groups):
-        tile, pair_tri, pair_table = _tile_pairs(tris, *group, tiles_x, tiles_y)
+        tile, pair_tri, pair_origin = _tile_pairs(tris, *group, tiles_x, tiles_y)
+        if not len(tile):  # no tile of the group's boxes has a centre inside its triangles
+            continue
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
         first = _starts(per_tile)
         # Tiles with about as many triangles side by side, so that each call pads its
@@ -610,10 +618,11 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
                 # Past the end of a tile's list, its first triangle again (the minimum is the same).
                 slot = torch.arange(step, step + size, device=device)
                 pair = (start[:, None] + torch.where(slot < listed[:, None], slot, 0)).flatten()  # (n * size,)
+                tri = pair_tri.index_select(0, pair)
                 found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys,
-                                     pair_table.index_select(0, pair).view(len(part), size, 15),
-                                     pair_tri.index_select(0, pair).view(len(part), size), dx, dy,
-                                     near.index_select(0, image)[:, None, None],
+                                     tris.planes.index_select(0, tri).view(len(part), size, 5, 3),
+                                     pair_origin.index_select(0, pair).view(len(part), size, 5),
+                                     tri.view(len(part), size), dx, dy, near.index_select(0, image)[:, None, None],
                                      far.index_select(0, image)[:, None, None])
                 if index or step:  # tiles may hold an earlier group's or call's keys
                     found = torch.minimum(nearest.index_select(0, at), found)
