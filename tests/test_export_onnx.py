@@ -212,3 +212,21 @@ def test_background_is_exact_over_garbage(tmp_path, capfd, background):
         np.testing.assert_array_equal(rgb[background_pixels], expected)
     np.testing.assert_array_equal(outputs[0], outputs[1])
     torch.testing.assert_close(torch.from_numpy(outputs[0]), scene_shading(scene)(clean), rtol=1e-5, atol=1e-6)
+
+
+def test_highlights_write_no_subnormal_numbers(tmp_path):
+    """A highlight's tail, whose exact value lies below float32's smallest normal number, is
+    written as a normal number: onnxruntime's Exp and each product after it take ~20x as long
+    on subnormal (denormal) values. The image stays within 1e-4 of PyTorch's."""
+    light = {"type": "point", "position": [1.0, 2.0, 3.0], "specular": 1.0}
+    scene = _scene([light], {"primitive": "icosphere", "material": {"ks": 0.6, "shininess": 200}})
+    model = export_shading(scene, tmp_path / "m.onnx")
+    exact, rgb = (tp.sphere_gbuffer(height=40, width=40, ka=(0.0,) * 3, kd=(0.0,) * 3, ks=(0.6,) * 3, shininess=200.0,
+                                    dtype=dtype) for dtype in (torch.float64, torch.float32))
+    rgb = run_onnxruntime(tmp_path / "m.onnx", {n: t.float().numpy() for n, t in zip(model.input_names,
+                                                                                     model.example_inputs(rgb))})
+    exact = tp.relight(exact, scene.lights, compile=False).numpy()
+    tiny = np.finfo(np.float32).tiny
+    assert ((exact > 0) & (exact < tiny)).sum() > 100  # the tail is there to be written
+    assert not ((rgb != 0) & (np.abs(rgb) < tiny)).any()
+    np.testing.assert_allclose(rgb, exact, atol=1e-4, rtol=0)

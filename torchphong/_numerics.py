@@ -167,7 +167,15 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
             logarithm = logarithm.clamp_min(torch.finfo(logarithm.dtype).min)
         if isinstance(exponent, Tensor):  # may be inf: inf * 0 would be NaN at u = 0
             exponent = exponent.clamp_max(torch.finfo(exponent.dtype).max)
-        return torch.exp(exponent * logarithm)
+        power = exponent * logarithm
+        if is_exporting():
+            # onnxruntime's Exp, and each product after it, take ~20x as long where a value
+            # falls below the smallest normal number (denormal or 0; most pixels of a
+            # highlight's falloff): powers below its square root (1.1e-19 in float32, far
+            # below anything an image shows) are taken as it, so the highlight's products
+            # with the light's colour and attenuation stay normal numbers too.
+            power = power.clamp_min(0.5 * math.log(torch.finfo(power.dtype).tiny))
+        return torch.exp(power)
     if not isinstance(exponent, Tensor):
         exponent = torch.tensor(exponent, dtype=one_minus_cos.dtype, device=one_minus_cos.device)
     lit = one_minus_cos < 1.0
