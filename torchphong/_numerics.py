@@ -139,6 +139,11 @@ def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:
     return 0.5 * chord.dot(chord)
 
 
+#: Powers up to this many times the square root of the smallest normal number are 0 in
+#: :func:`power_of_cosine`'s fast form: a margin for ``exp``'s rounding at that bound.
+SUBNORMAL_MARGIN = 1.0 + 2.0**-6
+
+
 def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gradients: bool = True) -> Tensor:
     """``max(cos, 0) ^ exponent`` from ``u = 1 - cos``, with ``0^0 = 1``; exponents 0 to 1e6 and more.
 
@@ -153,7 +158,9 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
         safe_gradients: False for the fast form (see :func:`gradients_needed`): ``log1p``
             of ``-1`` is let through, its ``-inf`` clamped to the dtype's lowest finite
             value so that ``0^0`` is ``exp(0 * lowest) = 1``, without a select (which
-            costs an exported graph nine nodes and eager mode several passes).
+            costs an exported graph nine nodes and eager mode several passes); a power
+            below the square root of the dtype's smallest normal number is 0 (in exported
+            graphs, that number), so that no value is ever subnormal.
 
     Example:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
@@ -167,15 +174,16 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
             logarithm = logarithm.clamp_min(torch.finfo(logarithm.dtype).min)
         if isinstance(exponent, Tensor):  # may be inf: inf * 0 would be NaN at u = 0
             exponent = exponent.clamp_max(torch.finfo(exponent.dtype).max)
-        power = exponent * logarithm
-        if is_exporting():
-            # onnxruntime's Exp, and each product after it, take ~20x as long where a value
-            # falls below the smallest normal number (denormal or 0; most pixels of a
-            # highlight's falloff): powers below its square root (1.1e-19 in float32, far
-            # below anything an image shows) are taken as it, so the highlight's products
-            # with the light's colour and attenuation stay normal numbers too.
-            power = power.clamp_min(0.5 * math.log(torch.finfo(power.dtype).tiny))
-        return torch.exp(power)
+        # exp of an argument below log(smallest normal number), a subnormal or zero result
+        # (most pixels of a highlight's falloff; -inf where cos <= 0), takes torch 15-150x
+        # and onnxruntime ~20x as long, and products with subnormal numbers ~10x: the
+        # argument stops at the log of the square root of the smallest normal number
+        # (1.1e-19 in float32, far below anything an image shows), and a power that low is 0,
+        # except in exported graphs (a select costs onnxruntime more than it saves), where
+        # it stays that number, so the products after it stay normal numbers too.
+        floor = math.sqrt(torch.finfo(logarithm.dtype).tiny)
+        power = torch.exp((exponent * logarithm).clamp_min(math.log(floor)))
+        return power if is_exporting() else torch.nn.functional.threshold(power, floor * SUBNORMAL_MARGIN, 0.0)
     if not isinstance(exponent, Tensor):
         exponent = torch.tensor(exponent, dtype=one_minus_cos.dtype, device=one_minus_cos.device)
     lit = one_minus_cos < 1.0

@@ -16,8 +16,12 @@ pixel and light costs a few. So:
   is relative to the highlight's peak of 1; ``tests/test_specular_power.py`` checks them).
 
 Where the power is so small that it is below any output's precision there is nothing to
-skip in tensor code (every element costs the same), and measured, flushing such values
-to zero did not change the time (no denormal slowdown): the bound is therefore not used.
+skip in tensor code (every element costs the same). Repeated squaring into subnormal
+numbers measured no slower than without them (flushing its base below the bound to zero
+did not change the time). The general path's ``exp`` is another matter: an argument whose
+result would be subnormal or zero takes it 15-150x as long, so
+:func:`~torchphong._numerics.power_of_cosine` stops the argument where the power is
+1.1e-19 (in float32) and returns such powers as 0.
 """
 
 from __future__ import annotations
