@@ -178,16 +178,17 @@ def test_cli_relight_and_export_take_the_approximation(tmp_path):
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-def test_the_general_power_writes_no_subnormal_numbers(compiled):
-    """Without gradients, a power below the square root of float32's smallest normal number
-    is 0: ``exp`` of an argument whose result would be subnormal takes 15-150x as long. The
-    rest is as before (within float32 rounding of the float64 value)."""
+@pytest.mark.parametrize("safe_gradients", [False, True])
+def test_the_general_power_writes_no_subnormal_numbers(compiled, safe_gradients):
+    """A power below the square root of float32's smallest normal number is 0: ``exp`` of an
+    argument whose result would be subnormal takes 15-150x as long. The rest is as before
+    (within float32 rounding of the float64 value), in the fast form and the safe one."""
     from torchphong._numerics import power_of_cosine
 
     power = torch.compile(power_of_cosine, dynamic=True) if compiled else power_of_cosine
     u = torch.linspace(0.0, 2.0, 20001)
     shininess = torch.tensor([30.5, 200.0, 1e6]).view(3, 1)
-    fast = power(u, shininess, safe_gradients=False)
+    fast = power(u, shininess, safe_gradients=safe_gradients)
     exact = (1.0 - u.double()).clamp_min(0.0) ** shininess.double()
     tiny = torch.finfo(torch.float32).tiny
     assert ((exact > 0) & (exact < tiny)).sum() > 1000  # the tail is there

@@ -139,9 +139,28 @@ def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:
     return 0.5 * chord.dot(chord)
 
 
-#: Powers up to this many times the square root of the smallest normal number are 0 in
-#: :func:`power_of_cosine`'s fast form: a margin for ``exp``'s rounding at that bound.
+#: Powers up to this many times the square root of the smallest normal number are 0 (see
+#: :func:`exp_of_log_power`): a margin for ``exp``'s rounding at that bound.
 SUBNORMAL_MARGIN = 1.0 + 2.0**-6
+
+
+def exp_of_log_power(argument: Tensor) -> Tensor:
+    """``exp(argument)`` for a power's logarithm ``argument <= 0``, never subnormal: 0 where
+    the power is below the square root of the smallest normal number (1.1e-19 in float32,
+    float16 and bfloat16, 1.5e-154 in float64: far below anything an image shows), and that
+    number there in exported graphs.
+
+    ``exp`` of an argument below ``log(smallest normal)`` (a subnormal or zero result: most
+    pixels of a highlight's falloff, ``-inf`` where ``cos <= 0``) takes torch 15-150x and
+    onnxruntime ~20x as long as of any other, and products with subnormal numbers ~10x; so
+    the argument stops at that bound's log. In exported graphs the result is left there (a
+    select costs onnxruntime more than it saves), which keeps the products after it normal
+    numbers too.
+    """
+    # float16 and bfloat16 are computed in float32 on the CPU: its subnormals are the slow ones.
+    floor = math.sqrt(torch.finfo(torch.promote_types(argument.dtype, torch.float32)).tiny)
+    power = torch.exp(argument.clamp_min(math.log(floor)))
+    return power if is_exporting() else torch.nn.functional.threshold(power, floor * SUBNORMAL_MARGIN, 0.0)
 
 
 def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gradients: bool = True) -> Tensor:
@@ -158,9 +177,10 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
         safe_gradients: False for the fast form (see :func:`gradients_needed`): ``log1p``
             of ``-1`` is let through, its ``-inf`` clamped to the dtype's lowest finite
             value so that ``0^0`` is ``exp(0 * lowest) = 1``, without a select (which
-            costs an exported graph nine nodes and eager mode several passes); a power
-            below the square root of the dtype's smallest normal number is 0 (in exported
-            graphs, that number), so that no value is ever subnormal.
+            costs an exported graph nine nodes and eager mode several passes).
+
+    Either way a power below the square root of the dtype's smallest normal number is 0,
+    so that none is ever subnormal (:func:`exp_of_log_power`).
 
     Example:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
@@ -174,16 +194,7 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
             logarithm = logarithm.clamp_min(torch.finfo(logarithm.dtype).min)
         if isinstance(exponent, Tensor):  # may be inf: inf * 0 would be NaN at u = 0
             exponent = exponent.clamp_max(torch.finfo(exponent.dtype).max)
-        # exp of an argument below log(smallest normal number), a subnormal or zero result
-        # (most pixels of a highlight's falloff; -inf where cos <= 0), takes torch 15-150x
-        # and onnxruntime ~20x as long, and products with subnormal numbers ~10x: the
-        # argument stops at the log of the square root of the smallest normal number
-        # (1.1e-19 in float32, far below anything an image shows), and a power that low is 0,
-        # except in exported graphs (a select costs onnxruntime more than it saves), where
-        # it stays that number, so the products after it stay normal numbers too.
-        floor = math.sqrt(torch.finfo(logarithm.dtype).tiny)
-        power = torch.exp((exponent * logarithm).clamp_min(math.log(floor)))
-        return power if is_exporting() else torch.nn.functional.threshold(power, floor * SUBNORMAL_MARGIN, 0.0)
+        return exp_of_log_power(exponent * logarithm)
     if not isinstance(exponent, Tensor):
         exponent = torch.tensor(exponent, dtype=one_minus_cos.dtype, device=one_minus_cos.device)
     lit = one_minus_cos < 1.0
@@ -191,5 +202,5 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
     at_zero = (exponent == 0).to(u.dtype)  # 0^0 = 1, 0^e = 0 for e > 0
     # An infinite exponent (float16 turns 65520 into inf) would make inf * 0 = NaN at u = 0.
     exponent = exponent.clamp(max=torch.finfo(exponent.dtype).max)
-    return torch.where(lit, torch.exp(exponent * torch.log1p(-u)), at_zero)
+    return torch.where(lit, exp_of_log_power(exponent * torch.log1p(-u)), at_zero)
 
