@@ -6,6 +6,7 @@ import json
 import runpy
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -68,8 +69,6 @@ def test_readme_python_example_runs(tmp_path, monkeypatch, capsys):
 
 def test_benchmark_runs_every_measurement_script(capsys):
     """examples/benchmark.py lists every benchmark script, each with its README arguments."""
-    from pathlib import Path
-
     runpy.run_path("examples/benchmark.py")["main"](["--list"])
     listed = capsys.readouterr().out.splitlines()
     scripts = {path.stem for path in Path("examples").glob("benchmark_*.py")}

@@ -388,7 +388,6 @@ def test_triangles_that_hold_no_pixel_centre_get_no_planes():
     assert set(fragments.face_id.unique().tolist()) == {-1, 2} and int(fragments.mask.sum()) == 6
 
 
-
 def test_tiles_wholly_outside_an_edge_get_no_pair():
     """Drawn tile by tile, a thin diagonal triangle is paired only with tiles that its edges
     do not wholly exclude: far fewer than its box overlaps, and every tile that holds a
@@ -402,7 +401,7 @@ def test_tiles_wholly_outside_an_edge_get_no_pair():
                                     far=one * 10, cull_backfaces=False)
     box = tris.box // tile
     tiles = -(-size // tile)
-    paired, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._tile_count(box), tiles, tiles)
+    paired, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._box_cells(box), tiles, tiles)
     # Brute force: the tiles with a centre strictly inside all three edges (c has the fill rule).
     centre = torch.arange(size, dtype=torch.float64) + 0.5
     edges = tris.planes[0, :3]  # (3, [a, b, c])
@@ -411,4 +410,4 @@ def test_tiles_wholly_outside_an_edge_get_no_pair():
     rows, columns = torch.nonzero(inside, as_tuple=True)
     covered = set(((rows // tile) * tiles + columns // tile).tolist())
     assert covered <= set(paired.tolist())
-    assert len(paired) < raster._tile_count(box).item() / 3  # 30 of the 144 tiles in its box
+    assert len(paired) < raster._box_cells(box).item() / 3  # 30 of the 144 tiles in its box

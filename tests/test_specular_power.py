@@ -183,7 +183,7 @@ def test_the_general_power_writes_no_subnormal_numbers(compiled, safe_gradients)
     """A power below the square root of float32's smallest normal number is 0: ``exp`` of an
     argument whose result would be subnormal takes 15-150x as long. The rest is as before
     (within float32 rounding of the float64 value), in the fast form and the safe one."""
-    from torchphong._numerics import power_of_cosine
+    from torchphong._numerics import SUBNORMAL_MARGIN, power_of_cosine
 
     power = torch.compile(power_of_cosine, dynamic=True) if compiled else power_of_cosine
     u = torch.linspace(0.0, 2.0, 20001)
@@ -193,4 +193,8 @@ def test_the_general_power_writes_no_subnormal_numbers(compiled, safe_gradients)
     tiny = torch.finfo(torch.float32).tiny
     assert ((exact > 0) & (exact < tiny)).sum() > 1000  # the tail is there
     assert not ((fast != 0) & (fast < tiny)).any()
-    assert ((fast.double() - exact).abs() <= 2.2e-19 + 1e-6 * exact * shininess.double()).all()
+    # Zeroed: at most the bound. Kept: float32's rounding of exp(s log c), which grows with
+    # |s log c| = |log exact| (2 eps per unit of it, measured: 0.91 of that at most).
+    zeroed = SUBNORMAL_MARGIN * tiny**0.5
+    rounding = 2 * torch.finfo(torch.float32).eps * (1 - exact.clamp_min(1e-300).log()) * exact
+    assert ((fast.double() - exact).abs() <= zeroed + rounding).all()

@@ -552,9 +552,10 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
-def _tile_count(tile_box: Tensor) -> Tensor:
-    """``(S,)`` the number of tiles in each box of tiles ``(S, 4)`` (a pixel box ``// TILE``)."""
-    return (tile_box[:, 1] - tile_box[:, 0] + 1) * (tile_box[:, 3] - tile_box[:, 2] + 1)
+def _box_cells(box: Tensor) -> Tensor:
+    """``(S,)`` the cells of each box ``(S, 4)`` of inclusive ``x0, x1, y0, y1``: the pixel
+    centres of a pixel box, or the tiles of a tile box (a pixel box ``// TILE``)."""
+    return (box[:, 1] - box[:, 0] + 1) * (box[:, 3] - box[:, 2] + 1)
 
 
 def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tensor, tiles_x: int,
@@ -598,7 +599,7 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     dx, dy = (offsets % TILE).double()[:, None], (offsets // TILE).double()[:, None]
     per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
     tile_box = tris.box.index_select(0, chosen) // TILE  # the tiles each box overlaps
-    count = _tile_count(tile_box)
+    count = _box_cells(tile_box)
     sizes = torch.bincount(_starts(count) // chunk_pixels).tolist()
     groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
     for index, group in enumerate(groups):
@@ -681,9 +682,8 @@ def rasterize(
         # Large triangles tile by tile where that kernel is compiled (eager, it would write
         # every candidate to memory many times over); the others on rows of pixels.
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
-        box_pixels = (tris.box[:, 1] - tris.box[:, 0] + 1) * (tris.box[:, 3] - tris.box[:, 2] + 1)
-        tiled = box_pixels >= TILED_MIN_PIXELS
-        tiled &= _tile_count(tris.box // TILE) <= chunk_pixels
+        tiled = _box_cells(tris.box) >= TILED_MIN_PIXELS
+        tiled &= _box_cells(tris.box // TILE) <= chunk_pixels
         if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles", work=pixels):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
