@@ -1,4 +1,4 @@
-"""Pinhole cameras (CONTRACT section 3).
+"""Pinhole cameras (docs/concepts.md).
 
 Frames: ``world`` is right-handed; ``view`` is the camera's frame, OpenGL style: the camera
 sits at the origin looking down ``-z``, ``+y`` up, ``+x`` right. Matrices are named
@@ -13,7 +13,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import kornia
 import torch
 from torch import Tensor
 
@@ -23,7 +22,7 @@ from ._checks import InputError
 def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
     """``view_from_world`` (4 x 4) for a camera at ``eye`` looking at ``target``, ``up`` fixing the roll.
 
-    Example:
+    Examples:
         >>> eye = torch.tensor([1.0, 2.0, 3.0])
         >>> view_from_world = look_at(eye, torch.zeros(3), torch.tensor([0.0, 1, 0]))
         >>> (view_from_world @ torch.cat([eye, torch.ones(1)])).tolist()  # the eye is the view origin
@@ -129,7 +128,7 @@ class Camera:
         projection: str = "perspective",
         ortho_height: float = 2.0,
     ) -> Camera:
-        """One camera (``B = 1``) from the scene file's camera keys (CONTRACT section 3)."""
+        """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md)."""
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
         if projection == "perspective":
@@ -170,6 +169,8 @@ class Camera:
         ``batch`` says); with several, each point's matrix is gathered (``clip_from_world``
         and the view's ``z`` row, ``(B, 4, 4)`` and ``(B, 4)``).
         """
+        import kornia  # here, not at import: kornia costs half a second of start-up
+
         homogeneous = kornia.geometry.conversions.convert_points_to_homogeneous(points_world)  # (N, 4)
         view_from_world = self.view_from_world.to(points_world)
         clip_from_world = self.clip_from_view.to(points_world) @ view_from_world

@@ -25,6 +25,7 @@ new lights or variants recompile nothing, and shapes are dynamic.
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from collections.abc import Callable
@@ -51,11 +52,26 @@ _compiled_configurations: set[tuple] = set()
 _compile_failure: str | None = None
 
 
+def compile_lazily(function: Callable, **options) -> Callable:
+    """``torch.compile(function, **options)``, made on the first call: importing torchphong
+    then imports neither ``torch._dynamo`` nor ``torch._inductor`` (seconds of start-up)."""
+    compiled = None
+
+    @functools.wraps(function)
+    def call(*args, **kwargs):
+        nonlocal compiled
+        if compiled is None:
+            compiled = torch.compile(function, **options)
+        return compiled(*args, **kwargs)
+
+    return call
+
+
 def _shade(stage: torch.nn.Module, gbuffer: GBuffer) -> Tensor:
     return stage(gbuffer)
 
 
-_compiled_shade = torch.compile(_shade, fullgraph=True, dynamic=True)
+_compiled_shade = compile_lazily(_shade, fullgraph=True, dynamic=True)
 
 
 def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
@@ -161,6 +177,8 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
         compile = _want_compiled(stage, gbuffer, work)
     if not compile or _compile_failure is not None:  # a compiler that failed is not tried again
         return eager()
+    import torch._dynamo  # only here: compiling is what needs it
+
     key = configuration(stage, gbuffer)
     try:
         with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS):

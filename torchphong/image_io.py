@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import kornia
 import numpy as np
 import torch
 from torch import Tensor
@@ -22,10 +21,12 @@ FORMATS = ("png", "npy", "exr")
 def srgb8(rgb: Tensor) -> Tensor:
     """Linear RGB ``(3, H, W)`` -> 8-bit sRGB ``(3, H, W)`` uint8: clamped to [0, 1], then encoded.
 
-    Example:
+    Examples:
         >>> srgb8(torch.tensor([0.0, 0.5, 2.0]).view(3, 1, 1)).flatten().tolist()
         [0, 188, 255]
     """
+    import kornia  # here, not at import: kornia costs half a second of start-up
+
     encoded = kornia.color.linear_rgb_to_rgb(rgb.float().clamp(0.0, 1.0))
     return (encoded * 255.0).round().to(torch.uint8)
 
@@ -58,6 +59,8 @@ def write_image(path: str | os.PathLike, rgb: Tensor) -> None:
             with open(tmp, "wb") as f:
                 np.save(f, rgb.permute(1, 2, 0).contiguous().numpy())
         elif fmt == "png":
+            import kornia
+
             kornia.io.write_image(tmp, srgb8(rgb))
         else:
             import OpenEXR

@@ -12,17 +12,19 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-import trimesh
 from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import unit_field
 from .raster import face_corners
 from .textures import check_gltf_references, file_material, obj_materials
+
+if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
+    import trimesh
 
 NORMAL_SOURCES = ("average", "file")
 
@@ -121,6 +123,8 @@ def consistent_winding(mesh: trimesh.Trimesh) -> None:
     ``fix_winding`` aligns each piece with its first face; where that flips most of the
     piece, the piece is flipped back, so one stray face never turns a mesh inside out.
     """
+    import trimesh
+
     before = np.asarray(mesh.faces).copy()
     trimesh.repair.fix_winding(mesh)
     faces = np.asarray(mesh.faces).copy()
@@ -143,6 +147,8 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     :mod:`torchphong.textures`); a texture or material library the file names but that is
     missing is an error.
     """
+    import trimesh
+
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
     if path.suffix.lower() == ".gltf":

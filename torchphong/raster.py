@@ -42,7 +42,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
-from .compiled import kernel_compiles, run_compiled, run_kernel
+from .compiled import compile_lazily, kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -238,7 +238,7 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
     return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)
 
 
-_compiled_row_span_pixels = torch.compile(_row_span_pixels, dynamic=True)
+_compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
 
 #: Triangles from which the screen-space and set-up kernels compile on their second call:
 #: eagerly they take ~0.2 us a triangle here (about a millisecond at this many), compiled
@@ -371,9 +371,9 @@ def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int)
 # Each a few fused loops where eager takes a dozen passes; compiled from their second
 # sizeable call (see torchphong.compiled.run_kernel): pixels for the winners and tiles,
 # the sizes below for the others.
-_compiled_row_keys = torch.compile(_row_keys, dynamic=True)
-_compiled_tile_keys = torch.compile(_tile_keys, dynamic=True)
-_compiled_winners = torch.compile(_winners_every_pixel, dynamic=True)
+_compiled_row_keys = compile_lazily(_row_keys, dynamic=True)
+_compiled_tile_keys = compile_lazily(_tile_keys, dynamic=True)
+_compiled_winners = compile_lazily(_winners_every_pixel, dynamic=True)
 
 
 @dataclass(frozen=True)
@@ -442,7 +442,7 @@ def _screen_corners(clip: Tensor, height: int, width: int,
             torch.stack([*columns, *rows], 1), drawn)
 
 
-_compiled_screen_corners = torch.compile(_screen_corners, dynamic=True)
+_compiled_screen_corners = compile_lazily(_screen_corners, dynamic=True)
 
 
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
@@ -508,7 +508,7 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     return planes, bary_over_w
 
 
-_compiled_triangle_planes = torch.compile(_triangle_planes, dynamic=True)
+_compiled_triangle_planes = compile_lazily(_triangle_planes, dynamic=True)
 
 
 def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
@@ -657,7 +657,8 @@ def rasterize(
         verts_depth: ``(V,)`` distance of each vertex along its camera's viewing axis.
         faces: ``(F, 3)`` int64 vertex indices, counter-clockwise = front facing.
         face_batch: ``(F,)`` int64 image each face is drawn into.
-        near, far: ``(batch_size,)`` clipping distances along the viewing axis.
+        near: ``(batch_size,)`` near clipping distances along the viewing axis.
+        far: ``(batch_size,)`` far clipping distances.
         cull_backfaces: drop triangles that are clockwise on screen.
         chunk_pixels: bound on candidate (triangle, pixel) pairs examined at once on rows,
             on (triangle, tile) pairs tile by tile, and on tiles per call of the tile kernel.
@@ -759,7 +760,7 @@ def _interpolate_every_pixel(values: Tensor, faces: Tensor, fragments: Fragments
     return torch.where(hit, total, 0.0)
 
 
-_compiled_interpolate = torch.compile(_interpolate_every_pixel, dynamic=True)
+_compiled_interpolate = compile_lazily(_interpolate_every_pixel, dynamic=True)
 
 
 def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:

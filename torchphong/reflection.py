@@ -1,4 +1,4 @@
-"""The Phong reflection model (CONTRACT section 1): the only place the formula is written.
+"""The Phong reflection model (docs/lighting.md): the only place the formula is written.
 
 Per point ``p`` with normal ``n``, seen from ``eye``, and per colour channel::
 
@@ -30,7 +30,7 @@ from .lights import DirectionalLights, LightGroup, Lights, per_point, vector_per
 from .materials import PhongMaterial
 from .specular_power import SPECULAR_POWERS
 from .specular_power import specular_power as power_of_highlight
-from .vectors import Vectors
+from .vectors import Vectors, broadcast_shapes
 
 CONVENTIONS = ("lecture", "opengl")
 
@@ -41,7 +41,7 @@ def reflect(direction: Vectors, normal: Vectors) -> Vectors:
     Both point away from the surface, and so does the result: the reflection ``r`` of the
     direction to the light, or the eye direction mirrored (:func:`specular_one_minus_cosine`).
 
-    Example:
+    Examples:
         >>> to_light = Vectors.of(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5)
         >>> reflect(to_light, Vectors.of(torch.tensor([[0.0, 0, 1]]).T[None])).tensor().flatten()
         tensor([-0.7071,  0.0000,  0.7071])
@@ -88,7 +88,7 @@ def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
     torch.compile the terms are summed light by light instead, which inductor fuses into
     the loop over pixels (a matrix product would end the fused loop and store every weight).
 
-    Example:
+    Examples:
         >>> mix_colours([torch.ones(1, 1, 2), torch.full((1, 1, 2), 2.0)],
         ...             [torch.tensor([[1.0, 0, 0]]), torch.tensor([[0.0, 1, 0]])]).tolist()
         [[[1.0, 1.0], [2.0, 2.0], [0.0, 0.0]]]
@@ -143,7 +143,7 @@ def phong_illumination(
     two_sided: bool = False,
     specular_power: str = "exact",
 ) -> Tensor:
-    """Linear RGB radiance of points under ``lights`` (CONTRACT section 1), unclamped.
+    """Linear RGB radiance of points under ``lights`` (docs/lighting.md), unclamped.
 
     Args:
         position: world-space points, :math:`(B, 3, *S)`; may be None when
@@ -166,7 +166,7 @@ def phong_illumination(
         Without gradients to keep (see :func:`~torchphong._numerics.gradients_needed`)
         the maths takes its fast form, with the same values.
 
-    Example:
+    Examples:
         >>> from torchphong.lights import DirectionalLights
         >>> lights = Lights(directional=DirectionalLights(torch.tensor([[[0.0, 0.0, -1.0]]]),
         ...                                                diffuse=torch.ones(1, 1, 3)))
@@ -248,5 +248,5 @@ def phong_illumination(
         rgb = _add(rgb, ks * specular)
     if rgb is None:  # nothing in the scene reflects: black
         rgb = torch.zeros((), dtype=n.dtype, device=n.device)
-    shape = torch.broadcast_shapes(n.shape, rgb.shape)
+    shape = broadcast_shapes(n.shape, rgb.shape)
     return rgb.expand(shape).to(out_dtype)

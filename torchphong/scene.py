@@ -1,4 +1,4 @@
-"""The scene file (CONTRACT section 4): strict validation, then meshes, camera and lights.
+"""The scene file (docs/scene-file.md): strict validation, then meshes, camera and lights.
 
 Every error names the key (``meshes[1].material.kd``) or the file, and is raised before
 anything is rendered or written.
@@ -11,9 +11,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import trimesh
+from typing import TYPE_CHECKING, Any
 
 from ._checks import InputError
 from ._json_values import check_object, json_type, matrix4, number, rgb, vector3
@@ -23,6 +21,9 @@ from .lights_file import parse_lights
 from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
 from .reflection import CONVENTIONS
 from .specular_power import SPECULAR_POWERS
+
+if TYPE_CHECKING:
+    import trimesh
 
 SHADING = ("flat", "gouraud", "phong")
 #: trimesh.creation functions a scene may name, with their keyword arguments.
@@ -44,7 +45,7 @@ class Scene:
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
         meshes: ``[(mesh, material)]`` with every material key resolved.
         lights: the :class:`~torchphong.lights.Lights`.
-        convention, two_sided, specular_power: as in CONTRACT section 1 and 4.
+        convention, two_sided, specular_power: as in docs/lighting.md and docs/scene-file.md.
     """
 
     width: int
@@ -96,6 +97,8 @@ def _primitive(entry: dict, where: str) -> trimesh.Trimesh:
     name = entry["primitive"]
     if name not in PRIMITIVES:
         raise InputError(f"{where}.primitive: unknown primitive {name!r} (one of {', '.join(PRIMITIVES)})")
+    import trimesh.creation  # here, not at import: it costs a second of start-up
+
     create = getattr(trimesh.creation, name)
     parameters = [p for p, spec in inspect.signature(create).parameters.items()
                   if spec.kind not in (spec.VAR_KEYWORD, spec.VAR_POSITIONAL) and p != "transform"]

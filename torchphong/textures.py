@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -43,6 +42,8 @@ def linear_texture(image: Any, where: str) -> Tensor:
     if array.ndim != 3 or array.shape[2] < 3 or array.dtype != np.uint8:
         raise InputError(f"{where}: expected an 8-bit RGB image, got {array.dtype} of shape {array.shape}")
     srgb = torch.from_numpy(np.array(array[..., :3])).permute(2, 0, 1).double() / 255.0
+    import kornia  # here, not at import: kornia costs half a second of start-up
+
     return kornia.color.rgb_to_linear_rgb(srgb)
 
 
@@ -141,7 +142,7 @@ def sample(texture: Tensor, uv: Tensor) -> Tensor:
 
     Differentiable with respect to ``texture`` and ``uv``.
 
-    Example:
+    Examples:
         >>> texture = torch.tensor([[[0.0, 1.0], [2.0, 3.0]]])  # row 0 is the top (v = 1)
         >>> sample(texture, torch.tensor([[0.25, 0.75], [0.75, 0.25], [1.25, 0.75]])).tolist()
         [[0.0, 3.0, 0.0]]

@@ -7,14 +7,25 @@ product a reduction across them, which onnxruntime runs as a slow strided ``Redu
 make every operation a pass over one ``(B, 1, *S)`` plane and a dot product three
 products and two sums: with the colour mixing of :func:`~torchphong.reflection.mix_colours`
 the exported stage went from 4.4x to ~2.5x the C loop in onnxruntime, and eager PyTorch
-measured the same either way (see the README's "Speed"). Scalars per point are
+measured the same either way. Scalars per point are
 ``(B, 1, *S)`` tensors, which broadcast against every component.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import numpy as np
 import torch
 from torch import Tensor
+
+
+def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
+    """``torch.broadcast_shapes``, without its first eager call's import of sympy (~1 s of
+    a one-frame render): numpy's rule eagerly, torch's while tracing (symbolic sizes)."""
+    if torch.compiler.is_compiling():
+        return torch.broadcast_shapes(*shapes)
+    return torch.Size(np.broadcast_shapes(*(tuple(shape) for shape in shapes)))
 
 
 class Vectors:
@@ -23,7 +34,7 @@ class Vectors:
     Supports ``+``, ``-`` and negation between vectors, :meth:`scaled` by a scalar per
     point and :meth:`dot`.
 
-    Example:
+    Examples:
         >>> v = Vectors.of(torch.tensor([[3.0, 0.0, 4.0]]).T[None])  # one vector, shape (1, 3, 1)
         >>> v.dot(v).tolist(), (v.scaled(2.0) - v).tensor().flatten().tolist()
         ([[[25.0]]], [3.0, 0.0, 4.0])
@@ -59,7 +70,7 @@ class Vectors:
     @property
     def shape(self) -> torch.Size:
         """``(B, 3, *S)``, broadcast over the components."""
-        shape = torch.broadcast_shapes(self.x.shape, self.y.shape, self.z.shape)
+        shape = broadcast_shapes(self.x.shape, self.y.shape, self.z.shape)
         return torch.Size((shape[0], 3, *shape[2:]))
 
     def __add__(self, other: Vectors) -> Vectors:
