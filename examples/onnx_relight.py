@@ -42,7 +42,7 @@ def write_png(path: str, rgb8: np.ndarray) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model", help="an ONNX model from `torchphong export` (static lights)")
-    parser.add_argument("gbuffer", help="a G-buffer .npz (CONTRACT section 6)")
+    parser.add_argument("gbuffer", help="a G-buffer .npz (docs/gbuffer-file.md)")
     parser.add_argument("-o", "--output", required=True, help="PNG to write")
     args = parser.parse_args(argv)
     session = onnxruntime.InferenceSession(args.model, providers=["CPUExecutionProvider"])

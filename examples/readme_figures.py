@@ -1,4 +1,4 @@
-"""The README's pictures: the default scene in the three shading modes, and its G-buffer.
+"""The README's and the docs' pictures: the default scene in the three shading modes, and its G-buffer.
 
     python examples/readme_figures.py [--scene examples/scene.json] [--out docs]
 

@@ -1,4 +1,4 @@
-"""torchphong.export: the ONNX model of the shading stage (CONTRACT section 7).
+"""torchphong.export: the ONNX model of the shading stage (docs/onnx.md).
 
 Shipped as ``torchphong.export`` (see ``package-dir`` in pyproject.toml).
 

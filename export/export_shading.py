@@ -9,6 +9,7 @@ onnxruntime 1.17 and later run completely. Batch, height and width are dynamic.
 from __future__ import annotations
 
 import copy
+import importlib.util
 import json
 import logging
 import os
@@ -108,6 +109,9 @@ def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: boo
     """
     if dtype not in (torch.float32, torch.float16):
         raise InputError(f"ONNX models are float32 or float16, got {dtype}")
+    missing = [name for name in ("onnx", "onnxscript") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise InputError(f"ONNX export needs {' and '.join(missing)}: pip install 'torchphong[export]'")
     model = ShadingModel(scene_shading(scene), dynamic_lights=dynamic_lights).eval()
     example = model.example_inputs(synthetic_gbuffer(dtype=dtype))
     exporter_log = logging.getLogger("torch.onnx")

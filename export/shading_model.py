@@ -1,8 +1,7 @@
 """The exportable shading stage: plain tensors in (named as the G-buffer), ``rgb`` out.
 
 :class:`ShadingModel` wraps a scene's :class:`~torchphong.shading.PhongShading` so that
-``torch.onnx.export`` sees one tensor argument per input the scene needs (CONTRACT section
-7), in the order of :attr:`ShadingModel.input_names`. With ``dynamic_lights`` the light
+``torch.onnx.export`` sees one tensor argument per input the scene needs (docs/onnx.md), in the order of :attr:`ShadingModel.input_names`. With ``dynamic_lights`` the light
 fields become inputs too (``KIND_FIELD``, ``B x L x 3`` or ``B x L``), so one model relights
 with any lights of the same kinds and counts.
 """

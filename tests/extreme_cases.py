@@ -6,7 +6,7 @@ A case is one surface point at the origin with normal ``+z`` scaled by ``normal_
 ``incidence`` degrees with the normal (beyond 90: behind the surface), an eye at
 ``eye_angle`` degrees, a ``shininess``, a convention and a dtype, plus a background pixel
 holding NaN beside it. It is shaded by torchphong with gradients (the safe form), without
-(the fast form), and by the float64 reference of CONTRACT section 1 on the same inputs
+(the fast form), and by the float64 reference of docs/lighting.md on the same inputs
 rounded to the dtype.
 """
 
@@ -23,7 +23,7 @@ import torchphong as tp
 from . import reference
 
 DTYPES = [torch.float16, torch.bfloat16, torch.float32, torch.float64]
-#: (relative, absolute-per-unit-of-light) bounds of README's "Numerics" table: half types
+#: (relative, absolute-per-unit-of-light) bounds of the docs' "Numerics and tolerances" table: half types
 #: are evaluated in float32 and rounded once (float16: 2^-11, bfloat16: 2^-8, relative).
 BOUNDS = {torch.float16: (1e-3, 1e-4), torch.bfloat16: (8e-3, 1e-3), torch.float32: (2e-4, 1e-5),
           torch.float64: (1e-9, 1e-12)}
@@ -46,7 +46,7 @@ class Case:
 @dataclass(frozen=True)
 class Measured:
     """A case's result. ``bound_used``: the worst channel's error against the reference as
-    a fraction of the README bound for it (at most 1 holds it); ``fast_bound_used`` the
+    a fraction of the stated bound for it (at most 1 holds it); ``fast_bound_used`` the
     same for the fast form against the safe one. ``absolute_error`` is per unit of the
     light's contribution ``S``, ``relative_error`` over channels above 1e-3 ``S``. Gradients
     count as finite where the dtype can hold the float64 gradient."""
@@ -142,7 +142,7 @@ def measure(case: Case) -> Measured | None:
     scale = 2.0 * (1.0 + att)
     rtol, atol = BOUNDS[dtype]
     # x^alpha with alpha < 1 has unbounded slope at x = 0: the ~eps absolute rounding of
-    # any cosine near 0 becomes (4 eps)^alpha of the highlight there (README, "Numerics").
+    # any cosine near 0 becomes (4 eps)^alpha of the highlight there (docs/numerics.md).
     alpha = material["shininess"][0]
     conditioning = 2.0 * att * (4 * torch.finfo(compute).eps) ** min(alpha, 1.0) if 0 < alpha < 1 else 0.0
     with np.errstate(invalid="ignore", over="ignore"):

@@ -1,4 +1,4 @@
-"""Slow, obvious float64 references, written straight from CONTRACT section 1.
+"""Slow, obvious float64 references, written straight from docs/lighting.md.
 
 Independent of torchphong: numpy only, explicit reflection and half vectors, angles
 compared in degrees, defaults applied here from the contract text, lights taken as the
@@ -88,7 +88,7 @@ def shade_gbuffer(fields: dict, lights, *, convention="lecture", two_sided=False
 
 
 def pixel_rays(eye, target, up, height, width, *, fov_y=45.0, ortho_height=None):
-    """Origins and unit directions ``(H, W, 3)`` of the rays through the pixel centres (CONTRACT 3)."""
+    """Origins and unit directions ``(H, W, 3)`` of the rays through the pixel centres (docs/concepts.md)."""
     eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
     forward = _normalize(target - eye)
     right = _normalize(np.cross(forward, up))

@@ -3,7 +3,7 @@
 Exporter: ``torch.onnx.export(..., dynamo=True)`` at opset 18 (pinned in
 ``torchphong.export.export_shading``), dynamic batch, height and width. What is checked:
 the graph's inputs are exactly what the scene needs, and onnxruntime agrees with PyTorch
-and with the float64 reference of CONTRACT section 1, for every light kind, both
+and with the float64 reference of docs/lighting.md, for every light kind, both
 conventions, extreme values, the dynamic-lights model and the float16 variant. Not tested
 here: the rasterizer, which is not exported.
 """
@@ -142,7 +142,7 @@ def test_float16_model(full, tmp_path):
     got16 = run_onnxruntime(tmp_path / "half.onnx", inputs16)
     got32 = run_onnxruntime(full[0], inputs32)
     assert got16.dtype == np.float16
-    assert np.abs(got16.astype(np.float32) - got32).max() < 5e-3  # float16 inputs and output (README: 8.4e-4)
+    assert np.abs(got16.astype(np.float32) - got32).max() < 5e-3  # float16 inputs and output (measured: 8.4e-4)
     assert check_onnxruntime(tmp_path / "half.onnx", model16, gbuffer.to(dtype=torch.float16)) < 1e-2
 
 

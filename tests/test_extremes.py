@@ -6,7 +6,7 @@ background pixel holding NaN garbage beside every surface pixel. For each case:
 
 - outputs are finite wherever the dtype can hold the answer;
 - the result matches the float64 reference evaluated on the *same* inputs (rounded to
-  the dtype first) within the tolerance stated in README ("Numerics"), which for
+  the dtype first) within the tolerance stated in docs/numerics.md, which for
   shininess below 1 includes the conditioning of ``x^alpha`` at ``x = 0``;
 - gradients w.r.t. light position and colour, material and normals are finite, and those
   of the background pixel are exactly zero.

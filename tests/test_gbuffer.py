@@ -1,4 +1,4 @@
-"""The G-buffer type and its .npz file (CONTRACT section 6)."""
+"""The G-buffer type and its .npz file (docs/gbuffer-file.md)."""
 
 from __future__ import annotations
 

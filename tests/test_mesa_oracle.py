@@ -92,7 +92,7 @@ void main() { p = position; n = normal; gl_Position = clip_from_world * vec4(pos
 PHONG_FRAGMENT = """#version 330
 uniform vec3 eye; uniform vec3 light; uniform vec3 kd; uniform vec3 ks; uniform float shininess;
 in vec3 p; in vec3 n; out vec4 color;
-void main() {  // CONTRACT section 1, lecture convention, one point light (att = 1/d^2, white)
+void main() {  // docs/lighting.md, lecture convention, one point light (att = 1/d^2, white)
     vec3 N = normalize(n), to_light = light - p, L = normalize(to_light), V = normalize(eye - p);
     float d2 = dot(to_light, to_light), nl = dot(N, L);
     float spec = nl > 0.0 ? pow(max(dot(2.0 * nl * N - L, V), 0.0), shininess) : 0.0;

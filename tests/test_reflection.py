@@ -1,4 +1,4 @@
-"""The reflection model against closed forms and the float64 reference (CONTRACT section 1)."""
+"""The reflection model against closed forms and the float64 reference (docs/lighting.md)."""
 
 from __future__ import annotations
 

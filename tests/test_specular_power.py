@@ -1,4 +1,4 @@
-"""The specular power's exact fast paths and approximations (issue 7).
+"""The specular power's exact fast paths and approximations.
 
 - Each exact fast path (shininess 0, 1, small integers by repeated squaring, a number
   beyond them) equals the general path to float rounding over cos in [0, 1] and shininess

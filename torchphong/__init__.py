@@ -2,7 +2,7 @@
 model) as batched, differentiable, exportable PyTorch modules over G-buffers.
 
 The stable entry points are :func:`load_scene`, :func:`render`, :func:`load_gbuffer`,
-:func:`load_lights` and :func:`relight` (CONTRACT section 8); the building blocks are the
+:func:`load_lights` and :func:`relight` (docs/api.md); the building blocks are the
 light groups, :class:`PhongMaterial`, :func:`phong_illumination` (the one lighting
 formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 """

@@ -7,7 +7,7 @@ grow, by glibc's own rule, to the size of the largest ``mmap``-served block a pr
 frees (at most 32 MiB on 64-bit). A process that has never freed a block that large
 (a fresh one rendering small frames, say) gives its memory back after every frame and
 takes it again, page by page, in the next: about 1,100 page faults per 128x128 frame of
-a 1.3k-face sphere, ~1 ms of its ~8 ms (measured; README "Rendering").
+a 1.3k-face sphere, ~1 ms of its ~8 ms (measured).
 
 :func:`settle_malloc_thresholds` frees one block of nearly that maximum once per process,
 which moves glibc's thresholds where any process that has freed a large tensor already

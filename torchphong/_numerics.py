@@ -87,7 +87,7 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     Returns:
         ``(unit, length, length_sq)``: vectors and :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
 
-    Example:
+    Examples:
         >>> u, d, d2 = unit_and_length(Vectors.of(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]]).T[None]))
         >>> u.shape, d.tolist()
         (torch.Size([1, 3, 2]), [[[5.0, 0.0]]])
@@ -182,7 +182,7 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
     Either way a power below the square root of the dtype's smallest normal number is 0,
     so that none is ever subnormal (:func:`exp_of_log_power`).
 
-    Example:
+    Examples:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()
         [1.0, 0.0, 0.25, 1.0]
     """

@@ -32,7 +32,7 @@ def sphere_gbuffer(
 ) -> GBuffer:
     """The G-buffer ``(1, C, H, W)`` of one sphere seen by a pinhole camera (eye outside it).
 
-    Example:
+    Examples:
         >>> g = sphere_gbuffer(height=8, width=6)
         >>> g.position.shape, int(g.mask.sum())
         (torch.Size([1, 3, 8, 6]), 32)

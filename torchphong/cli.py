@@ -1,4 +1,4 @@
-"""The ``torchphong`` command line (CONTRACT section 5). Bad input exits 2 with one line."""
+"""The ``torchphong`` command line (documented in docs/cli.md). Bad input exits 2 with one line."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import torch
 
+from . import __version__
 from ._checks import InputError
 from .image_io import FORMATS, check_format, write_image
 from .exr_gbuffer import load_mapping
@@ -49,23 +50,24 @@ def _device(name: str) -> torch.device:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchphong", description="Batched, differentiable Phong lighting.")
+    parser.add_argument("--version", action="version", version=f"torchphong {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
     draw = commands.add_parser(
         "render", help="render a scene file to an image",
-        description="Render SCENE.json (CONTRACT section 4) to OUT: .npy (float32 linear H x W x 3), "
+        description="Render SCENE.json (its keys: the documentation's 'Scene file' page) to OUT: .npy (float32 linear H x W x 3), "
         ".png (8-bit sRGB) or .exr (linear half, with the OpenEXR bindings).",
     )
     draw.add_argument("scene", metavar="SCENE.json")
     draw.add_argument("-o", "--output", required=True, metavar="OUT", help="image file: .npy, .png or .exr")
     draw.add_argument("--shading", choices=SHADING_MODES, default=None, help="override the scene's shading mode")
-    draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer (section 6)")
+    draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer of the same rasterization")
     draw.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     draw.add_argument("--dtype", choices=DTYPES, default="float32", help="precision (default float32)")
     draw.add_argument("--samples-per-pixel", type=int, default=1, metavar="N",
                       help="N = s*s samples per pixel, box-filtered (default 1; not with --gbuffer)")
     export = commands.add_parser(
         "export", help="write the ONNX model of a scene's shading stage, checked in onnxruntime",
-        description="Write the ONNX model of SCENE.json's shading stage (CONTRACT section 7): G-buffer tensors "
+        description="Write the ONNX model of SCENE.json's shading stage (the documentation's 'ONNX model' page): G-buffer tensors "
         "in, rgb out, dynamic batch/height/width. It is checked in onnxruntime against PyTorch on the scene's own "
         "G-buffer and on a synthetic batch; the largest difference is printed, and a failed check exits 1 "
         "without leaving the model behind.",
@@ -79,14 +81,14 @@ def _parser() -> argparse.ArgumentParser:
     relight = commands.add_parser(
         "relight",
         help="relight G-buffer files under one or more light variants",
-        description="Shade G-buffer files (.npz, CONTRACT section 6, or multi-channel .exr; a folder stands for "
+        description="Shade G-buffer files (.npz, or multi-channel .exr; a folder stands for "
         "the files in it) under the lights of LIGHTS.json, or under random lights per frame; one image per input "
         "and variant: OUTDIR/STEM.EXT, or OUTDIR/STEM_K.EXT for several variants. Existing outputs are skipped "
         "unless --overwrite; inputs are never modified. A damaged input is reported and skipped, and the run "
         "exits 1 after writing the others.",
     )
     relight.add_argument("gbuffers", nargs="+", metavar="GBUFFER",
-                         help="G-buffer files: .npz (section 6), or multi-channel .exr as other renderers write "
+                         help="G-buffer files: .npz (position, normal, mask, eye and material arrays), or multi-channel .exr as other renderers write "
                          "them (channels by --mapping); a folder stands for its .npz and .exr files")
     source = relight.add_mutually_exclusive_group(required=True)
     source.add_argument("--lights", metavar="LIGHTS.json",
@@ -125,7 +127,7 @@ def _parser() -> argparse.ArgumentParser:
                          "to pay back the compilation, see torchphong.compiled)")
     relight.add_argument("--specular-power", choices=SPECULAR_POWERS, default="exact",
                          help="how max(cos, 0)^shininess is evaluated (default exact; approximations "
-                         "trade accuracy for speed, see the README)")
+                         "trade accuracy for speed, see the documentation's 'Speed and accuracy' page)")
     relight.add_argument("--tile-pixels", type=int, default=DEFAULT_TILE_PIXELS,
                          help=f"pixels per eager shading step, bounds memory (default {DEFAULT_TILE_PIXELS})")
     relight.add_argument("--overwrite", action="store_true", help="redo outputs that exist")

@@ -17,7 +17,7 @@ where the defaults do not fit, and says what the defaults cannot know (:class:`C
      "normal_encoding": "signed"}
 
 - ``position`` and ``normal`` are required; ``ka``/``kd``/``ks``/``shininess`` default as in
-  an ``.npz`` (CONTRACT section 6); ``depth`` is read when present.
+  an ``.npz`` (docs/gbuffer-file.md); ``depth`` is read when present.
 - ``mask``: a ``mask``/``alpha`` pass, else the ``A`` of the colour layer (``A``,
   ``Combined.A``, ``RGBA.A``), else the pixels with a non-zero normal; a pixel is covered
   where it is above ``mask_threshold`` (default 0.5).
@@ -292,7 +292,7 @@ def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = N
     if not np.isfinite(arrays["position"][:, mask[0]]).all() or not np.isfinite(arrays["normal"][:, mask[0]]).all():
         raise DamagedFile(f"{path}: non-finite position or normal values on covered pixels")
     covered = torch.from_numpy(mask)[None]
-    # Off the mask every field is 0 (CONTRACT section 6), whatever the renderer left there.
+    # Off the mask every field is 0 (docs/gbuffer-file.md), whatever the renderer left there.
     fields = {name: torch.where(covered, torch.from_numpy(value).float()[None], 0.0) for name, value in arrays.items()
               if name != "mask"}
     fields["mask"] = covered.float()

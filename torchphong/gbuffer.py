@@ -1,7 +1,7 @@
 """The G-buffer: per-pixel surface samples, the contract between rasterizer and shading.
 
 In Python every image-like field is ``B x C x H x W`` (PyTorch/kornia); on disk a file
-holds one frame as ``H x W x C`` arrays (CONTRACT section 6). A field that was not
+holds one frame as ``H x W x C`` arrays (docs/gbuffer-file.md). A field that was not
 produced (or is not needed) is None.
 """
 
@@ -197,7 +197,7 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
 
 
 def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> GBuffer:
-    """Read a G-buffer ``.npz`` (CONTRACT section 6) as ``(1, C, H, W)`` tensors.
+    """Read a G-buffer ``.npz`` (docs/gbuffer-file.md) as ``(1, C, H, W)`` tensors.
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
     (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``); ``position``, ``normal``,

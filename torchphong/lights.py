@@ -81,7 +81,7 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
             and with ``b = c = 0`` the factor is one number. The sum is taken in the same
             order, so the values are the same.
 
-    Example:
+    Examples:
         >>> d = torch.tensor([[[0.0, 1.0, 2.0]]])
         >>> attenuation(d, d * d, torch.tensor([[0.0, 0.0, 1.0]])).tolist()
         [[[8.507059173023462e+37, 1.0, 0.25]]]
@@ -124,7 +124,7 @@ def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff:
     Returns:
         :math:`(B, 1, *S)`.
 
-    Example:
+    Examples:
         >>> s = Vectors.of(torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1))
         >>> l = Vectors.of(torch.tensor([[0.0, 0.6, 0.6], [0.0, 0.0, 0.8], [1.0, 1.0, 1.0]]).T[None])
         >>> spot_falloff(unit(l), s, torch.tensor(2.0), torch.tensor(0.7)).flatten()  # 45 deg, axis, 54.7 deg
@@ -181,7 +181,7 @@ class LightGroup(nn.Module):
     def learn(self, *names: str) -> LightGroup:
         """Turn the named buffers into ``nn.Parameter`` s (in place) and return ``self``.
 
-        Example:
+        Examples:
             >>> light = PointLights(torch.zeros(1, 1, 3), diffuse=torch.ones(1, 1, 3)).learn("position")
             >>> [name for name, _ in light.named_parameters()]
             ['position']
@@ -206,7 +206,7 @@ class AmbientLights(LightGroup):
     Args:
         color: intensities, :math:`(B, L, 3)`.
 
-    Example:
+    Examples:
         >>> AmbientLights(torch.full((1, 2, 3), 0.1)).total().shape
         torch.Size([1, 3])
     """
@@ -226,7 +226,9 @@ class DirectionalLights(LightGroup):
 
     Args:
         direction: the way the light travels (need not be unit length), :math:`(B, L, 3)`.
-        ambient, diffuse, specular: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        ambient: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        diffuse: likewise.
+        specular: likewise.
     """
 
     _fields = ("direction", "ambient", "diffuse", "specular")
@@ -252,10 +254,12 @@ class PointLights(LightGroup):
 
     Args:
         position: world-space positions, :math:`(B, L, 3)`.
-        ambient, diffuse, specular: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        ambient: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        diffuse: likewise.
+        specular: likewise.
         attenuation: ``[a, b, c]`` per light, :math:`(B, L, 3)`.
 
-    Example:
+    Examples:
         >>> light = PointLights(torch.tensor([[[0.0, 0.0, 2.0]]]), diffuse=torch.ones(1, 1, 3),
         ...                     attenuation=torch.tensor([[[0.0, 0.0, 1.0]]]))
         >>> to_light, factor = light.incident(Vectors.of(torch.zeros(1, 3, 4, 5)), 0)
@@ -312,10 +316,14 @@ class SpotLights(PointLights):
     """Point lights restricted to a cone: ``max(-l . s, 0)^e`` inside ``cutoff`` degrees, else 0.
 
     Args:
-        position, ambient, diffuse, specular, attenuation: as :class:`PointLights`.
+        position: as :class:`PointLights`.
         direction: the spot axis ``s`` (need not be unit length), :math:`(B, L, 3)`.
         cutoff: half-angle of the cone in degrees, in [0, 90], :math:`(B, L)`.
         exponent: ``e >= 0``, :math:`(B, L)`; zeros when None.
+        ambient: as :class:`PointLights`.
+        diffuse: as :class:`PointLights`.
+        specular: as :class:`PointLights`.
+        attenuation: as :class:`PointLights`.
     """
 
     _fields = PointLights._fields + ("direction", "cutoff", "exponent")
@@ -365,9 +373,12 @@ class Lights(nn.Module):
     """The lights of one scene variant, one optional group per kind.
 
     Args:
-        ambient, directional, point, spot: the groups present; None for a kind the scene lacks.
+        ambient: the :class:`AmbientLights`, or None when the scene has none.
+        directional: the :class:`DirectionalLights`, or None.
+        point: the :class:`PointLights`, or None.
+        spot: the :class:`SpotLights`, or None.
 
-    Example:
+    Examples:
         >>> lights = Lights(point=PointLights(torch.zeros(1, 2, 3), diffuse=torch.ones(1, 2, 3)))
         >>> [type(g).__name__ for g in lights.emitters()]
         ['PointLights']

@@ -1,4 +1,4 @@
-"""Lights from JSON (CONTRACT sections 4 and 5): validated, then stacked per kind.
+"""Lights from JSON (docs/scene-file.md, docs/lights-file.md): validated, then stacked per kind.
 
 A lights file is a list of lights (one variant), a list of such lists (one per variant),
 or an object with a ``lights`` key (so a scene file works too; its other keys are left to
@@ -170,7 +170,7 @@ def load_light_variants(
     """Every variant's :class:`Lights` in a lights file (or parsed JSON value).
 
     Args:
-        source: a path, or the parsed JSON (any of the three forms of CONTRACT section 5).
+        source: a path, or the parsed JSON (any of the three forms of a lights file: docs/lights-file.md).
         convention: sets the default attenuation; when None, the file's own ``convention``
             key if it is an object that has one, else ``"lecture"``.
         dtype: of the light tensors (default float64, see :func:`parse_lights`).
@@ -191,9 +191,9 @@ def load_lights(
     dtype: torch.dtype | None = None,
     variant: int = 0,
 ) -> Lights:
-    """One variant's :class:`Lights` (the first unless ``variant`` says), from any section-5 form.
+    """One variant's :class:`Lights` (the first unless ``variant`` says), from any of the three forms of a lights file.
 
-    Example:
+    Examples:
         >>> lights = load_lights([{"type": "point", "position": [0, 2, 0], "color": 1}])
         >>> lights.point.position.shape, lights.point.ambient is None
         (torch.Size([1, 1, 3]), True)

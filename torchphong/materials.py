@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from ._checks import InputError
 
-#: The exponent used when a material has ``ks`` but no shininess (CONTRACT section 4).
+#: The exponent used when a material has ``ks`` but no shininess (docs/scene-file.md).
 DEFAULT_SHININESS = 1.0
 
 
@@ -22,13 +22,15 @@ class PhongMaterial(nn.Module):
     """Reflectances and shininess, registered as buffers (``.to()`` and ``state_dict`` work).
 
     Args:
-        ka, kd, ks: RGB reflectances, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
+        ka: RGB ambient reflectance, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
+        kd: RGB diffuse reflectance, likewise.
+        ks: RGB specular reflectance, likewise.
         shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`, or a
             number when every point shares it (which lets the reflection model choose an
             exact fast path, see :mod:`torchphong.specular_power`); only used with ``ks``;
             :data:`DEFAULT_SHININESS` when None.
 
-    Example:
+    Examples:
         >>> m = PhongMaterial(kd=torch.tensor([[0.8, 0.2, 0.2]]))
         >>> m.field("kd", torch.zeros(2, 3, 8, 8)).shape, m.ks is None
         (torch.Size([1, 3, 1, 1]), True)

@@ -1,4 +1,4 @@
-"""``relight``: the shading stage alone, G-buffer in, image out (CONTRACT section 8).
+"""``relight``: the shading stage alone, G-buffer in, image out (docs/api.md).
 
 Before shading, the stage is fitted to the data, eagerly (:func:`specialize`): material
 maps that are zero everywhere are dropped (no specular work without a specular pixel),
@@ -101,7 +101,10 @@ def relight(
         gbuffer: :class:`GBuffer` with ``(B, C, H, W)`` fields.
         lights: :class:`Lights` with ``(B, L, ...)`` fields (``B`` = 1 broadcasts), on the
             G-buffer's device; their dtype may differ (they are cast per use).
-        convention, two_sided, background, specular_power: as :class:`PhongShading`.
+        convention: ``"lecture"`` or ``"opengl"``, as :class:`PhongShading`.
+        two_sided: flip normals facing away from the eye, as :class:`PhongShading`.
+        background: the linear RGB of background pixels, as :class:`PhongShading`.
+        specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``, as :class:`PhongShading`.
         compile: True to run the stage compiled (``torch.compile``), False for eager
             tiles, None (default) to let :func:`torchphong.compiled.run_stage` decide:
             compiled for calls big enough to pay back the compilation or whose

@@ -1,4 +1,4 @@
-"""``tp.render``: a scene to an image, and the G-buffer behind it (CONTRACT sections 5, 8)."""
+"""``tp.render``: a scene to an image, and the G-buffer behind it (docs/cli.md, docs/api.md)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,8 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
     Args:
         scene: from :func:`~torchphong.scene.load_scene`.
         shading: overrides the scene's ``"flat"`` / ``"gouraud"`` / ``"phong"``.
-        device, dtype: where and in what precision to render (default cpu, float32).
+        device: where to render (default cpu).
+        dtype: the precision to render in (default float32).
         samples_per_pixel: ``s * s`` samples on a regular grid in each pixel, averaged (a
             box filter): the image is rendered ``s`` times larger and average-pooled.
     """
@@ -51,7 +52,7 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
 
 def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
                         dtype: torch.dtype | None = None) -> tuple[Tensor, GBuffer]:
-    """The image and the full G-buffer of the same rasterization (CONTRACT section 6).
+    """The image and the full G-buffer of the same rasterization (docs/gbuffer-file.md).
 
     The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
     shading, the renormalised interpolated vertex normal otherwise.

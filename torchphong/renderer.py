@@ -101,7 +101,10 @@ class Renderer(nn.Module):
     Args:
         lights: the scene's :class:`~torchphong.lights.Lights`.
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
-        convention, two_sided, background, specular_power: as :class:`~torchphong.shading.PhongShading`.
+        convention: ``"lecture"`` or ``"opengl"``, as :class:`~torchphong.shading.PhongShading`.
+        two_sided: flip normals facing away from the eye.
+        background: the linear RGB of background pixels.
+        specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``.
         cull_backfaces: skip triangles facing away from the camera.
         chunk_pixels: the rasterizer's memory bound (see :mod:`torchphong.raster`).
 

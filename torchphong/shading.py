@@ -181,7 +181,7 @@ class PhongShading(_Shading):
 
     Args:
         lights: the scene's :class:`Lights`.
-        convention: ``"lecture"`` or ``"opengl"`` (CONTRACT section 1).
+        convention: ``"lecture"`` or ``"opengl"`` (docs/lighting.md).
         two_sided: flip normals facing away from the eye.
         background: linear RGB of the background, 3 numbers (default black).
         material_terms: the material terms the scene's materials have (default all); a
@@ -197,7 +197,7 @@ class PhongShading(_Shading):
           material fields that are None are absent terms.
         - Output: ``(B, 3, H, W)`` linear RGB, in the G-buffer's dtype.
 
-    Example:
+    Examples:
         >>> from torchphong.lights import DirectionalLights
         >>> shade = PhongShading(Lights(directional=DirectionalLights(torch.tensor([[[0.0, 0, -1]]]),
         ...                                                          diffuse=torch.ones(1, 1, 3))))

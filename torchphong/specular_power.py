@@ -55,7 +55,7 @@ SPECULAR_POWERS = ("exact", *ERROR_BOUNDS)
 def integer_power(base: Tensor, exponent: int) -> Tensor:
     """``base ** exponent`` for an integer ``exponent >= 1`` by repeated squaring.
 
-    Example:
+    Examples:
         >>> integer_power(torch.tensor([0.5, 2.0]), 5).tolist()
         [0.03125, 32.0]
     """
@@ -114,7 +114,7 @@ def specular_power(one_minus_cos: Tensor, exponent: Tensor | float, *, method: s
     Returns:
         :math:`(B, 1, *S)`, in [0, 1].
 
-    Example:
+    Examples:
         >>> u = torch.tensor([0.0, 0.5, 1.5])
         >>> specular_power(u, 2.0).tolist(), specular_power(u, torch.tensor(2.0)).tolist()
         ([1.0, 0.25, 0.0], [1.0, 0.25, 0.0])
@@ -138,7 +138,7 @@ def shared_shininess(shininess: Tensor | None, where: Tensor | float) -> float |
         shininess: :math:`(B, 1, *S)` map, or None.
         where: the pixels that matter, 1 (selected) or 0, broadcastable to it (1.0: all).
 
-    Example:
+    Examples:
         >>> shared_shininess(torch.tensor([[[8.0, 8.0, 0.0]]]), torch.tensor([[[1.0, 1.0, 0.0]]]))
         8.0
     """
