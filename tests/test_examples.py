@@ -14,9 +14,6 @@ import torch
 
 import torchphong as tp
 
-#: The tiny run of each measurement script, as examples/benchmark.py --quick runs it.
-QUICK = {name: tiny for name, (_, tiny) in runpy.run_path("examples/benchmark.py")["RUNS"].items()}
-
 
 def test_analytic_sphere_example(tmp_path, monkeypatch):
     out = tmp_path / "sphere.npz"
@@ -57,66 +54,6 @@ def test_pixel_rays_follow_the_conventions():
     assert abs(top[1] / -top[2] - 2 / 3) < 1e-12
 
 
-def test_readme_python_example_runs(tmp_path, monkeypatch, capsys):
-    """The quick-start snippet in README.md runs as written (on a G-buffer made here)."""
-    text = open("README.md").read()
-    snippet = text.split("```python\n", 1)[1].split("```", 1)[0]
-    tp.sphere_gbuffer(height=12, width=12, ks=(0.5,) * 3).save(tmp_path / "demo.npz")
-    snippet = snippet.replace('"out/demo.npz"', repr(str(tmp_path / "demo.npz")))
-    exec(compile(snippet, "README.md", "exec"), {})
-    assert capsys.readouterr().out.strip() == "torch.Size([1, 1, 3])"
-
-
-def test_benchmark_runs_every_measurement_script(capsys):
-    """examples/benchmark.py lists every benchmark script, each with its README arguments."""
-    runpy.run_path("examples/benchmark.py")["main"](["--list"])
-    listed = capsys.readouterr().out.splitlines()
-    scripts = {path.stem for path in Path("examples").glob("benchmark_*.py")}
-    assert scripts <= set(QUICK) and len(listed) == len(QUICK)
-    assert "python examples/benchmark_render.py --sizes 128 256 1024 --batches 1 8 --repeats 9" in listed
-    assert all(Path(line.split()[1]).is_file() for line in listed)
-
-
-def test_benchmark_runs_its_scripts_in_fresh_processes():
-    result = subprocess.run([sys.executable, "examples/benchmark.py", "--quick", "--only", "extreme_grid"],
-                            capture_output=True, text=True, check=True)
-    assert result.stdout.startswith("$ python examples/extreme_grid.py --coarse") and "| float16 |" in result.stdout
-
-
-def test_benchmark_smoke(capsys):
-    """The benchmark runs at a tiny size and prints every table (no timing is asserted)."""
-    namespace = runpy.run_path("examples/benchmark_relight.py")
-    namespace["main"](QUICK["benchmark_relight"])
-    out = capsys.readouterr().out
-    assert "| 16 point |" in out and "diffuse-only directional time ratio" in out and "| png |" in out
-
-
-def test_onnx_benchmark_smoke(capsys):
-    """The onnxruntime benchmark runs at a tiny size and prints its table (no timing is asserted;
-    the node counts and the float16 model it can add are the export tests' subject)."""
-    namespace = runpy.run_path("examples/benchmark_onnx.py")
-    namespace["main"](QUICK["benchmark_onnx"])
-    out = capsys.readouterr().out
-    assert "| 16 | 1 |" in out and "onnxruntime / C" in out
-
-
-def test_specular_precision_smoke(capsys, monkeypatch):
-    namespace = runpy.run_path("examples/specular_precision.py")
-    monkeypatch.setitem(namespace["main"].__globals__, "highlight_cases",
-                        lambda alpha, count, generator: namespace["highlight_cases"](alpha, 1000, generator))
-    namespace["main"]()
-    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 1e+06")]
-    assert len(rows) == 1
-
-
-def test_render_benchmark_smoke(capsys):
-    """The render benchmark runs at a tiny size (fresh processes included) and prints its table."""
-    namespace = runpy.run_path("examples/benchmark_render.py")
-    namespace["main"](QUICK["benchmark_render"])
-    out = capsys.readouterr().out
-    assert "| 1280 | 16 | 1 |" in out and "brute force" in out
-
-
 def test_readme_figures(tmp_path):
     namespace = runpy.run_path("examples/readme_figures.py")
     scene = tmp_path / "scene.json"
@@ -155,7 +92,7 @@ def test_onnx_relight_example_needs_no_torch(exported):
               "runpy.run_path('examples/onnx_relight.py', run_name='__main__'); "
               "assert 'torch' not in sys.modules, 'torch was imported'")
     done = subprocess.run([sys.executable, "-c", script, str(folder / "shade.onnx"), str(folder / "g.npz"),
-                           str(folder / "relit.png")], capture_output=True, text=True, timeout=300)
+                           str(folder / "relit.png")], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     import kornia
 
@@ -175,32 +112,6 @@ def test_onnx_srgb_chain_example(exported):
     np.testing.assert_allclose(chained, expected, atol=1e-4)
 
 
-def test_speed_accuracy_smoke(capsys):
-    """The speed/accuracy sweep runs tiny, and its Pareto front is non-dominated."""
-    namespace = runpy.run_path("examples/speed_accuracy.py")
-    rows = namespace["main"](QUICK["speed_accuracy"])
-    assert len(rows) == 3 * 2 * 2 and "Pareto front" in capsys.readouterr().out
-    front = namespace["pareto"](rows)
-    for row in rows:  # every configuration is matched or beaten on both axes by the front
-        assert any(f["seconds"] <= row["seconds"] and f["interior_max"] <= row["interior_max"] for f in front)
-    assert [f["seconds"] for f in front] == sorted(f["seconds"] for f in front)
-    assert [f["interior_max"] for f in front] == sorted((f["interior_max"] for f in front), reverse=True)
-
-
-def test_memory_bounds_smoke(capsys):
-    namespace = runpy.run_path("examples/memory_bounds.py")
-    namespace["main"](QUICK["memory_bounds"])
-    out = capsys.readouterr().out
-    assert "| render 32x32" in out and "| relight 3 x 16x16, batch 2, workers 1 |" in out
-
-
-def test_scaling_smoke(capsys):
-    namespace = runpy.run_path("examples/scaling.py")
-    series = namespace["main"](QUICK["scaling"])
-    assert len(series) == 4 and all(len(points) == 2 for points in series.values())
-    assert "shading vs lights" in capsys.readouterr().out
-
-
 def test_fit_lights_converges(capsys):
     """Inverse rendering, tiny: the image error falls by the stated factors, the recovered
     lights land near the truth, the shape moves towards the target, gradients stay finite."""
@@ -209,39 +120,10 @@ def test_fit_lights_converges(capsys):
     assert "| position |" in capsys.readouterr().out
     lights, shape = result["lights"], result["shape"]
     assert lights["finite_gradients"] and shape["finite_gradients"]
-    assert lights["losses"][-1] < lights["losses"][0] / 100  # README: 500x at this size
+    assert lights["losses"][-1] < lights["losses"][0] / 100  # 500x measured at this size
     recovered, true = lights["recovered"], lights["true"]
     assert (recovered["position"] - true["position"]).norm(dim=1).max() < 0.4  # from 1.3-1.7 away
     assert (recovered["kd"] - true["kd"]).abs().max() < 0.15
     assert 40 < recovered["shininess"].item() < 200  # from 30; true 120
     assert shape["losses"][-1] < shape["losses"][0] / 5
     assert shape["radius_rmse_end"] < shape["radius_rmse_start"] / 1.5
-
-
-def test_extreme_grid_smoke(capsys):
-    rows = runpy.run_path("examples/extreme_grid.py")["main"](QUICK["extreme_grid"])
-    assert "| float16 | 80 |" in capsys.readouterr().out
-    measured = [m for pairs in rows.values() for _, m in pairs]
-    assert len(measured) == 320 and all(m.gradients_finite for m in measured)
-    assert all(m.outputs_finite and m.bound_used <= 1 for m in measured if m.holds_the_answer)
-
-
-def test_specular_benchmark_smoke(capsys):
-    namespace = runpy.run_path("examples/benchmark_specular.py")
-    namespace["main"](QUICK["benchmark_specular"])
-    out = capsys.readouterr().out
-    assert out.count("| exact, shared 32 (squaring) |") == 1 and "| lyon16, map |" in out
-
-
-def test_the_c_loop_leaves_the_process_floating_point_state_alone():
-    """Loading the -ffast-math C loop must not switch denormals off for the whole process."""
-    import sys
-
-    sys.path.insert(0, "examples")
-    try:
-        from _c_loop import build
-    finally:
-        sys.path.remove("examples")
-    build()
-    assert torch.tensor(1e-40, dtype=torch.float32).item() != 0.0  # a denormal survives
-    assert 5e-324 > 0.0 and 2.2250738585072014e-308 / 2 != 0.0

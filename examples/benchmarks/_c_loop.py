@@ -1,5 +1,5 @@
 """The hand-written C loop (``c_loop/phong_loop.c``), built with the system C compiler and
-called through ctypes on a G-buffer: the speed reference of issue 5.
+called through ctypes on a G-buffer: the speed reference of the shading stage.
 
 Point lights only, lecture convention, one frame (``B = 1``).
 """
@@ -17,7 +17,7 @@ import torchphong as tp
 
 SOURCE = Path(__file__).resolve().parent / "c_loop" / "phong_loop.c"
 #: How the loop is compiled: as fast as the compiler makes it (fast maths, OpenMP threads);
-#: this is what measured the issue's "about 6 ms" at 512x512 with 4 point lights.
+#: about 6 ms at 512x512 with 4 point lights on 2 cores.
 CFLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp", "-fPIC")
 
 

@@ -1,7 +1,7 @@
-/* The hand-written fused C loop the shading stage is measured against (issue 5).
+/* The hand-written fused C loop the shading stage is measured against.
  *
  * One pass over the pixels of a planar (channels-first) float32 G-buffer, every light
- * inside it: the lecture convention of CONTRACT section 1 with point lights only,
+ * inside it: the lecture convention of docs/lighting.md with point lights only,
  * per-pixel ka/kd/ks/shininess maps and the global ambient. The plain loop a graphics
  * programmer would write first, built as fast as the compiler makes it: -O3 -march=native
  * -ffast-math, and OpenMP over the pixels (both cores).

@@ -1,6 +1,6 @@
 """Benchmark of ``render`` (rasterizer + Phong shading) on icospheres: time and peak memory.
 
-    python examples/benchmark_render.py [--sizes 256 1024] [--batches 1 8] [--repeats 3]
+    python examples/benchmarks/benchmark_render.py [--sizes 256 1024] [--batches 1 8] [--repeats 3]
 
 Icospheres of 1,280, 20,480 and 81,920 faces fill about half of the frame, lit by one
 point light, Phong shading, no culling. Each configuration runs in a fresh process, so
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.one:
         print(json.dumps(run_one(*args.one, args.repeats)))
         return
-    print("$ python examples/benchmark_render.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print("$ python examples/benchmarks/benchmark_render.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"medians of {args.repeats}; per frame; peak RSS of the process, and before the first render\n")
     print("| faces | size | batch | torchphong s/frame | peak RSS MB (set-up) | Mesa llvmpipe s/frame | ratio "
           "| Mesa, set-up per frame | ratio |")

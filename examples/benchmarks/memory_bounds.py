@@ -1,6 +1,6 @@
 """Peak memory of the two big jobs, each in a fresh process, and the settings that bound it.
 
-    python examples/memory_bounds.py [--render-size 4096] [--frames 64] [--frame-size 1024]
+    python examples/benchmarks/memory_bounds.py [--render-size 4096] [--frames 64] [--frame-size 1024]
 
 1. ``render`` of an icosphere (20k faces) at ``--render-size`` squared, Phong shading.
    Bounded by the rasterizer's ``chunk_pixels`` (candidates in flight) and the eager
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     import torchphong as tp
 
-    print("$ python examples/memory_bounds.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print("$ python examples/benchmarks/memory_bounds.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print("\n| job | seconds | peak RSS MB | of which before the job | largest reader process MB (shared pages too) |")
     print("|---|---|---|---|---|")
     r = run(RENDER, args.render_size)

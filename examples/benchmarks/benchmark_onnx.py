@@ -1,6 +1,6 @@
 """Benchmark of the ONNX shading stage in onnxruntime against the PyTorch stage.
 
-    python examples/benchmark_onnx.py [--sizes 512 1024] [--lights 1 4 16] [--repeats 5] [--no-compile] [--no-graphs]
+    python examples/benchmarks/benchmark_onnx.py [--sizes 512 1024] [--lights 1 4 16] [--repeats 5] [--no-compile] [--no-graphs]
 
 The same G-buffer (the analytic sphere, specular material) and point lights for every
 row: the C loop, onnxruntime on the CPU with 2 threads, eager ``tp.relight`` and the
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     import onnxruntime
 
-    print("$ python examples/benchmark_onnx.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print("$ python examples/benchmarks/benchmark_onnx.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print(f"onnxruntime {onnxruntime.__version__} (CPU, 2 threads), torch {torch.__version__}; ms per frame, "
           f"medians of {ROUNDS} alternating rounds of {args.repeats}\n")
     library = build()

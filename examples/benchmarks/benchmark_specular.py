@@ -1,6 +1,6 @@
-"""Benchmark of the specular power's paths (issue 7): time per frame and error, per backend.
+"""Benchmark of the specular power's paths: time per frame and error, per backend.
 
-    python examples/benchmark_specular.py [--size 512] [--lights 4 16] [--repeats 7] [--no-onnx]
+    python examples/benchmarks/benchmark_specular.py [--size 512] [--lights 4 16] [--repeats 7] [--no-onnx]
 
 Every path shades the same analytic-sphere G-buffer (4 point lights by default) eagerly,
 compiled and (for the paths an ONNX model can take: a per-pixel shininess map) in
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-onnx", action="store_true")
     parser.add_argument("--no-compile", action="store_true")
     args = parser.parse_args(argv)
-    print(f"$ python examples/benchmark_specular.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
+    print(f"$ python examples/benchmarks/benchmark_specular.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.size}x{args.size}; ms per frame, "
           f"median of {args.repeats}; error: max abs against float64 exact shading")
     library = build()

@@ -1,6 +1,6 @@
 """How time scales with pixels, lights and faces (eager, 2 cores), printed and plotted.
 
-    python examples/scaling.py [--repeats 3] [--plot docs/scaling.png]
+    python examples/benchmarks/scaling.py [--repeats 3] [--plot docs/scaling.png]
 
 Eager throughout: the script sets ``TORCHPHONG_COMPILE=0`` (unless the environment sets
 it), so that a series measures one path, not a compilation midway.
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> dict[str, list[tuple[float, float]]]:
     parser.add_argument("--subdivisions", type=int, nargs="+", default=[2, 3, 4, 5, 6])
     parser.add_argument("--plot", default=None)
     args = parser.parse_args(argv)
-    print("$ python examples/scaling.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print("$ python examples/benchmarks/scaling.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     middle = sorted(args.sizes)[len(args.sizes) // 2]
     series = {
         "shading vs pixels (4 lights)": [(s * s, relight_seconds(s, 4, args.repeats)) for s in args.sizes],

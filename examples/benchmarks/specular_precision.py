@@ -1,6 +1,6 @@
 """Relative error of the float32 specular term near the highlight, against float64.
 
-    python examples/specular_precision.py
+    python examples/benchmarks/specular_precision.py
 
 The inputs are raw float32 vectors (a normal, ``light - p``, ``eye - p``), as a G-buffer
 holds them. torchphong normalises them in float32, takes ``1 - r.v`` as half the squared
@@ -34,7 +34,7 @@ def highlight_cases(alpha: float, count: int, generator: torch.Generator) -> tup
 
 def main() -> None:
     generator = torch.Generator().manual_seed(0)
-    print("$ python examples/specular_precision.py")
+    print("$ python examples/benchmarks/specular_precision.py")
     print("\n| shininess | torchphong float32: max rel. error | pow(r.v, alpha) float32: max rel. error |")
     print("|---|---|---|")
     for alpha in (8.0, 64.0, 512.0, 1e4, 1e6):

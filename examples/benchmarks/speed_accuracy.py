@@ -1,6 +1,6 @@
 """The speed/accuracy trade of rendering, measured against a ground truth that is not the renderer.
 
-    python examples/speed_accuracy.py [--size 128] [--repeats 3] [--csv out/speed_accuracy.csv]
+    python examples/benchmarks/speed_accuracy.py [--size 128] [--repeats 3] [--csv out/speed_accuracy.csv]
                                       [--plot docs/speed_accuracy.png]
 
 Ground truth: the exact sphere (ray-sphere intersection, :func:`torchphong.sphere_gbuffer`)
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--csv", default=None)
     parser.add_argument("--plot", default=None)
     args = parser.parse_args(argv)
-    print("$ python examples/speed_accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print("$ python examples/benchmarks/speed_accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     truths = {s: ground_truth(args.size, s) for s in args.shininess}
     coverages = {d: mesh_coverage(args.size, d) for d in args.subdivisions}
     rows = []

@@ -1,12 +1,12 @@
 """The measured worst error of the shading maths over the grid of extreme inputs, per dtype.
 
-    python examples/extreme_grid.py [--coarse]
+    python examples/benchmarks/extreme_grid.py [--coarse]
 
 The grid is the one ``tests/test_extremes.py`` samples at random, here taken whole on a
 fixed lattice: every light kind and convention, light distance 1e-6 to 1e6, incidence from
 head-on through grazing to behind the surface, normals of length 0 and 1e-3 to 1e3,
 shininess 0 to 1e6. Each case is measured by ``tests/extreme_cases.py`` (torchphong with
-and without gradients against the float64 reference of CONTRACT section 1 on the same
+and without gradients against the float64 reference of docs/lighting.md on the same
 inputs). ``--coarse`` takes a small lattice (the CI smoke test).
 """
 
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests.extreme_cases
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository, for tests.extreme_cases
 from tests.extreme_cases import BOUNDS, CONVENTIONS, DTYPES, KINDS, Case, measure  # noqa: E402
 
 FULL = {
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--coarse", action="store_true")
     args = parser.parse_args(argv)
-    print("$ python examples/extreme_grid.py" + (" --coarse" if args.coarse else ""))
+    print("$ python examples/benchmarks/extreme_grid.py" + (" --coarse" if args.coarse else ""))
     lattice = COARSE if args.coarse else FULL
     print(" x ".join(f"{name} {values}" for name, values in lattice.items()) + ", every kind and convention\n")
     start = time.perf_counter()

@@ -1,6 +1,6 @@
 """Benchmark of the shading stage (``tp.relight``): frames per second and op counts.
 
-    python examples/benchmark_relight.py [--size 512] [--repeats 7] [--no-compile]
+    python examples/benchmarks/benchmark_relight.py [--size 512] [--repeats 7] [--no-compile]
 
 Prints medians of ``--repeats`` timed runs after a warm-up (the C loop and the paths
 beside it timed in alternation), with ratios taken within
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
     args = parser.parse_args(argv)
     torch.manual_seed(0)
-    print(f"$ python examples/benchmark_relight.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
+    print(f"$ python examples/benchmarks/benchmark_relight.py {' '.join(argv if argv is not None else sys.argv[1:])}".rstrip())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.size}x{args.size}, batch 1, "
           f"medians of {args.repeats} (of {ROUNDS} alternating rounds of {args.repeats} for the C-loop ratios)")
     gbuffer = tp.sphere_gbuffer(height=args.size, width=args.size, ka=(0.2,) * 3, kd=(0.8, 0.3, 0.2),
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
 
     library = build()
     print("\nThe default path (`tp.relight`), its eager fallback (`compile=False`) and the hand-written C loop "
-          "(`examples/c_loop/phong_loop.c`, gcc " + " ".join(CFLAGS[:4]) + ", 2 threads) on the same G-buffer; "
+          "(`examples/benchmarks/c_loop/phong_loop.c`, gcc " + " ".join(CFLAGS[:4]) + ", 2 threads) on the same G-buffer; "
           "ms per frame, ratios to the C loop from this run:\n")
     print("| lights | C loop | default | default / C | eager | eager / C | default's first two calls (s) |")
     print("|---|---|---|---|---|---|---|")
