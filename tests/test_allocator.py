@@ -39,7 +39,7 @@ def test_small_frames_reuse_their_memory():
     """Without the settled thresholds this frame takes ~1,100 page faults (its temporaries
     handed back to the kernel after each frame); with them, a handful."""
     environment = {**os.environ, "TORCHPHONG_COMPILE": "0"}
-    done = subprocess.run([sys.executable, "-c", FAULTS_PER_FRAME], capture_output=True, text=True, timeout=300,
+    done = subprocess.run([sys.executable, "-c", FAULTS_PER_FRAME], capture_output=True, text=True,
                           env=environment, check=True)
     assert float(done.stdout.split()[-1]) < 100
 

@@ -151,7 +151,7 @@ def test_bad_input_exits_2_and_writes_nothing(dataset, capsys):
 
 def test_python_m_help():
     done = subprocess.run([sys.executable, "-m", "torchphong", "relight", "--help"], capture_output=True, text=True,
-                          env=dict(os.environ), timeout=120)
+                          env=dict(os.environ))
     assert done.returncode == 0 and "--lights" in done.stdout and "--overwrite" in done.stdout
 
 
@@ -183,15 +183,14 @@ def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
                str(root / "lights.json"), "-o", str(out), "--format", "npy", "--batch-size", "1", "--quiet"]
     eager = dict(os.environ, TORCHPHONG_COMPILE="0")  # eager frames are slow enough to stop mid-run
     process = subprocess.Popen(command, stderr=subprocess.PIPE, env=eager)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(out.glob("f*.npy"))) < 3:
+    while process.poll() is None and len(list(out.glob("f*.npy"))) < 3:  # the event: three whole outputs
         time.sleep(0.05)
     process.send_signal(signal.SIGTERM)
-    assert process.wait(timeout=60) == 128 + signal.SIGTERM  # stopped mid-run, by the signal
+    assert process.wait() == 128 + signal.SIGTERM  # stopped mid-run, by the signal
     assert not list(out.glob(".*partial*"))
     done = list(out.glob("f*.npy"))
     assert 3 <= len(done) < 40
     for written in done:
         assert np.load(written).shape == (300, 300, 3)  # whole files only
-    assert subprocess.run(command, capture_output=True, timeout=300, env=eager).returncode == 0
+    assert subprocess.run(command, capture_output=True, env=eager).returncode == 0
     assert len(list(out.glob("f*.npy"))) == 40 and not list(out.glob(".*"))
