@@ -1,0 +1,55 @@
+site_name: torchphong
+site_description: Batched, differentiable, exportable Phong lighting for PyTorch
+docs_dir: docs
+site_dir: out/site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            heading_level: 2
+
+nav:
+  - Getting started: index.md
+  - Concepts and conventions: concepts.md
+  - The lighting model: lighting.md
+  - Rendering meshes: rendering.md
+  - Files:
+      - The scene file: scene-file.md
+      - The lights file and random variants: lights-file.md
+      - The G-buffer file: gbuffer-file.md
+  - The command line: cli.md
+  - Limits: limits.md
+  - The ONNX model: onnx.md
+  - Relighting datasets: datasets.md
+  - Inverse rendering: inverse-rendering.md
+  - Numerics and tolerances: numerics.md
+  - The speed/accuracy trade: speed-accuracy.md
+  - Benchmarks: benchmarks.md
+  - Comparison with other renderers: comparison.md
+  - API reference: api.md
+  - Development: development.md

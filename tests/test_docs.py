@@ -1,0 +1,124 @@
+"""The README and the documentation: every code block runs, the site builds, nothing is left out.
+
+Each fenced block says what it is: ``python`` and ``sh`` blocks run, in order, in one
+scratch folder per page that holds the repository's ``examples`` and an ``out`` folder;
+``json`` blocks parse; ``text`` blocks are shown only. A ``python`` or ``sh`` block right
+after a line ``<!-- not run: REASON -->`` is skipped for that reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+import torchphong as tp
+import torchphong.export
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LANGUAGES = ("python", "sh", "json", "text")
+NOT_RUN = re.compile(r"<!-- not run: (?P<reason>.*\S) -->$")
+
+
+@dataclass(frozen=True)
+class Block:
+    """One fenced block of a page: its language, first line number, text and why it is not run."""
+
+    language: str
+    line: int
+    code: str
+    not_run: str | None
+
+
+def blocks(page: Path) -> list[Block]:
+    """The fenced blocks of ``page``, in order."""
+    found, lines = [], page.read_text().splitlines()
+    i = 0
+    while i < len(lines):
+        fence = re.match(r"^```(\S*)\s*$", lines[i])
+        if not fence:
+            i += 1
+            continue
+        start = i
+        i += 1
+        while not lines[i].startswith("```"):
+            i += 1
+        before = next((line for line in reversed(lines[:start]) if line.strip()), "")
+        reason = NOT_RUN.match(before.strip())
+        found.append(Block(fence.group(1), start + 1, "\n".join(lines[start + 1:i]) + "\n",
+                           reason.group("reason") if reason else None))
+        i += 1
+    return found
+
+
+@pytest.fixture
+def scratch(tmp_path, monkeypatch):
+    """A folder like the repository's top for a page's blocks: ``examples`` and ``out``."""
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    (tmp_path / "out").mkdir()
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def run_sh(code: str, where: str) -> None:
+    environment = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    done = subprocess.run(["bash", "-euo", "pipefail", "-c", code], capture_output=True, text=True, env=environment)
+    assert done.returncode == 0, f"{where} failed ({done.returncode}):\n{done.stdout}\n{done.stderr}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(page.relative_to(ROOT)) for page in PAGES])
+def test_every_block_of_the_page_runs(page, scratch):
+    for block in blocks(page):
+        where = f"{page.relative_to(ROOT)}:{block.line}"
+        assert block.language in LANGUAGES, f"{where}: say what the block is ({', '.join(LANGUAGES)})"
+        if block.language == "json":
+            json.loads(block.code)
+        elif block.language in ("python", "sh") and block.not_run is None:
+            if block.language == "python":
+                exec(compile(block.code, where, "exec"), {"__name__": "__docs__"})  # noqa: S102 - our own docs
+            else:
+                run_sh(block.code, where)
+
+
+def test_the_pages_have_runnable_examples():
+    """The pages that teach by example keep their examples running (none quietly turned off)."""
+    for name in ("README.md", "index.md", "gbuffer-file.md", "lights-file.md", "onnx.md", "datasets.md",
+                 "inverse-rendering.md", "api.md"):
+        page = ROOT / name if name == "README.md" else ROOT / "docs" / name
+        assert any(b.language in ("python", "sh") and b.not_run is None for b in blocks(page)), name
+
+
+def test_readme_is_the_first_hour():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 400
+    assert sum(b.language == "python" and b.not_run is None for b in blocks(ROOT / "README.md")) >= 3
+
+
+def test_no_page_cites_a_document_outside_the_project():
+    for path in [*PAGES, *sorted((ROOT / "torchphong").glob("*.py")), *sorted((ROOT / "export").glob("*.py"))]:
+        assert "CONTRACT" not in path.read_text(), path
+
+
+def test_api_reference_covers_every_public_name():
+    reference = (ROOT / "docs" / "api.md").read_text()
+    documented = set(re.findall(r"^::: torchphong\.(\w+)", reference, flags=re.M))
+    assert set(tp.__all__) <= documented, set(tp.__all__) - documented
+    export_members = re.search(r"^::: export\n(?:    .*\n)*", reference, flags=re.M).group(0)
+    for name in torchphong.export.__all__:
+        assert re.search(rf"\b{name}\b", export_members), name
+
+
+def test_the_site_builds_strictly(tmp_path):
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings")
+    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "site" / "api" / "index.html").is_file()
