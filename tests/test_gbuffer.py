@@ -42,7 +42,7 @@ def test_unknown_arrays_ignored_and_materials_default(tmp_path):
         (lambda a: a.pop("eye"), "G-buffer has no 'eye' array"),
         (lambda a: a.update(kd=np.zeros((2, 3, 3), np.float32)), r"'kd' is 2 x 3, other arrays are 3 x 3"),
         (lambda a: a.update(normal=np.zeros((3, 3, 2), np.float32)), r"'normal' must be H x W x 3"),
-        (lambda a: a.update(eye=np.zeros(4, np.float32)), r"'eye' must have shape \(3,\)"),
+        (lambda a: a.update(eye=np.zeros(4, np.float32)), r"'eye' must be 3 numbers, got shape \(4,\)"),
     ],
 )
 def test_raises_naming_file_and_array(tmp_path, change, message):

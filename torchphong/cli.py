@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 
 from . import __version__
+from ._atomic import check_destination
 from ._checks import InputError
 from .image_io import FORMATS, check_format, write_image
 from .exr_gbuffer import load_mapping
@@ -33,9 +35,24 @@ def _background(text: str) -> tuple[float, float, float]:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if len(values) != 3:
-        raise argparse.ArgumentTypeError(f"expected R,G,B (three numbers), got {text!r}")
+    if len(values) != 3 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected R,G,B (three finite numbers >= 0), got {text!r}")
     return values
+
+
+def _count(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer of at least ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return value
+
+    return parse
 
 
 def _device(name: str) -> torch.device:
@@ -63,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     draw.add_argument("--gbuffer", metavar="FILE.npz", default=None, help="also write the G-buffer of the same rasterization")
     draw.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     draw.add_argument("--dtype", choices=DTYPES, default="float32", help="precision (default float32)")
-    draw.add_argument("--samples-per-pixel", type=int, default=1, metavar="N",
+    draw.add_argument("--samples-per-pixel", type=_count(1), default=1, metavar="N",
                       help="N = s*s samples per pixel, box-filtered (default 1; not with --gbuffer)")
     export = commands.add_parser(
         "export", help="write the ONNX model of a scene's shading stage, checked in onnxruntime",
@@ -97,13 +114,13 @@ def _parser() -> argparse.ArgumentParser:
                         help="random variants per frame: a lights file whose values may be {\"uniform\": [low, "
                         "high]} or {\"choice\": [...]} (see torchphong.random_lights); writes STEM[_K].lights.json "
                         "beside each image")
-    relight.add_argument("--variants", type=int, default=1, metavar="K",
+    relight.add_argument("--variants", type=_count(1), default=1, metavar="K",
                          help="random variants per frame, with --random-lights (default 1)")
-    relight.add_argument("--seed", type=int, default=0, help="seed of --random-lights (default 0)")
+    relight.add_argument("--seed", type=_count(0), default=0, help="seed of --random-lights (default 0)")
     relight.add_argument("--mapping", metavar="MAPPING.json", default=None,
                          help="which EXR channels hold which G-buffer field, the eye, and the spaces "
                          "(default: common pass names, see torchphong.exr_gbuffer)")
-    relight.add_argument("--workers", type=int, default=0,
+    relight.add_argument("--workers", type=_count(0), default=0,
                          help="processes reading frames while the main one shades (default 0: the main one reads)")
     relight.add_argument("--ray", action="store_true",
                          help="run the job on Ray Data (pip install 'torchphong[ray]'): a local Ray, or the "
@@ -117,7 +134,7 @@ def _parser() -> argparse.ArgumentParser:
     relight.add_argument("--two-sided", action="store_true", default=None, help="flip normals facing away")
     relight.add_argument("--background", type=_background, default=(0.0, 0.0, 0.0), metavar="R,G,B",
                          help="linear background colour (default 0,0,0)")
-    relight.add_argument("--batch-size", type=int, default=1,
+    relight.add_argument("--batch-size", type=_count(1), default=1,
                          help="frames shaded together (default 1: on a CPU batching adds memory, not speed; "
                          "raise it on a GPU)")
     relight.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
@@ -128,7 +145,7 @@ def _parser() -> argparse.ArgumentParser:
     relight.add_argument("--specular-power", choices=SPECULAR_POWERS, default="exact",
                          help="how max(cos, 0)^shininess is evaluated (default exact; approximations "
                          "trade accuracy for speed, see the documentation's 'Speed and accuracy' page)")
-    relight.add_argument("--tile-pixels", type=int, default=DEFAULT_TILE_PIXELS,
+    relight.add_argument("--tile-pixels", type=_count(1), default=DEFAULT_TILE_PIXELS,
                          help=f"pixels per eager shading step, bounds memory (default {DEFAULT_TILE_PIXELS})")
     relight.add_argument("--overwrite", action="store_true", help="redo outputs that exist")
     relight.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -140,6 +157,9 @@ def _render(args: argparse.Namespace) -> int:
     check_format(args.output.rsplit(".", 1)[-1].lower() if "." in args.output else "")
     if args.gbuffer is not None and not args.gbuffer.endswith(".npz"):
         raise InputError(f"--gbuffer: expected a .npz path, got {args.gbuffer!r}")
+    check_destination(args.output, "-o")
+    if args.gbuffer is not None:
+        check_destination(args.gbuffer, "--gbuffer")
     scene = load_scene(args.scene)
     options = dict(shading=args.shading, device=_device(args.device), dtype=DTYPES[args.dtype])
     if args.gbuffer is None:
@@ -158,6 +178,7 @@ def _export(args: argparse.Namespace) -> int:
 
     if not args.output.endswith(".onnx"):
         raise InputError(f"-o: expected a .onnx path, got {args.output!r}")
+    check_destination(args.output, "-o")
     scene = load_scene(args.scene)
     dtype = DTYPES[args.dtype]
     model = export_shading(scene, args.output, dynamic_lights=args.dynamic_lights, dtype=dtype)
@@ -167,7 +188,7 @@ def _export(args: argparse.Namespace) -> int:
     tolerance = CHECK_TOLERANCE if dtype == torch.float32 else 1e-2
     print(f"export: wrote {args.output} ({', '.join(model.input_names)}); onnxruntime vs PyTorch: "
           f"largest difference {difference:.3g} (bound {tolerance:g})")
-    if difference > tolerance:
+    if not difference <= tolerance:  # NaN fails too
         os.unlink(args.output)
         print(f"torchphong export: error: onnxruntime disagrees with PyTorch by {difference:.3g}; model removed",
               file=sys.stderr)
@@ -219,6 +240,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as error:
         print(f"torchphong {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # files in progress are removed on the way out
+        print(f"torchphong {args.command}: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":

@@ -34,7 +34,6 @@ Needs the OpenEXR bindings (``pip install 'torchphong[exr]'``).
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +43,8 @@ import numpy as np
 import torch
 
 from ._checks import DamagedFile, InputError
-from ._json_values import check_object, json_type, matrix4, number, vector3
+from ._json_values import check_object, json_type, matrix4, number, read_json_file, vector3
+from .limits import check_limit
 
 #: Pass names tried for each field when the mapping names no channels (compared without case).
 DEFAULT_PASSES = {
@@ -115,10 +115,7 @@ def parse_mapping(document: Any, where: str = "mapping") -> ChannelMapping:
 def load_mapping(path: str | os.PathLike) -> ChannelMapping:
     """Read and validate a mapping file."""
     path = Path(path)
-    try:
-        document = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{path}: cannot read channel mapping JSON ({error})") from None
+    document = read_json_file(path, "channel mapping")
     return parse_mapping(document, str(path))
 
 
@@ -212,26 +209,36 @@ def _read(path: Path, *, header_only: bool):
         raise DamagedFile(f"{path}: not a readable EXR ({error})") from None
 
 
-def _parts(exr) -> tuple[dict, list[str]]:
+def _parts(exr, path: Path) -> tuple[dict, list[str]]:
     """The first part's header and every part's channel names."""
-    names = []
-    for part in exr.parts:
-        names += [c.name for c in part.header["channels"]]
+    try:
+        names = [channel.name for part in exr.parts for channel in part.header["channels"]]
+        header = exr.parts[0].header
+    except (IndexError, KeyError, TypeError, AttributeError):
+        raise DamagedFile(f"{path}: not a readable EXR (no part with channels)") from None
     if len(set(names)) != len(names):
-        raise InputError("channel names repeat across the file's parts")
-    return exr.parts[0].header, names
+        raise InputError(f"{path}: channel names repeat across the file's parts")
+    return header, names
 
 
-def _size(header: dict) -> tuple[int, int]:
+def _size(header: dict, path: Path) -> tuple[int, int]:
     low, high = header["dataWindow"]
-    return int(high[1] - low[1] + 1), int(high[0] - low[0] + 1)
+    height, width = int(high[1]) - int(low[1]) + 1, int(high[0]) - int(low[0]) + 1
+    if height < 1 or width < 1:
+        raise DamagedFile(f"{path}: the dataWindow is empty ({width} x {height})")
+    check_limit("pixels", height * width, f"{path}: dataWindow pixels")
+    return height, width
 
 
 def _camera_to_world(header: dict, mapping: ChannelMapping, path: Path, why: str) -> np.ndarray:
     if mapping.camera_to_world is not None:
         return mapping.camera_to_world
     if "worldToCamera" in header:  # Imath: row vectors, p_camera = p_world M
-        return np.linalg.inv(np.asarray(header["worldToCamera"], dtype=np.float64)).T
+        world_to_camera = np.asarray(header["worldToCamera"], dtype=np.float64)
+        if world_to_camera.shape != (4, 4) or not np.isfinite(world_to_camera).all() \
+                or abs(np.linalg.det(world_to_camera[:3, :3])) < 1e-12:
+            raise DamagedFile(f"{path}: the header's worldToCamera is not an invertible 4x4 matrix")
+        return np.linalg.inv(world_to_camera).T
     raise InputError(f"{path}: {why} needs camera_to_world in the mapping (the header has no worldToCamera)")
 
 
@@ -247,22 +254,22 @@ def _eye(header: dict, mapping: ChannelMapping, path: Path) -> np.ndarray:
 def inspect_exr(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> tuple[int, int]:
     """Check an EXR G-buffer's header against the mapping without reading pixels; ``(height, width)``."""
     path, mapping = Path(path), mapping or ChannelMapping()
-    header, names = _parts(_read(path, header_only=True))
+    header, names = _parts(_read(path, header_only=True), path)
     resolve_channels(names, mapping, str(path))
     _eye(header, mapping, path)
-    return _size(header)
+    return _size(header, path)
 
 
 def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None):
     """Read an EXR G-buffer as a :class:`~torchphong.gbuffer.GBuffer` of ``(1, C, H, W)`` float32
     fields (world space; material maps defaulting as for an ``.npz``)."""
-    from .gbuffer import CHANNELS, MATERIAL_DEFAULTS, GBuffer
+    from .gbuffer import CHANNELS, MATERIAL_DEFAULTS, GBuffer, check_frame_values
 
     path, mapping = Path(path), mapping or ChannelMapping()
     exr = _read(path, header_only=False)
-    header, names = _parts(exr)
+    header, names = _parts(exr, path)
     resolved = resolve_channels(names, mapping, str(path))
-    height, width = _size(header)
+    height, width = _size(header, path)
     pixels = {}
     for part in exr.parts:
         pixels.update({name: channel.pixels for name, channel in part.channels.items()})
@@ -289,8 +296,6 @@ def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = N
         mask = arrays["mask"] > mapping.mask_threshold
     else:
         mask = np.abs(arrays["normal"]).sum(axis=0, keepdims=True) > 0
-    if not np.isfinite(arrays["position"][:, mask[0]]).all() or not np.isfinite(arrays["normal"][:, mask[0]]).all():
-        raise DamagedFile(f"{path}: non-finite position or normal values on covered pixels")
     covered = torch.from_numpy(mask)[None]
     # Off the mask every field is 0 (docs/gbuffer-file.md), whatever the renderer left there.
     fields = {name: torch.where(covered, torch.from_numpy(value).float()[None], 0.0) for name, value in arrays.items()
@@ -299,4 +304,4 @@ def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = N
     for name, value in MATERIAL_DEFAULTS.items():
         fields.setdefault(name, torch.full((1, CHANNELS[name], height, width), value))
     fields["eye"] = torch.from_numpy(_eye(header, mapping, path)).float()[None]
-    return GBuffer(**fields)
+    return check_frame_values(GBuffer(**fields), path)

@@ -21,6 +21,7 @@ from torch import Tensor
 from ._atomic import atomic_output
 from ._checks import DamagedFile, InputError
 from .exr_gbuffer import ChannelMapping, inspect_exr, load_exr_gbuffer
+from .limits import check_limit
 
 #: Channels of every image-like field, in file order.
 CHANNELS = {
@@ -178,9 +179,9 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
     for name in REQUIRED:
         if name not in headers:
             raise InputError(f"{path}: G-buffer has no {name!r} array")
-    shape, _ = headers["eye"]
-    if shape != (3,):
-        raise InputError(f"{path}: 'eye' must have shape (3,), got {shape}")
+    shape, dtype = headers["eye"]
+    if shape != (3,) or dtype.kind not in "fiu":
+        raise InputError(f"{path}: 'eye' must be 3 numbers, got shape {shape} of {dtype}")
     size = None
     for name, channels in CHANNELS.items():
         if name not in headers:
@@ -193,7 +194,29 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
         size = shape[:2]
         if dtype.kind not in "fiub":
             raise InputError(f"{path}: {name!r} has non-numeric dtype {dtype}")
+        check_limit("pixels", shape[0] * shape[1], f"{path}: {name!r} pixels")
     return size
+
+
+def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
+    """``gbuffer``, one frame read from ``path``, if its values can be shaded: finite positions
+    and normals where a surface was hit, a finite eye, finite material maps that are not
+    negative (shininess included) there.
+
+    Raises:
+        DamagedFile: naming the file and the first field that is wrong.
+    """
+    hit = gbuffer.mask > 0.5
+    if not bool(torch.isfinite(gbuffer.eye).all()):
+        raise DamagedFile(f"{path}: 'eye' is not finite")
+    for name in ("position", "normal", "ka", "kd", "ks", "shininess"):
+        value = getattr(gbuffer, name)
+        on_hits = value.masked_select(hit)  # (C x hits) of the covered pixels
+        if not bool(torch.isfinite(on_hits).all()):
+            raise DamagedFile(f"{path}: non-finite {name!r} values on covered pixels")
+        if name not in ("position", "normal") and bool((on_hits < 0).any()):
+            raise DamagedFile(f"{path}: negative {name!r} values on covered pixels")
+    return gbuffer
 
 
 def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> GBuffer:
@@ -215,7 +238,8 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None)
         with np.load(path, allow_pickle=False) as arrays:
             for name, channels in CHANNELS.items():
                 if name in arrays.files:
-                    array = torch.from_numpy(np.ascontiguousarray(arrays[name]))
+                    array = arrays[name]  # in native byte order, which torch needs
+                    array = torch.from_numpy(np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("=")))
                     dtype = torch.int64 if name == "face_id" else torch.float32
                     fields[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
             fields["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
@@ -224,4 +248,4 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None)
     for name, value in MATERIAL_DEFAULTS.items():
         if name not in fields:
             fields[name] = torch.full((1, CHANNELS[name], height, width), value)
-    return GBuffer(**fields)
+    return check_frame_values(GBuffer(**fields), path)

@@ -7,7 +7,6 @@ the scene reader, except ``convention``, which sets the default attenuation).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -15,7 +14,7 @@ from typing import Any
 import torch
 
 from ._checks import InputError, check_choice
-from ._json_values import check_object, json_type, number, rgb, vector3
+from ._json_values import LARGEST_INTENSITY, check_object, json_type, number, read_json_file, rgb, vector3
 from .lights import (
     LECTURE_ATTENUATION,
     OPENGL_ATTENUATION,
@@ -43,7 +42,7 @@ OPENGL_NO_CUTOFF = 180.0
 
 
 def _attenuation(value: Any, where: str) -> list[float]:
-    coefficients = vector3(value, where, minimum=0.0)
+    coefficients = vector3(value, where, minimum=0.0, largest=LARGEST_INTENSITY)
     if not any(coefficients):
         raise InputError(f"{where}: at least one of [a, b, c] must be positive")
     return coefficients
@@ -55,6 +54,8 @@ def _parse_light(entry: Any, where: str, convention: str) -> tuple[str, dict[str
         raise InputError(f"{where}: expected a light object, got {json_type(entry)}")
     if "type" not in entry:
         raise InputError(f"{where}: missing key 'type'")
+    if not isinstance(entry["type"], str):
+        raise InputError(f"{where}.type: expected a string (one of {', '.join(_KEYS)}), got {json_type(entry['type'])}")
     kind = _ALIASES.get(entry["type"], entry["type"])
     if kind not in _KEYS:
         raise InputError(f"{where}.type: unknown light type {entry['type']!r} (one of {', '.join(_KEYS)})")
@@ -142,10 +143,7 @@ def read_lights_json(source: str | os.PathLike | list | dict) -> tuple[list[list
     where = "lights"
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
-        try:
-            source = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(f"{path}: cannot read lights JSON ({error})") from None
+        source = read_json_file(path, "lights")
         where = f"{path}: lights"
     options: dict[str, Any] = {}
     if isinstance(source, dict):

@@ -21,7 +21,8 @@ from torch import Tensor
 from ._checks import InputError
 from ._numerics import unit_field
 from .raster import face_corners
-from .textures import check_gltf_references, file_material, obj_materials
+from .limits import check_limit
+from .textures import check_gltf_references, file_material, obj_materials, texture_pixel_limit
 
 if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
     import trimesh
@@ -156,7 +157,8 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     try:
         # Averaged normals: trimesh's default processing merges duplicated (seam) vertices,
         # as its users expect; the file's own normals: its vertices exactly as written.
-        loaded = trimesh.load(path, process=vertex_normals != "file")
+        with texture_pixel_limit():
+            loaded = trimesh.load(path, process=vertex_normals != "file")
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
     if isinstance(loaded, trimesh.Scene):
@@ -172,6 +174,7 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     parts = [(m, t) for m, t in parts if len(m.faces)]
     if not parts:
         raise InputError(f"{name}.path: {path} holds no triangle mesh")
+    check_limit("faces", sum(len(m.faces) for m, _ in parts), f"{name}.path: {path}: faces")
     if vertex_normals == "average":
         for mesh, _ in parts:
             consistent_winding(mesh)

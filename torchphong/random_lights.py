@@ -20,7 +20,6 @@ a lights file is.
 
 from __future__ import annotations
 
-import json
 import os
 import zlib
 from pathlib import Path
@@ -30,9 +29,10 @@ import numpy as np
 import torch
 
 from ._checks import InputError
-from ._json_values import check_object, json_type
+from ._json_values import check_object, json_type, read_json_file
 from .lights import Lights
 from .lights_file import parse_lights
+from .limits import check_limit
 from .reflection import CONVENTIONS
 
 
@@ -79,6 +79,7 @@ class RandomLights:
             raise InputError(f"{where}: expected a list of lights, got {json_type(entries)}")
         if count < 1:
             raise InputError(f"variants must be positive, got {count}")
+        check_limit("variants", count, "variants")
         if convention not in CONVENTIONS:
             raise InputError(f"{where}: convention must be one of {CONVENTIONS}, got {convention!r}")
         self.entries, self.count, self.seed, self.convention, self.where = entries, count, seed, convention, where
@@ -88,10 +89,7 @@ class RandomLights:
     def load(path: str | os.PathLike, *, count: int = 1, seed: int = 0, convention: str | None = None) -> RandomLights:
         """Read a spec file; ``convention`` overrides the file's own."""
         path = Path(path)
-        try:
-            document = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(f"{path}: cannot read random lights JSON ({error})") from None
+        document = read_json_file(path, "random lights")
         check_object(document, str(path), allowed=("lights", "convention"), required=("lights",))
         return RandomLights(document["lights"], count=count, seed=seed,
                             convention=convention or document.get("convention", "lecture"), where=f"{path}: lights")

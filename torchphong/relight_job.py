@@ -18,8 +18,10 @@ name and the seed; each image gets a ``.lights.json`` beside it with the lights 
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from ._atomic import atomic_output, remove_stale_partials
+from ._atomic import atomic_output, check_name_fits, remove_stale_partials
 from ._checks import DamagedFile, InputError
 from .compiled import light_count, run_stage
 from .exr_gbuffer import ChannelMapping
@@ -59,6 +61,8 @@ class Summary:
     failed: dict[str, str] = field(default_factory=dict)  # input path: why
 
 
+#: prctl's option that sends a signal to this process when its parent dies (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
 #: The G-buffer files a folder given as an input contributes.
 GBUFFER_SUFFIXES = (".npz", ".exr")
 
@@ -97,6 +101,19 @@ def plan_outputs(inputs: Sequence[os.PathLike | str], variants: int, outdir: Pat
     return frames, damaged
 
 
+def check_outdir(outdir: Path, frames: Sequence[Frame]) -> None:
+    """Raise unless the outputs of ``frames`` can be written in ``outdir`` (made if missing)."""
+    existing = next(folder for folder in (outdir, *outdir.parents) if folder.exists())
+    if not existing.is_dir():
+        raise InputError(f"-o: {outdir}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"-o: {outdir}: {existing} is not writable")
+    longest = max((path for frame in frames for path in frame.outputs), key=lambda p: len(os.fsencode(p.name)),
+                  default=None)
+    if longest is not None:
+        check_name_fits(longest, existing, "-o")
+
+
 def _batches(frames: list[Frame], batch_size: int) -> list[list[int]]:
     """Indices of consecutive groups of at most ``batch_size`` frames of one image size."""
     by_size: dict[tuple[int, int], list[int]] = {}
@@ -120,6 +137,13 @@ class FrameFiles(Dataset):
             return index, load_gbuffer(self.frames[index].source, self.mapping)
         except DamagedFile as error:
             return index, str(error)
+
+
+def _end_with_parent(worker: int) -> None:
+    """In a reader process: end when the job's process ends, even when it is killed outright
+    (Linux's parent-death signal; elsewhere the loader's own watchdog, which is slower)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def _as_list(items: list) -> list:
@@ -213,9 +237,8 @@ class RelightJob:
         if not shader.count:
             raise InputError("no light variants given")
         outdir = Path(outdir)
-        if outdir.exists() and not outdir.is_dir():
-            raise InputError(f"{outdir}: output path exists and is not a directory")
         frames, damaged = plan_outputs(inputs, shader.count, outdir, fmt, mapping)
+        check_outdir(outdir, frames)
         # Decided once: the outputs to write (all with --overwrite, else those not there yet).
         wanted = {path for frame in frames for path in frame.outputs if overwrite or not path.exists()}
         pending = [frame for frame in frames if wanted.intersection(frame.outputs)]
@@ -265,7 +288,7 @@ def run_relight(
                           mapping=mapping)
     pending, summary = job.pending, job.summary
     loader = DataLoader(FrameFiles(pending, mapping), batch_sampler=_batches(pending, batch_size),
-                        num_workers=workers, collate_fn=_as_list)
+                        num_workers=workers, collate_fn=_as_list, worker_init_fn=_end_with_parent)
     with tqdm(total=len(job.wanted), unit="image", disable=not progress, desc="relight") as bar:
         for items in loader:
             for index, failure in items:

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from .limits import check_limit
 from .gbuffer import GBuffer
 from .mesh import MeshBatch
 from .renderer import GBUFFER_FIELDS, SHADING_MODES, Renderer, gbuffer_from_fragments
@@ -44,6 +45,7 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
         samples_per_pixel: ``s * s`` samples on a regular grid in each pixel, averaged (a
             box filter): the image is rendered ``s`` times larger and average-pooled.
     """
+    check_limit("pixels", scene.width * scene.height * samples_per_pixel, "samples_per_pixel: pixels to render")
     side = samples_per_side(samples_per_pixel)
     renderer, meshes = _setup(scene, shading, device, dtype)
     image = renderer(meshes, scene.camera, scene.height * side, scene.width * side)

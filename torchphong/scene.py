@@ -7,17 +7,17 @@ anything is rendered or written.
 from __future__ import annotations
 
 import inspect
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ._checks import InputError
-from ._json_values import check_object, json_type, matrix4, number, rgb, vector3
+from ._json_values import check_object, json_type, matrix4, number, read_json_file, rgb, vector3
 from .camera import PROJECTIONS, Camera
 from .lights import Lights
 from .lights_file import parse_lights
+from .limits import check_limit
 from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
 from .reflection import CONVENTIONS
 from .specular_power import SPECULAR_POWERS
@@ -99,6 +99,8 @@ def _primitive(entry: dict, where: str) -> trimesh.Trimesh:
         raise InputError(f"{where}.primitive: unknown primitive {name!r} (one of {', '.join(PRIMITIVES)})")
     import trimesh.creation  # here, not at import: it costs a second of start-up
 
+    if name == "icosphere" and isinstance(entry.get("subdivisions"), int):  # 20 faces, x4 per subdivision
+        check_limit("faces", 20 * 4 ** min(max(entry["subdivisions"], 0), 64), f"{where}.subdivisions: faces")
     create = getattr(trimesh.creation, name)
     parameters = [p for p, spec in inspect.signature(create).parameters.items()
                   if spec.kind not in (spec.VAR_KEYWORD, spec.VAR_POSITIONAL) and p != "transform"]
@@ -110,6 +112,7 @@ def _primitive(entry: dict, where: str) -> trimesh.Trimesh:
         raise InputError(f"{where}: trimesh.creation.{name}({arguments}) failed: {error}") from None
     if len(mesh.faces) == 0:
         raise InputError(f"{where}: trimesh.creation.{name}({arguments}) made no faces")
+    check_limit("faces", len(mesh.faces), f"{where}: faces")
     return mesh
 
 
@@ -153,6 +156,7 @@ def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
     image = dict(IMAGE_DEFAULTS, **check_object(document.get("image", {}), "image", allowed=IMAGE_DEFAULTS))
     width = _integer(image["width"], "image.width", minimum=1)
     height = _integer(image["height"], "image.height", minimum=1)
+    check_limit("pixels", width * height, "image: width x height")
     background = tuple(rgb(image["background"], "image.background"))
     camera = dict(CAMERA_DEFAULTS, **check_object(document.get("camera", {}), "camera", allowed=CAMERA_DEFAULTS))
     # Types here; ranges (near < far, fov_y, eye != target, ...) in Camera.look_at.
@@ -186,10 +190,7 @@ def load_scene(source: str | os.PathLike | dict) -> Scene:
     if isinstance(source, dict):
         return parse_scene(source)
     path = Path(source)
-    try:
-        document = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{path}: cannot read scene JSON ({error})") from None
+    document = read_json_file(path, "scene")
     try:
         return parse_scene(document, base=path.parent)
     except InputError as error:

@@ -18,8 +18,10 @@ error naming both, where trimesh alone would drop it silently.
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ._checks import InputError
+from .limits import check_limit, maximum
 from .raster import Fragments, covered, interpolate_at, scatter_hits
 
 #: The MTL texture maps read, and the material term each one multiplies.
@@ -51,10 +54,27 @@ def _open_image(path: Path, where: str) -> Tensor:
     from PIL import Image
 
     try:
-        with Image.open(path) as image:
+        with Image.open(path) as image:  # the header only, so far
+            check_limit("texture_pixels", image.width * image.height, f"{where}: texture {path}")
             return linear_texture(image, where)
     except OSError as error:
         raise InputError(f"{where}: cannot read texture {path} ({error})") from None
+
+
+@contextlib.contextmanager
+def texture_pixel_limit() -> Iterator[None]:
+    """Within: Pillow refuses images of more than the ``texture_pixels`` limit (it raises
+    ``DecompressionBombError`` from twice its ``MAX_IMAGE_PIXELS``) before decoding them."""
+    from PIL import Image
+
+    before = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = maximum("texture_pixels") // 2
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            yield
+    finally:
+        Image.MAX_IMAGE_PIXELS = before
 
 
 def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
@@ -107,8 +127,14 @@ def check_gltf_references(path: Path, where: str) -> None:
         document = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise InputError(f"{where}.path: cannot read glTF {path} ({error})") from None
+    except RecursionError:
+        raise InputError(f"{where}.path: cannot read glTF {path} (nested too deeply)") from None
+    if not isinstance(document, dict):
+        raise InputError(f"{where}.path: {path} is not a glTF document (its JSON is not an object)")
     for kind in ("buffers", "images"):
-        for item in document.get(kind, []) if isinstance(document, dict) else []:
+        if not isinstance(document.get(kind, []), list):
+            raise InputError(f"{where}.path: {path}: glTF {kind!r} must be a list")
+        for item in document.get(kind, []):
             uri = item.get("uri") if isinstance(item, dict) else None
             if isinstance(uri, str) and not uri.startswith("data:") and not (path.parent / uri).is_file():
                 raise InputError(f"{where}.path: {path} names {kind[:-1]} {path.parent / uri}, which does not exist")
