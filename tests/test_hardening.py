@@ -284,3 +284,36 @@ def test_fuzzed_gbuffers_relight_or_fail_cleanly(name, array, tmp_path_factory, 
     else:
         assert status in (0, 1)
         assert (folder / "out" / "f.png").exists() == (status == 0)
+
+
+@pytest.mark.parametrize("mtl_line, obj_line, named", [
+    ("newmtl m\nKd 1 1 1\n", "mtllib ../outside/lib.mtl", "material library"),
+    ("newmtl m\nmap_Kd ../outside/tex.png\n", "mtllib lib.mtl", "texture"),
+])
+def test_mesh_files_name_only_files_in_their_folder_tree(mtl_line, obj_line, named, tmp_path, monkeypatch):
+    """A mesh's material library and textures must lie beside it (or below), unless allowed."""
+    from PIL import Image
+
+    from torchphong.mesh import load_mesh_file
+
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "asset").mkdir()
+    for folder in ("outside", "asset"):
+        (tmp_path / folder / "lib.mtl").write_text(mtl_line)
+        Image.fromarray(np.full((2, 2, 3), 200, np.uint8)).save(tmp_path / folder / "tex.png")
+    obj = tmp_path / "asset" / "quad.obj"
+    obj.write_text(f"{obj_line}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    with pytest.raises(tp.InputError, match=f"names {named} .*outside its folder.*TORCHPHONG_ASSETS_ANYWHERE"):
+        load_mesh_file(obj)
+    monkeypatch.setenv("TORCHPHONG_ASSETS_ANYWHERE", "1")
+    assert len(load_mesh_file(obj)) == 1
+
+
+def test_an_mtl_line_that_does_not_parse_is_not_echoed(tmp_path):
+    from torchphong.mesh import load_mesh_file
+
+    (tmp_path / "lib.mtl").write_text("newmtl m\nKd secret-content here\n")
+    (tmp_path / "q.obj").write_text("mtllib lib.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl m\nf 1 2 3\n")
+    with pytest.raises(tp.InputError, match="line 2: Kd needs a number") as error:
+        load_mesh_file(tmp_path / "q.obj")
+    assert "secret" not in str(error.value)

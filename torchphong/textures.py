@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -77,6 +78,19 @@ def texture_pixel_limit() -> Iterator[None]:
         Image.MAX_IMAGE_PIXELS = before
 
 
+#: Set to 1 to let a mesh file name material libraries and textures outside its own folder tree.
+ANYWHERE = "TORCHPHONG_ASSETS_ANYWHERE"
+
+
+def _beside(named: Path, mesh: Path, where: str, what: str) -> Path:
+    """``named``, a file that the mesh file ``mesh`` names, if it lies in ``mesh``'s folder tree
+    (a scene's assets stay where the scene is) or ``TORCHPHONG_ASSETS_ANYWHERE=1`` allows it."""
+    if os.environ.get(ANYWHERE) != "1" and not named.resolve().is_relative_to(mesh.parent.resolve()):
+        raise InputError(f"{where}.path: {mesh} names {what} {named}, outside its folder "
+                         f"(set {ANYWHERE}=1 to allow that)")
+    return named
+
+
 def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
     """The materials of an OBJ's MTL libraries: ``{name: {"values": {...}, "maps": {key: path}}}``,
     read here at full precision (trimesh keeps 8-bit colours, and drops a library it cannot
@@ -90,7 +104,7 @@ def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
         words = line.split()
         if len(words) < 2 or words[0] != "mtllib":
             continue
-        library = path.parent / line.split(None, 1)[1].strip()
+        library = _beside(path.parent / line.split(None, 1)[1].strip(), path, where, "material library")
         if not library.is_file():
             raise InputError(f"{where}.path: {path} names material library {library}, which does not exist")
         current = None
@@ -104,7 +118,7 @@ def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
             elif current is None or len(mtl_words) < 2:
                 continue
             elif key in MTL_MAPS:
-                texture = library.parent / mtl_words[-1]  # options (-s, -o, ...) come first
+                texture = _beside(library.parent / mtl_words[-1], path, where, "texture")  # options come first
                 if not texture.is_file():
                     raise InputError(f"{where}.path: {library} line {number} names texture {texture}, "
                                      "which does not exist")
@@ -113,8 +127,8 @@ def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
                 try:
                     numbers = [float(w) for w in mtl_words[1:4]]
                 except ValueError:
-                    raise InputError(f"{where}.path: {library} line {number}: {mtl_line.strip()!r} is not "
-                                     "a number or an RGB triple") from None
+                    raise InputError(f"{where}.path: {library} line {number}: {mtl_words[0]} needs a number "
+                                     "or an RGB triple") from None
                 name = _MTL_VALUES[key]
                 # "Ks r [g b]": g and b default to r.
                 current["values"][name] = numbers[0] if name == "shininess" else (numbers + numbers[:1] * 2)[:3]
@@ -136,7 +150,8 @@ def check_gltf_references(path: Path, where: str) -> None:
             raise InputError(f"{where}.path: {path}: glTF {kind!r} must be a list")
         for item in document.get(kind, []):
             uri = item.get("uri") if isinstance(item, dict) else None
-            if isinstance(uri, str) and not uri.startswith("data:") and not (path.parent / uri).is_file():
+            if isinstance(uri, str) and not uri.startswith("data:") and \
+                    not _beside(path.parent / uri, path, where, kind[:-1]).is_file():
                 raise InputError(f"{where}.path: {path} names {kind[:-1]} {path.parent / uri}, which does not exist")
 
 
