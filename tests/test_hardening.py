@@ -317,3 +317,24 @@ def test_an_mtl_line_that_does_not_parse_is_not_echoed(tmp_path):
     with pytest.raises(tp.InputError, match="line 2: Kd needs a number") as error:
         load_mesh_file(tmp_path / "q.obj")
     assert "secret" not in str(error.value)
+
+
+def test_a_resumed_job_takes_the_path_of_the_whole_job(folder, monkeypatch):
+    """Compiled and eager shading differ in the last bits, so a resumed job must decide as its
+    first run did: by the whole job's work, however much of it is done."""
+    from torchphong import relight_job
+
+    decided = []
+    real = relight_job.run_stage
+    monkeypatch.setattr(relight_job, "run_stage", lambda *a, work, **k: decided.append(work) or real(*a, work=work, **k))
+    for k in range(3):
+        (folder / f"f{k}.npz").write_bytes((folder / "good.npz").read_bytes())
+    inputs = [str(folder / f"f{k}.npz") for k in range(3)]
+    lights = tp.load_light_variants(LIGHTS)
+    relight_job.run_relight(inputs[:1], lights, folder / "out", fmt="npy", progress=False)
+    relight_job.run_relight(inputs, lights, folder / "out", fmt="npy", progress=False)  # resumes: 2 to do
+    fresh = folder / "fresh"
+    relight_job.run_relight(inputs, lights, fresh, fmt="npy", progress=False)
+    assert decided[1] == decided[-1] == 3 * 8 * 8 * 1  # 3 frames of 8x8, 1 light, done or not
+    for k in range(3):
+        assert (folder / "out" / f"f{k}.npy").read_bytes() == (fresh / f"f{k}.npy").read_bytes()

@@ -247,9 +247,9 @@ class RelightJob:
             remove_stale_partials(path)
             if shader.random is not None:
                 remove_stale_partials(_sidecar(path))
-        # The whole job's pixel-lights, for the compile-or-not decision (an upper bound: array headers).
-        shader.work = sum(len(wanted.intersection(f.outputs)) * f.size[0] * f.size[1]
-                          for f in pending) * shader.light_count()
+        # The whole job's pixel-lights, done or not, for the compile-or-not decision: a resumed
+        # job takes the path its first run took, so its outputs are the same bytes.
+        shader.work = sum(len(f.outputs) * f.size[0] * f.size[1] for f in frames) * shader.light_count()
         summary = Summary(skipped=sum(len(f.outputs) for f in frames) - len(wanted), failed=dict(damaged))
         return RelightJob(frames, wanted, pending, summary)
 
