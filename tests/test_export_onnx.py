@@ -230,3 +230,21 @@ def test_highlights_write_no_subnormal_numbers(tmp_path):
     assert ((exact > 0) & (exact < tiny)).sum() > 100  # the tail is there to be written
     assert not ((rgb != 0) & (np.abs(rgb) < tiny)).any()
     np.testing.assert_allclose(rgb, exact, atol=1e-4, rtol=0)
+
+
+def test_two_sided_models_flip_normals_that_face_away(tmp_path):
+    """Two-sided shading of normals turned away from the eye is the shading of the normals
+    themselves (seen from outside, a closed sphere has none turned away, so flip them all);
+    the one-sided model of the same scene shades them differently."""
+    scene = {"image": {"width": 24, "height": 20}, "meshes": [MESH], "lights": LIGHTS}
+    _, gbuffer = tp.render_with_gbuffer(tp.load_scene(scene), shading="phong")
+    flipped = gbuffer.replace(normal=-gbuffer.normal)
+    images = {}
+    for two_sided in (True, False):
+        model = export_shading(tp.load_scene({**scene, "two_sided": two_sided}), tmp_path / f"{two_sided}.onnx")
+        for name, g in (("front", gbuffer), ("flipped", flipped)):
+            inputs = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(g))}
+            images[two_sided, name] = run_onnxruntime(tmp_path / f"{two_sided}.onnx", inputs)
+    np.testing.assert_allclose(images[True, "flipped"], images[True, "front"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(images[False, "front"], images[True, "front"], rtol=0, atol=1e-5)
+    assert np.abs(images[False, "flipped"] - images[True, "front"]).max() > 0.1

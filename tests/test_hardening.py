@@ -338,3 +338,20 @@ def test_a_resumed_job_takes_the_path_of_the_whole_job(folder, monkeypatch):
     assert decided[1] == decided[-1] == 3 * 8 * 8 * 1  # 3 frames of 8x8, 1 light, done or not
     for k in range(3):
         assert (folder / "out" / f"f{k}.npy").read_bytes() == (fresh / f"f{k}.npy").read_bytes()
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_partial(tmp_path, monkeypatch):
+    """Written beside the target and renamed: a write that fails half-way changes nothing."""
+    from torchphong import image_io
+
+    target = tmp_path / "image.npy"
+    target.write_bytes(b"the previous image")
+
+    def fails_half_way(f, array):
+        f.write(b"half an image")
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(image_io.np, "save", fails_half_way)
+    with pytest.raises(OSError, match="no space"):
+        image_io.write_image(target, torch.zeros(3, 2, 2))
+    assert target.read_bytes() == b"the previous image" and sorted(os.listdir(tmp_path)) == ["image.npy"]

@@ -135,3 +135,27 @@ def test_phong_render_reads_no_maps_for_terms_no_mesh_has():
     assert renderer.shading.specialized(material_terms=meshes.material_terms).requires == ("position", "normal", "mask", "kd")
     image, gbuffer = tp.render_with_gbuffer(scene)
     torch.testing.assert_close(image, tp.relight(gbuffer, scene.lights, background=scene.background))
+
+
+def test_flat_shading_evaluates_each_triangle_at_its_centroid(tmp_path):
+    """Under a point light, with a highlight and per-vertex colours, each flat triangle is
+    the float64 reference at its centroid, with its geometric normal and the mean of its
+    corners' colours (none of which the corners themselves give)."""
+    from . import reference
+
+    colours = np.array([[51, 102, 204], [204, 51, 102], [102, 204, 51]]) / 255.0  # exact in 8 bits
+    corners = np.array([[-1.5, -1.0, 0.0], [1.5, -1.0, 0.5], [0.0, 1.2, -0.3]])
+    (tmp_path / "triangle.obj").write_text("".join(f"v {' '.join(map(str, p))} {' '.join(map(str, c))}\n"
+                                                   for p, c in zip(corners, colours)) + "f 1 2 3\n")
+    lights = [{"type": "point", "position": [0.8, 0.5, 1.2], "color": 2.0}]
+    scene = _scene(meshes=[{"path": str(tmp_path / "triangle.obj"), "material": {"ks": 0.5, "shininess": 8}}],
+                   lights=lights)
+    image, gbuffer = tp.render_with_gbuffer(scene, shading="flat", dtype=torch.float64)
+    normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+    expected = reference.shade(corners.mean(axis=0)[None], (normal / np.linalg.norm(normal))[None],
+                               np.array(SCENE["camera"]["eye"], np.float64), np.zeros((1, 3)),
+                               colours.mean(axis=0)[None], np.full((1, 3), 0.5), np.array([8.0]), lights)[0]
+    hit = gbuffer.mask[0, 0] > 0.5
+    assert hit.sum() > 20
+    torch.testing.assert_close(image[0].permute(1, 2, 0)[hit], torch.from_numpy(expected).expand(int(hit.sum()), 3),
+                               rtol=1e-9, atol=1e-12)
