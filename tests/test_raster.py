@@ -141,11 +141,17 @@ def test_top_left_rule_on_exact_ties():
     assert coverage.sum() == 16
     rows, cols = torch.nonzero(coverage, as_tuple=True)
     assert cols.min() == 0 and cols.max() == 3
+    # World y = -3.5 .. 0.5 is rows 7 .. 3 (row 0 at the top): the top row 3 is kept, the bottom row 7 dropped.
+    assert rows.min() == 3 and rows.max() == 6
 
 
-def test_near_plane_clips_instead_of_dropping(drawn_by):
-    """A triangle crossing the near plane draws exactly its part beyond near."""
-    vertices = np.array([[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]])  # one corner behind the eye's near
+@pytest.mark.parametrize("vertices", [
+    [[-3.0, -2.0, 2.5], [3.0, -2.0, 2.5], [0.0, 2.5, -4.0]],  # two corners nearer than near: a triangle remains
+    [[-3.0, -2.0, -4.0], [3.0, -2.0, -4.0], [0.0, 2.5, 2.5]],  # one corner nearer: a quad remains, two triangles
+], ids=["two-near", "one-near"])
+def test_near_plane_clips_instead_of_dropping(vertices, drawn_by):
+    """A triangle crossing the near plane draws exactly its part beyond near (against ray casting)."""
+    vertices = np.array(vertices)
     spec = dict(eye=[0, 0, 3.0], target=[0, 0, 0], up=[0, 1, 0], fov_y=90.0)
     height, width = 40, 40
     fragments = rasterize_meshes(_batch(vertices, [[0, 1, 2]]), _camera(spec, height, width, near=1.0), height, width)
