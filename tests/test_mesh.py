@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -20,6 +22,19 @@ def test_average_vertex_normals_are_normalised_face_averages():
         adjacent = per_face[(faces == v).any(dim=1)]
         expected = adjacent.sum(0) / adjacent.sum(0).norm()
         torch.testing.assert_close(normals[v], expected)
+
+
+def test_vertex_normals_are_plain_averages_of_unit_face_normals_welded():
+    """Closed form: a vertex shared by a small face (normal +z) and a face 14x its area
+    (normal at 45 degrees) gets the bisector, at 22.5 degrees, not the area-weighted
+    direction; its duplicate at the same position gets the same normal."""
+    vertices = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -10, 10], [0, 0, 0]], dtype=torch.float64)
+    faces = torch.tensor([[0, 1, 2], [4, 3, 1]])  # the second face uses the duplicate of vertex 0
+    normals = average_vertex_normals(vertices, faces)
+    bisector = torch.tensor([0.0, math.sin(math.pi / 8), math.cos(math.pi / 8)], dtype=torch.float64)
+    torch.testing.assert_close(normals[0], bisector)
+    torch.testing.assert_close(normals[4], bisector)
+    torch.testing.assert_close(normals[2], torch.tensor([0.0, 0, 1], dtype=torch.float64))  # one face only
 
 
 def test_face_normals_of_degenerate_faces_are_zero():
