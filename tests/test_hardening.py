@@ -355,3 +355,18 @@ def test_a_failed_write_leaves_the_old_file_and_no_partial(tmp_path, monkeypatch
     with pytest.raises(OSError, match="no space"):
         image_io.write_image(target, torch.zeros(3, 2, 2))
     assert target.read_bytes() == b"the previous image" and sorted(os.listdir(tmp_path)) == ["image.npy"]
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32, torch.float64])
+@pytest.mark.parametrize("coefficients", [[0, 0, 1e-30], [1e-20, 0, 0], [0, 1e-25, 0]])
+def test_light_gradients_stay_finite_at_the_smallest_attenuation_denominators(dtype, coefficients):
+    """1 / x has the gradient -1 / x^2, which overflows float32 below x ~ 1e-19: it saturates."""
+    gbuffer = tp.sphere_gbuffer(height=8, width=8).to(dtype=dtype)
+    lights = tp.load_lights([{"type": "point", "position": [0, 0, 1.5], "color": 1e-12,
+                              "attenuation": coefficients}])
+    lights.point.learn("position")
+    image = tp.relight(gbuffer, lights)
+    image.float().sum().backward()
+    assert torch.isfinite(lights.point.position.grad).all()
+    if dtype != torch.float16:  # 1e-12 x 1e30 is beyond float16 (65504), whatever the code
+        assert torch.isfinite(image).all()

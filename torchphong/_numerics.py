@@ -67,6 +67,31 @@ def step(x: Tensor) -> Tensor:
     return torch.ceil((x * scale).clamp(0.0, 1.0))
 
 
+class _SaturatingReciprocal(torch.autograd.Function):
+    """``1 / x`` for ``x >= tiny``, whose gradient ``-g / x^2`` saturates at the dtype's largest
+    finite value: below ``x ~ 1e-19`` in float32 it would overflow to infinity (and a NaN
+    where it meets a zero)."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        return 1.0 / x
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (reciprocal,) = ctx.saved_tensors
+        largest = torch.finfo(reciprocal.dtype).max
+        return (-(grad * reciprocal).clamp(-largest, largest) * reciprocal).clamp(-largest, largest)
+
+
+def reciprocal(x: Tensor, *, safe_gradients: bool = True) -> Tensor:
+    """``1 / x`` for ``x >= finfo.tiny``, with a finite gradient everywhere when ``safe_gradients``."""
+    return _SaturatingReciprocal.apply(x) if safe_gradients else 1.0 / x
+
+
 def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor, Tensor]:
     """Unit vector, length and squared length of ``v``.
 

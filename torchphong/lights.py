@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_lights
-from ._numerics import one_minus_cosine, power_of_cosine, step, unit, unit_and_length
+from ._numerics import one_minus_cosine, power_of_cosine, reciprocal, step, unit, unit_and_length
 from .vectors import Vectors
 
 #: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
@@ -65,7 +65,7 @@ def offset_to(position: Tensor, points: Vectors) -> Vectors:
 
 
 def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
-                known: tuple[float, float, float] | None = None) -> Tensor:
+                known: tuple[float, float, float] | None = None, safe_gradients: bool = True) -> Tensor:
     """Distance attenuation ``1 / (a + b d + c d^2)``.
 
     The denominator is clamped at the dtype's smallest normal number, so a light sitting on
@@ -80,6 +80,8 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
             a product by 1, nor the clamp when ``a`` alone keeps the denominator above it,
             and with ``b = c = 0`` the factor is one number. The sum is taken in the same
             order, so the values are the same.
+        safe_gradients: False for the fast form (see :func:`~torchphong._numerics.gradients_needed`);
+            True keeps the gradient finite down to the smallest denominators.
 
     Examples:
         >>> d = torch.tensor([[[0.0, 1.0, 2.0]]])
@@ -93,8 +95,8 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
     else:
         denominator = _known_denominator(distance, distance_sq, known)
         if known[0] >= tiny and min(known[1:]) >= 0:
-            return 1.0 / denominator  # at least a >= tiny already: the clamp would change nothing
-    return 1.0 / denominator.clamp_min(tiny)
+            return reciprocal(denominator, safe_gradients=safe_gradients)  # a >= tiny: no clamp needed
+    return reciprocal(denominator.clamp_min(tiny), safe_gradients=safe_gradients)
 
 
 def _known_denominator(distance: Tensor, distance_sq: Tensor, known: tuple[float, float, float]) -> Tensor:
@@ -305,7 +307,8 @@ class PointLights(LightGroup):
         to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points),
                                                           safe_gradients=safe_gradients)
         known = None if self.known_attenuation is None else self.known_attenuation[k]
-        return to_light, attenuation(distance, distance_sq, self.attenuation[:, k], known=known)
+        return to_light, attenuation(distance, distance_sq, self.attenuation[:, k], known=known,
+                                     safe_gradients=safe_gradients)
 
     def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
         """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
