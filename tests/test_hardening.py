@@ -370,3 +370,16 @@ def test_light_gradients_stay_finite_at_the_smallest_attenuation_denominators(dt
     assert torch.isfinite(lights.point.position.grad).all()
     if dtype != torch.float16:  # 1e-12 x 1e30 is beyond float16 (65504), whatever the code
         assert torch.isfinite(image).all()
+
+
+@pytest.mark.parametrize("length", [1e-30, 1e-19, 1e19, 1e30, 3e38])
+def test_normals_of_any_finite_length_shade_as_unit_normals_in_both_forms(length):
+    """Scaled by their largest component before squaring: no overflow beyond 1.8e19, no
+    underflow below 1.1e-19 in float32, and the gradient (safe) and fast forms agree."""
+    lights = tp.load_lights([{"type": "point", "position": [1, 1, 3], "color": 5}, {"type": "ambient", "color": 0.1}])
+    gbuffer = tp.sphere_gbuffer(height=6, width=6, ka=(0.3,) * 3, ks=(0.5,) * 3, shininess=10.0, dtype=torch.float32)
+    unit_image = tp.relight(gbuffer, lights, compile=False)
+    for gradients in (False, True):
+        normal = (gbuffer.normal * length).requires_grad_(gradients)
+        image = tp.relight(gbuffer.replace(normal=normal), lights, compile=False)
+        torch.testing.assert_close(image.detach(), unit_image, rtol=0, atol=1e-6)

@@ -135,6 +135,23 @@ def _over_clamped_length(v: Vectors, length_sq: Tensor) -> tuple[Vectors, Tensor
     return Vectors(v.x / length, v.y / length, v.z / length), length
 
 
+def unit_direction(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
+    """Unit vectors of ``v`` whatever their finite length: divided by their largest component
+    first, so that the squared length neither overflows (beyond ~1.8e19 in float32) nor
+    underflows (below ~1.1e-19), and both forms agree on every non-zero vector; zero vectors
+    map to 0. For normals read from files, which may have any length."""
+    largest = torch.maximum(torch.maximum(v.x.abs(), v.y.abs()), v.z.abs())
+    if safe_gradients:
+        nonzero = largest > 0
+        scale = torch.where(nonzero, largest, torch.ones_like(largest))
+        zero = torch.zeros((), dtype=v.dtype, device=v.device)
+        scaled = Vectors(*(torch.where(nonzero, c / scale, zero) for c in (v.x, v.y, v.z)))
+    else:  # a zero vector divides to 0 by the smallest subnormal number
+        scale = largest.clamp_min(torch.finfo(v.dtype).smallest_normal * torch.finfo(v.dtype).eps)
+        scaled = Vectors(v.x / scale, v.y / scale, v.z / scale)
+    return unit(scaled, safe_gradients=safe_gradients)
+
+
 def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
     """Unit vectors, zero-length vectors mapped to 0 (see :func:`unit_and_length`; the fast
     form computes no length beside them)."""

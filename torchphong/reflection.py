@@ -25,7 +25,8 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, check_vectors
-from ._numerics import compute_dtype, gradients_needed, is_exporting, one_minus_cosine, step, unit, unit_and_length
+from ._numerics import (compute_dtype, gradients_needed, is_exporting, one_minus_cosine, step, unit, unit_and_length,
+                        unit_direction)
 from .lights import DirectionalLights, LightGroup, Lights, per_point, vector_per_point
 from .materials import PhongMaterial
 from .specular_power import SPECULAR_POWERS
@@ -181,7 +182,7 @@ def phong_illumination(
     opengl = convention == "opengl"
     out_dtype = normal.dtype
     safe = gradients_needed([position, normal, eye, *material.buffers(), *lights.buffers(), *lights.parameters()])
-    n = unit(Vectors.of(normal.to(compute_dtype(out_dtype))), safe_gradients=safe)
+    n = unit_direction(Vectors.of(normal.to(compute_dtype(out_dtype))), safe_gradients=safe)
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None
     terms = [name for name, value in (("ka", ka), ("kd", kd), ("ks", ks)) if value is not None]
