@@ -67,6 +67,31 @@ def step(x: Tensor) -> Tensor:
     return torch.ceil((x * scale).clamp(0.0, 1.0))
 
 
+class _SaturatingReciprocal(torch.autograd.Function):
+    """``1 / x`` for ``x >= tiny``, whose gradient ``-g / x^2`` saturates at the dtype's largest
+    finite value: below ``x ~ 1e-19`` in float32 it would overflow to infinity (and a NaN
+    where it meets a zero)."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        return 1.0 / x
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (reciprocal,) = ctx.saved_tensors
+        largest = torch.finfo(reciprocal.dtype).max
+        return (-(grad * reciprocal).clamp(-largest, largest) * reciprocal).clamp(-largest, largest)
+
+
+def reciprocal(x: Tensor, *, safe_gradients: bool = True) -> Tensor:
+    """``1 / x`` for ``x >= finfo.tiny``, with a finite gradient everywhere when ``safe_gradients``."""
+    return _SaturatingReciprocal.apply(x) if safe_gradients else 1.0 / x
+
+
 def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor, Tensor]:
     """Unit vector, length and squared length of ``v``.
 
@@ -108,6 +133,23 @@ def _over_clamped_length(v: Vectors, length_sq: Tensor) -> tuple[Vectors, Tensor
     """The fast form's ``v / sqrt(max(|v|^2, tiny))`` (0 for a zero vector), and that divisor."""
     length = torch.sqrt(length_sq.clamp_min(_tiny(v)))
     return Vectors(v.x / length, v.y / length, v.z / length), length
+
+
+def unit_direction(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
+    """Unit vectors of ``v`` whatever their finite length: divided by their largest component
+    first, so that the squared length neither overflows (beyond ~1.8e19 in float32) nor
+    underflows (below ~1.1e-19), and both forms agree on every non-zero vector; zero vectors
+    map to 0. For normals read from files, which may have any length."""
+    largest = torch.maximum(torch.maximum(v.x.abs(), v.y.abs()), v.z.abs())
+    if safe_gradients:
+        nonzero = largest > 0
+        scale = torch.where(nonzero, largest, torch.ones_like(largest))
+        zero = torch.zeros((), dtype=v.dtype, device=v.device)
+        scaled = Vectors(*(torch.where(nonzero, c / scale, zero) for c in (v.x, v.y, v.z)))
+    else:  # a zero vector divides to 0 by the smallest subnormal number
+        scale = largest.clamp_min(torch.finfo(v.dtype).smallest_normal * torch.finfo(v.dtype).eps)
+        scaled = Vectors(v.x / scale, v.y / scale, v.z / scale)
+    return unit(scaled, safe_gradients=safe_gradients)
 
 
 def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
