@@ -372,14 +372,60 @@ def test_light_gradients_stay_finite_at_the_smallest_attenuation_denominators(dt
         assert torch.isfinite(image).all()
 
 
-@pytest.mark.parametrize("length", [1e-30, 1e-19, 1e19, 1e30, 3e38])
-def test_normals_of_any_finite_length_shade_as_unit_normals_in_both_forms(length):
-    """Scaled by their largest component before squaring: no overflow beyond 1.8e19, no
-    underflow below 1.1e-19 in float32, and the gradient (safe) and fast forms agree."""
+NORMAL_TOLERANCE = {torch.float16: 2e-2, torch.bfloat16: 5e-2, torch.float32: 1e-6, torch.float64: 1e-12}
+
+
+@pytest.mark.parametrize("dtype", sorted(NORMAL_TOLERANCE, key=str))
+@pytest.mark.parametrize("scale", ["tiny", "1e-19", "1e19", "huge"])
+def test_normals_of_any_finite_length_shade_as_unit_normals_in_both_forms(dtype, scale):
+    """Scaled by their largest component before squaring: no overflow (beyond 1.8e19 in
+    float32) and no underflow (below 1.1e-19), and the gradient (safe) and fast forms agree,
+    from a thousand times the dtype's smallest normal number to a thousandth of its largest."""
+    info = torch.finfo(dtype)
+    length = {"tiny": info.tiny * 1e3, "huge": info.max / 1e3}[scale] if scale in ("tiny", "huge") else float(scale)
+    if not info.tiny * 1e3 <= length <= info.max / 1e3:
+        pytest.skip(f"{dtype} cannot hold a normal {scale} long")
     lights = tp.load_lights([{"type": "point", "position": [1, 1, 3], "color": 5}, {"type": "ambient", "color": 0.1}])
-    gbuffer = tp.sphere_gbuffer(height=6, width=6, ka=(0.3,) * 3, ks=(0.5,) * 3, shininess=10.0, dtype=torch.float32)
+    gbuffer = tp.sphere_gbuffer(height=6, width=6, ka=(0.3,) * 3, ks=(0.5,) * 3, shininess=10.0).to(dtype=dtype)
     unit_image = tp.relight(gbuffer, lights, compile=False)
     for gradients in (False, True):
-        normal = (gbuffer.normal * length).requires_grad_(gradients)
+        normal = (gbuffer.normal.double() * length).to(dtype).requires_grad_(gradients)
         image = tp.relight(gbuffer.replace(normal=normal), lights, compile=False)
-        torch.testing.assert_close(image.detach(), unit_image, rtol=0, atol=1e-6)
+        torch.testing.assert_close(image.detach(), unit_image, rtol=0, atol=NORMAL_TOLERANCE[dtype])
+
+
+def test_a_full_disk_while_writing_is_one_line(folder, capsys, monkeypatch):
+    """An OSError while writing (a full disk, a read-only file system) is one line and exit 2;
+    nothing partial is left."""
+    from torchphong import image_io
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device", "out/good.npy")
+
+    monkeypatch.setattr(image_io.np, "save", full)
+    assert cli.main(["relight", "good.npz", "--lights", "lights.json", "-o", "out", "--format", "npy", "--quiet"]) == 2
+    assert "No space left on device" in one_line_error(capsys, "relight")
+    assert os.listdir(folder / "out") == []
+
+
+@pytest.mark.parametrize("matrix", [np.zeros((4, 4)), np.full((4, 4), np.inf)], ids=["singular", "infinite"])
+def test_an_exr_whose_world_to_camera_cannot_be_inverted_is_damaged(matrix, folder, capsys):
+    OpenEXR = pytest.importorskip("OpenEXR")
+    arrays = dict(np.load(folder / "good.npz"))
+    channels = {f"P.{c}": arrays["position"][..., i] for i, c in enumerate("XYZ")}
+    channels.update({f"N.{c}": arrays["normal"][..., i] for i, c in enumerate("XYZ")})
+    channels["A"] = arrays["mask"][..., 0]
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "worldToCamera": matrix.astype(np.float32)}
+    OpenEXR.File(header, {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}).write(
+        str(folder / "bad.exr"))
+    assert cli.main(["relight", "bad.exr", "good.npz", "--lights", "lights.json", "-o", "out", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "bad.exr" in err and "worldToCamera" in err and "Traceback" not in err
+    assert sorted(os.listdir(folder / "out")) == ["good.png"]
+
+
+def test_a_truncated_exr_is_damaged(folder, capsys):
+    (folder / "cut.exr").write_bytes(b"v/1\x01\x02\x00\x00\x00channels\x00chlist\x00")
+    assert cli.main(["relight", "cut.exr", "good.npz", "--lights", "lights.json", "-o", "out", "--quiet"]) == 1
+    assert "cut.exr" in capsys.readouterr().err

@@ -139,7 +139,13 @@ def unit_direction(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
     """Unit vectors of ``v`` whatever their finite length: divided by their largest component
     first, so that the squared length neither overflows (beyond ~1.8e19 in float32) nor
     underflows (below ~1.1e-19), and both forms agree on every non-zero vector; zero vectors
-    map to 0. For normals read from files, which may have any length."""
+    map to 0. For normals read from files, which may have any length.
+
+    Exported graphs leave the scaling out (:func:`unit` alone): in onnxruntime its nine
+    passes cost ~9 % of a 4-light frame, for normals between 1.1e-19 and 1.8e19 long only.
+    """
+    if is_exporting():
+        return unit(v, safe_gradients=safe_gradients)
     largest = torch.maximum(torch.maximum(v.x.abs(), v.y.abs()), v.z.abs())
     if safe_gradients:
         nonzero = largest > 0

@@ -240,6 +240,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as error:
         print(f"torchphong {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a full disk, a read-only file system: what is written so far stays whole
+        print(f"torchphong {args.command}: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:  # files in progress are removed on the way out
         print(f"torchphong {args.command}: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT

@@ -28,7 +28,7 @@ LIMITS = {
                     "pixels of one image or G-buffer frame (width x height, times samples per pixel)"),
     "faces": Limit(1 << 25, "TORCHPHONG_MAX_FACES",
                    "triangles of one mesh (a primitive's predicted count, or a file's after loading)"),
-    "texture_pixels": Limit(1 << 28, "TORCHPHONG_MAX_TEXTURE_PIXELS", "pixels of one texture image"),
+    "texture_pixels": Limit(1 << 26, "TORCHPHONG_MAX_TEXTURE_PIXELS", "pixels of one texture image"),
     "json_bytes": Limit(64 << 20, "TORCHPHONG_MAX_JSON_BYTES",
                         "bytes of a scene, lights, random-lights or mapping file"),
     "variants": Limit(100_000, "TORCHPHONG_MAX_VARIANTS", "light variants per frame"),
