@@ -210,3 +210,31 @@ def rasterize_loops(screen, depth, height, width):
                     if d < best[py, px]:  # strictly nearer: ties keep the lower face index
                         best[py, px], face_id[py, px] = d, f
     return face_id
+
+
+def gl_matrices(eye, target, up, *, fov_y: float, aspect: float, near: float, far: float):
+    """``(view_from_world, clip_from_world)`` 4x4, from gluLookAt and gluPerspective."""
+    eye, target, up = (np.asarray(x, np.float64) for x in (eye, target, up))
+    f = _normalize(target - eye)
+    s = _normalize(np.cross(f, up))
+    u = np.cross(s, f)
+    view = np.eye(4)
+    view[0, :3], view[1, :3], view[2, :3] = s, u, -f
+    view[:3, 3] = -view[:3, :3] @ eye
+    cot = 1.0 / np.tan(np.radians(fov_y) / 2.0)
+    projection = np.array([[cot / aspect, 0, 0, 0], [0, cot, 0, 0],
+                           [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])
+    return view, projection @ view
+
+
+def vertex_normals(vertices, faces):
+    """The lecture's vertex normals ``(V, 3)``: the normalised plain sum of the unit normals of
+    the faces at each vertex, vertices at one position counted as one."""
+    vertices, faces = np.asarray(vertices, np.float64), np.asarray(faces)
+    corners = vertices[faces]
+    unit = _normalize(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    _, welded = np.unique(vertices, axis=0, return_inverse=True)
+    welded = welded.reshape(-1)
+    summed = np.zeros((welded.max() + 1, 3))
+    np.add.at(summed, welded[faces.reshape(-1)], np.repeat(unit, 3, axis=0))
+    return _normalize(summed[welded])

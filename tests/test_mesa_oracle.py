@@ -12,6 +12,8 @@ from torchphong.camera import Camera
 from torchphong.mesh import Mesh, MeshBatch
 from torchphong.renderer import rasterize_meshes
 
+from . import reference
+
 VERTEX = """#version 330
 uniform mat4 clip_from_world; uniform mat4 view_from_world;
 in vec3 position; out float depth;
@@ -30,12 +32,20 @@ def gl():
         pytest.skip(f"no headless OpenGL context: {error}")
 
 
-def _mesa(gl, mesh, camera, height, width):
+def _matrix(matrix: np.ndarray) -> bytes:
+    """A 4x4 matrix as GLSL reads it (column-major float32)."""
+    return np.ascontiguousarray(matrix.T, dtype="f4").tobytes()
+
+
+def _mesa(gl, mesh, eye, height, width):
+    """Mesa's coverage and depth of ``mesh`` seen from ``eye`` (matrices from gluLookAt and
+    gluPerspective, not the library's)."""
     moderngl, context = gl
     program = context.program(vertex_shader=VERTEX, fragment_shader=FRAGMENT)
-    clip_from_world = camera.clip_from_view[0] @ camera.view_from_world[0]
-    program["clip_from_world"].write(clip_from_world.T.float().numpy().tobytes())
-    program["view_from_world"].write(camera.view_from_world[0].T.float().numpy().tobytes())
+    view_from_world, clip_from_world = reference.gl_matrices(eye, [0, 0, 0], [0, 1, 0], fov_y=50.0,
+                                                             aspect=width / height, near=0.1, far=20.0)
+    program["clip_from_world"].write(_matrix(clip_from_world))
+    program["view_from_world"].write(_matrix(view_from_world))
     vbo = context.buffer(np.asarray(mesh.vertices, dtype="f4").tobytes())
     ibo = context.buffer(np.asarray(mesh.faces, dtype="i4").tobytes())
     vao = context.vertex_array(program, [(vbo, "3f", "position")], ibo)
@@ -58,7 +68,7 @@ def test_coverage_and_depth_match_mesa(gl, eye, size):
     camera = Camera.look_at(eye, [0, 0, 0], [0, 1, 0], aspect=width / height, fov_y=50.0, near=0.1, far=20.0)
     mesh = Mesh.from_trimesh(sphere)
     fragments = rasterize_meshes(MeshBatch.pack([[(mesh, {})]]), camera, height, width)
-    mesa = _mesa(gl, sphere, camera, height, width)
+    mesa = _mesa(gl, sphere, eye, height, width)
     covered = mesa[..., 1] > 0
     ours = fragments.mask[0, 0].numpy()
     assert (ours == covered).mean() > 0.999
@@ -116,15 +126,15 @@ def test_phong_colours_match_mesa(gl):
         "lights": [{"type": "point", "position": light, "color": 1}],
     })
     ours = tp.render(scene)[0].permute(1, 2, 0).numpy()
-    mesh = scene.meshes[0][0]
+    sphere = trimesh.creation.icosphere(subdivisions=3)  # Mesa gets trimesh's mesh, normals and matrices of its own
     program = context.program(vertex_shader=PHONG_VERTEX, fragment_shader=PHONG_FRAGMENT)
-    camera = scene.camera
-    program["clip_from_world"].write((camera.clip_from_view[0] @ camera.view_from_world[0]).T.float().numpy().tobytes())
+    program["clip_from_world"].write(_matrix(reference.gl_matrices(eye, [0, 0, 0], [0, 1, 0], fov_y=50.0,
+                                                                   aspect=width / height, near=0.1, far=20.0)[1]))
     program["eye"].value, program["light"].value = tuple(eye), tuple(light)
     program["kd"].value, program["ks"].value, program["shininess"].value = (0.7, 0.5, 0.3), (0.5, 0.5, 0.5), 20.0
-    data = np.hstack([mesh.vertices.numpy(), mesh.vertex_normals.numpy()]).astype("f4")
+    data = np.hstack([sphere.vertices, reference.vertex_normals(sphere.vertices, sphere.faces)]).astype("f4")
     vao = context.vertex_array(program, [(context.buffer(data.tobytes()), "3f 3f", "position", "normal")],
-                               context.buffer(mesh.faces.numpy().astype("i4").tobytes()))
+                               context.buffer(np.asarray(sphere.faces, dtype="i4").tobytes()))
     mesa, interior = _draw_rgba(gl, vao, height, width)
     difference = np.abs(ours - mesa[..., :3]).max(axis=-1)[interior]
     assert interior.sum() > 1000 and (difference <= 2e-4).mean() >= 0.995  # the contract's bound
@@ -169,8 +179,8 @@ def test_texture_sampling_matches_mesa(gl, tmp_path):
     ours = tp.render(scene, shading="flat")[0].permute(1, 2, 0).numpy()  # flat: n.l = 1 exactly
 
     program = context.program(vertex_shader=TEXTURE_VERTEX, fragment_shader=TEXTURE_FRAGMENT)
-    camera = scene.camera
-    program["clip_from_world"].write((camera.clip_from_view[0] @ camera.view_from_world[0]).T.float().numpy().tobytes())
+    program["clip_from_world"].write(_matrix(reference.gl_matrices(eye, [0, 0, 0], [0, 1, 0], fov_y=50.0,
+                                                                   aspect=width / height, near=0.1, far=20.0)[1]))
     texture = context.texture((7, 5), 3, np.flipud(texels).tobytes(), internal_format=0x8C41)  # GL_SRGB8; row 0 = v 0
     texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
     texture.repeat_x = texture.repeat_y = True
