@@ -20,8 +20,8 @@ def _running(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # someone else's, but alive
-        return True
+    except PermissionError:  # someone else's, and alive
+        pass
     return True
 
 
