@@ -49,14 +49,20 @@ def check_destination(path: str | os.PathLike, what: str) -> None:
     Checked before any work, so that a mistyped output fails at once, not after a render.
     """
     path = Path(path)
-    folder = path.parent
-    if not folder.is_dir():
-        raise InputError(f"{what}: {path}: the folder {folder} does not exist")
+    check_folder(path.parent, f"{what}: {path}")
     if path.is_dir():
         raise InputError(f"{what}: {path} is a folder, not a file")
+    check_name_fits(path, path.parent, what)
+
+
+def check_folder(folder: Path, what: str) -> None:
+    """Raise unless ``folder`` exists, is a folder, and this process may write in it."""
+    if not folder.exists():
+        raise InputError(f"{what}: the folder {folder} does not exist")
+    if not folder.is_dir():
+        raise InputError(f"{what}: {folder} is a file, not a folder")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{what}: {path}: the folder {folder} is not writable")
-    check_name_fits(path, folder, what)
+        raise InputError(f"{what}: the folder {folder} is not writable")
 
 
 def check_name_fits(path: Path, folder: Path, what: str) -> None:

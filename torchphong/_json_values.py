@@ -29,8 +29,8 @@ def read_json_file(path: str | os.PathLike, what: str) -> Any:
             raise InputError(f"{path}: cannot read {what} JSON (not a regular file)")
         with open(path, "rb") as f:
             data = f.read(maximum("json_bytes") + 1)
-    except OSError as error:
-        raise InputError(f"{path}: cannot read {what} JSON ({error.strerror or error})") from None
+    except (OSError, ValueError) as error:  # ValueError: a name with a NUL byte
+        raise InputError(f"{path}: cannot read {what} JSON ({getattr(error, 'strerror', None) or error})") from None
     check_limit("json_bytes", len(data), f"{path}: {what} JSON")
     try:
         return json.loads(data.decode("utf-8"))

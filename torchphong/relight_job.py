@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from ._atomic import atomic_output, check_name_fits, remove_stale_partials
+from ._atomic import atomic_output, check_folder, check_name_fits, remove_stale_partials
 from ._checks import DamagedFile, InputError
 from .compiled import light_count, run_stage
 from .exr_gbuffer import ChannelMapping
@@ -104,10 +104,7 @@ def plan_outputs(inputs: Sequence[os.PathLike | str], variants: int, outdir: Pat
 def check_outdir(outdir: Path, frames: Sequence[Frame]) -> None:
     """Raise unless the outputs of ``frames`` can be written in ``outdir`` (made if missing)."""
     existing = next(folder for folder in (outdir, *outdir.parents) if folder.exists())
-    if not existing.is_dir():
-        raise InputError(f"-o: {outdir}: {existing} is a file, not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise InputError(f"-o: {outdir}: {existing} is not writable")
+    check_folder(existing, f"-o: {outdir}")
     longest = max((path for frame in frames for path in frame.outputs), key=lambda p: len(os.fsencode(p.name)),
                   default=None)
     if longest is not None:
