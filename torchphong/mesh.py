@@ -22,12 +22,21 @@ from ._checks import InputError
 from ._numerics import unit_field
 from .raster import face_corners
 from .limits import check_limit
-from .textures import check_gltf_references, file_material, obj_materials, texture_pixel_limit
+from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials
+from .textures import TextureCache, file_material, texture_pixel_limit
 
 if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
     import trimesh
 
-NORMAL_SOURCES = ("average", "file")
+#: Where vertex normals come from: the file's where it has them (``auto``), always the
+#: lecture's average, or always the file's.
+NORMAL_SOURCES = ("auto", "average", "file")
+
+
+def has_file_normals(mesh: trimesh.Trimesh) -> bool:
+    """Whether ``mesh`` carries vertex normals its file gave (trimesh keeps those in its
+    cache; asking for ``vertex_normals`` otherwise computes and caches them)."""
+    return "vertex_normals" in mesh._cache
 
 
 def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
@@ -59,12 +68,13 @@ class Mesh:
     Attributes:
         vertices: ``(V, 3)`` float64.
         faces: ``(F, 3)`` int64, counter-clockwise = front facing.
-        vertex_normals: ``(V, 3)`` unit normals (averaged, or the file's).
+        vertex_normals: ``(V, 3)`` unit normals (the file's, or averaged).
         vertex_colors: ``(V, 3)`` in [0, 1], or None when the mesh has none.
         uv: ``(V, 2)`` texture coordinates, or None.
         material: the material terms the file gives (``kd: [r, g, b]``, ``shininess: n``),
             defaults for the scene's (see :mod:`torchphong.textures`).
-        textures: ``kd``/``ks`` textures ``(3, H, W)`` linear RGB, sampled at ``uv``.
+        textures: ``kd``/``ks`` textures ``(3, H, W)``, sampled at ``uv``: integer sRGB
+            texels or floating linear ones (see :func:`~torchphong.textures.linear_texels`).
     """
 
     vertices: Tensor
@@ -77,15 +87,17 @@ class Mesh:
 
     @staticmethod
     def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,
-                     vertex_normals: str = "average", name: str = "mesh",
-                     mtl: dict[str, dict[str, Any]] | None = None) -> Mesh:
+                     vertex_normals: str = "auto", name: str = "mesh",
+                     mtl: dict[str, dict[str, Any]] | None = None, textures: TextureCache | None = None) -> Mesh:
         """A :class:`Mesh` from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
 
-        ``vertex_normals="file"`` uses the normals the file carried (transformed by the
-        inverse transpose); a mesh without them is an error. A mirroring transform reverses
-        the winding, so front faces stay front faces. The visual's material, UVs and
-        textures are kept (``mtl``: an OBJ's materials, see
-        :func:`~torchphong.textures.obj_materials`).
+        ``vertex_normals``: ``"auto"`` uses the normals the file carried where it has them
+        (transformed by the inverse transpose), else :func:`average_vertex_normals`;
+        ``"average"`` always averages; ``"file"`` requires the file's. A mirroring
+        transform reverses the winding, so front faces stay front faces. The visual's
+        material, UVs and textures are kept (``mtl``: an OBJ's materials, see
+        :func:`~torchphong.mesh_files.obj_materials`; ``textures``: decoded textures to
+        share with other meshes).
         """
         if vertex_normals not in NORMAL_SOURCES:
             raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
@@ -98,9 +110,9 @@ class Mesh:
         vertices_t, faces_t = torch.from_numpy(vertices), torch.from_numpy(faces)
         if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
             raise InputError(f"{name}: face indices out of range for {len(vertices)} vertices")
-        if vertex_normals == "file":
-            if "vertex_normals" not in mesh._cache:  # trimesh keeps a file's normals in its cache
-                raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
+        if vertex_normals == "file" and not has_file_normals(mesh):
+            raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
+        if vertex_normals != "average" and has_file_normals(mesh):
             normals = np.asarray(mesh.vertex_normals, dtype=np.float64) @ np.linalg.inv(linear)
             normals_t = unit_field(torch.from_numpy(normals).T[None])[0].T
         else:
@@ -108,12 +120,12 @@ class Mesh:
         colors = uv = None
         if getattr(mesh.visual, "kind", None) == "vertex":
             colors = torch.from_numpy(np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
-        values, textures = file_material(mesh.visual, mtl or {}, name)
+        values, maps = file_material(mesh.visual, mtl or {}, name, textures or TextureCache())
         if getattr(mesh.visual, "uv", None) is not None and len(mesh.visual.uv) == len(vertices):
             uv = torch.from_numpy(np.asarray(mesh.visual.uv, dtype=np.float64)[:, :2].copy())
         else:
-            textures = {}  # a texture without coordinates cannot be sampled: its factor stays
-        return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, textures)
+            maps = {}  # a texture without coordinates cannot be sampled: its factor stays
+        return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, maps)
 
 
 def consistent_winding(mesh: trimesh.Trimesh) -> None:
@@ -138,15 +150,31 @@ def consistent_winding(mesh: trimesh.Trimesh) -> None:
     mesh.faces = faces
 
 
+def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
+    """trimesh's reading of ``path``, its vertices exactly as written (relative OBJ face
+    indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`)."""
+    import trimesh
+
+    absolute = absolute_obj_indices(path.read_text(errors="replace")) if path.suffix.lower() == ".obj" else None
+    with texture_pixel_limit(), decoded_geometry(path, name):
+        if absolute is None:
+            return trimesh.load(path, process=False)
+        return trimesh.load(trimesh.util.wrap_as_stream(absolute.encode()), file_type="obj", process=False,
+                            resolver=trimesh.resolvers.FilePathResolver(path))
+
+
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,
-                   vertex_normals: str = "average", name: str = "mesh") -> list[Mesh]:
+                   vertex_normals: str = "auto", name: str = "mesh",
+                   textures: TextureCache | None = None) -> list[Mesh]:
     """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``).
 
-    With averaged normals the file is loaded with trimesh's default processing (duplicated
-    vertices merged, so a seam does not split a normal) and its winding made consistent;
-    with ``"file"`` normals exactly as written. Materials, UVs and textures come along (see
-    :mod:`torchphong.textures`); a texture or material library the file names but that is
-    missing is an error.
+    A mesh whose normals come from the file keeps its vertices exactly as written, so the
+    split vertices of an authored hard edge stay split. A mesh whose normals are averaged
+    gets trimesh's default processing (duplicated vertices merged, so a seam does not split
+    a normal) and a consistent winding. Materials, UVs and textures come along (see
+    :mod:`torchphong.textures`; ``textures`` shares decoded ones between files); a texture
+    or material library the file names but that is missing is an error, and so is geometry
+    that cannot be decoded (see :mod:`torchphong.mesh_files`).
     """
     import trimesh
 
@@ -155,10 +183,9 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     if path.suffix.lower() == ".gltf":
         check_gltf_references(path, name)
     try:
-        # Averaged normals: trimesh's default processing merges duplicated (seam) vertices,
-        # as its users expect; the file's own normals: its vertices exactly as written.
-        with texture_pixel_limit():
-            loaded = trimesh.load(path, process=vertex_normals != "file")
+        loaded = _load(path, name)
+    except InputError:
+        raise
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
     if isinstance(loaded, trimesh.Scene):
@@ -175,12 +202,14 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     if not parts:
         raise InputError(f"{name}.path: {path} holds no triangle mesh")
     check_limit("faces", sum(len(m.faces) for m, _ in parts), f"{name}.path: {path}: faces")
-    if vertex_normals == "average":
-        for mesh, _ in parts:
+    for mesh in {id(m): m for m, _ in parts}.values():  # a mesh that several nodes show, once
+        if vertex_normals == "average" or (vertex_normals == "auto" and not has_file_normals(mesh)):
+            mesh.process()
             consistent_winding(mesh)
     outer = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
-    return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name,
-                              mtl=mtl) for m, t in parts]
+    textures = TextureCache() if textures is None else textures
+    return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name, mtl=mtl,
+                              textures=textures) for m, t in parts]
 
 
 @dataclass(frozen=True)
@@ -218,7 +247,7 @@ class MeshBatch:
         vertices, faces, normals, vertex_batch, face_batch, uv = [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
         textures: dict[str, list[Tensor]] = {}
-        face_texture: dict[str, list[tuple[int, int]]] = {}  # (first face, count) per texture
+        face_texture: dict[str, list[tuple[int, int, int]]] = {}  # (texture, first face, count) per mesh
         present = set()
         offset = face_offset = 0
         for b, meshes in enumerate(images):
@@ -229,8 +258,12 @@ class MeshBatch:
                 normals.append(mesh.vertex_normals)
                 uv.append(mesh.uv if mesh.uv is not None else mesh.vertices.new_zeros(count, 2))
                 for name, texture in mesh.textures.items():
-                    textures.setdefault(name, []).append(texture)
-                    face_texture.setdefault(name, []).append((face_offset, len(mesh.faces)))
+                    maps = textures.setdefault(name, [])
+                    shared = [i for i, m in enumerate(maps) if m is texture]  # one image, sampled as one
+                    if not shared:
+                        maps.append(texture)
+                    face_texture.setdefault(name, []).append((shared[0] if shared else len(maps) - 1,
+                                                             face_offset, len(mesh.faces)))
                 face_offset += len(mesh.faces)
                 vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
                 face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
@@ -256,7 +289,7 @@ class MeshBatch:
             if name not in present:
                 continue  # a texture times a factor of 0 everywhere: nothing to sample
             index = torch.full((face_offset,), -1, dtype=torch.int64)
-            for t, (first, count) in enumerate(face_texture[name]):
+            for t, first, count in face_texture[name]:
                 index[first:first + count] = t
             packed_textures[name] = (tuple(maps), index)
         return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),

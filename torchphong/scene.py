@@ -19,6 +19,7 @@ from .lights import Lights
 from .lights_file import parse_lights
 from .limits import check_limit
 from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
+from .textures import TextureCache
 from .reflection import CONVENTIONS
 from .specular_power import SPECULAR_POWERS
 
@@ -80,16 +81,22 @@ def _boolean(value: Any, where: str) -> bool:
     return value
 
 
-def _material(value: Any, where: str, base: dict[str, Any] = MATERIAL_DEFAULTS) -> dict[str, Any]:
-    """``value``'s material keys over ``base`` (the defaults, or a mesh file's own), resolved."""
+def _material(value: Any, where: str, file: dict[str, Any] | None = None, file_where: str = "") -> dict[str, Any]:
+    """``value``'s material keys over ``file``'s (a mesh file's own material) over the
+    defaults, resolved. Only the values used are checked: a file's value out of range is
+    an error (naming ``file_where``) unless the scene overrides it."""
     check_object(value, where, allowed=MATERIAL_DEFAULTS)
-    material = dict(base, **value)
+    sources = {name: (value[name], f"{where}.{name}") if name in value else
+               (file[name], f"{file_where}: the file's material {name}") if file and name in file else
+               (default, name) for name, default in MATERIAL_DEFAULTS.items()}
     resolved = {}
     for name in ("ka", "kd", "ks"):
-        resolved[name] = rgb(material[name], f"{where}.{name}")
+        given, label = sources[name]
+        resolved[name] = rgb(given, label)
         if max(resolved[name]) > 1.0:
-            raise InputError(f"{where}.{name}: coefficients must be in [0, 1], got {material[name]}")
-    resolved["shininess"] = number(material["shininess"], f"{where}.shininess", minimum=0.0)
+            override = f" (set {where}.{name} to override it)" if name not in value else ""
+            raise InputError(f"{label}: coefficients must be in [0, 1], got {given}{override}")
+    resolved["shininess"] = number(sources["shininess"][0], sources["shininess"][1], minimum=0.0)
     return resolved
 
 
@@ -120,6 +127,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
     if not isinstance(value, list):
         raise InputError(f"meshes: expected a list of meshes, got {json_type(value)}")
     loaded = []
+    textures = TextureCache()  # an image that several meshes name is decoded once
     for i, entry in enumerate(value):
         where = f"meshes[{i}]"
         if not isinstance(entry, dict):
@@ -127,7 +135,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
         if ("path" in entry) == ("primitive" in entry):
             raise InputError(f"{where}: give exactly one of 'path' and 'primitive'")
         transform = matrix4(entry["transform"], f"{where}.transform") if "transform" in entry else None
-        normals = _choice(entry.get("vertex_normals", "average"), f"{where}.vertex_normals", NORMAL_SOURCES)
+        normals = _choice(entry.get("vertex_normals", "auto"), f"{where}.vertex_normals", NORMAL_SOURCES)
         given = entry.get("material", {})
         _material(given, f"{where}.material")  # checked before any file is read
         if "path" in entry:
@@ -137,13 +145,12 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
             path = base / entry["path"]
             if not path.is_file():
                 raise InputError(f"{where}.path: mesh file {path} does not exist")
-            meshes = load_mesh_file(path, transform=transform, vertex_normals=normals, name=where)
+            meshes = load_mesh_file(path, transform=transform, vertex_normals=normals, name=where, textures=textures)
         else:
             meshes = [Mesh.from_trimesh(_primitive(entry, where), transform=transform, vertex_normals=normals,
                                         name=where)]
         # The scene's keys override the file's material, which overrides the defaults.
-        loaded += [(mesh, _material(given, f"{where}.material",
-                                    _material(mesh.material, f"{where}.path: {entry.get('path')}'s material")))
+        loaded += [(mesh, _material(given, f"{where}.material", mesh.material, f"{where}.path: {entry.get('path')}"))
                    for mesh in meshes]
     return loaded
 

@@ -285,6 +285,18 @@ def _material(values: dict[str, Tensor], meshes: MeshBatch, batch: Tensor) -> Ph
     return PhongMaterial(**maps)
 
 
+def _term_groups(materials: dict[str, Tensor], textured: Sequence[str]) -> list[tuple[dict[str, Tensor], str | None]]:
+    """``materials`` split into the groups a mesh shading mode evaluates apart: the terms
+    without a texture together, each textured term alone, each group with the texture's
+    term (or None). ``shininess`` goes with ``ks``; with no texture, one group of all."""
+    def values(terms: Sequence[str]) -> dict[str, Tensor]:
+        chosen = [*terms, "shininess"] if "ks" in terms else terms
+        return {name: materials[name] for name in chosen if name in materials}
+    plain = [term for term in MATERIAL_TERMS if term in materials and term not in textured]
+    groups = [(values(plain), None)] if plain or not textured else []
+    return groups + [(values([term]), term) for term in textured]
+
+
 class _MeshShading(_Shading):
     """The modes that evaluate the model on mesh elements (vertices, faces), not pixels."""
 
@@ -295,13 +307,22 @@ class _MeshShading(_Shading):
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
                                   two_sided=self.two_sided, specular_power=self.specular_power)
 
-    def _composite(self, rgb: Tensor, fragments: Fragments, meshes: MeshBatch) -> Tensor:
-        """The per-pixel colours over the background, modulated by the ``kd`` texture where a
-        mesh has one (OpenGL fixed function's ``GL_MODULATE``: the texture multiplies the lit
-        colour; ``ks`` textures apply in Phong shading only)."""
-        modulating = ["kd"] if "kd" in meshes.materials else []
-        for image in texture_images(meshes.textures, modulating, meshes.uv, meshes.faces, fragments).values():
-            rgb = rgb * image
+    def _image(self, materials: dict[str, Tensor], evaluate, spread, fragments: Fragments, meshes: MeshBatch) -> Tensor:
+        """The image over the background: ``evaluate`` (material values -> ``(N, 3)`` colours
+        of mesh elements) then ``spread`` (to ``(B, 3, H, W)`` pixels).
+
+        A texture multiplies its own term, as in Phong shading: each textured term is
+        evaluated on its own, spread, and multiplied by its texture at every pixel (the
+        lighting of a term is linear in its reflectance, so without textures this is the
+        plain mode).
+        """
+        textured = [term for term in ("kd", "ks") if term in meshes.textures and term in materials]
+        images = texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments)
+        rgb = None
+        for values, term in _term_groups(materials, textured):
+            part = spread(evaluate(values))
+            part = part if term is None else part * images[term]
+            rgb = part if rgb is None else rgb + part
         return over_background(rgb, fragments.mask, self.background)
 
 
@@ -317,9 +338,13 @@ class GouraudShading(_MeshShading):
 
     def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
         batch = meshes.vertex_batch
-        rgb = self._illuminate(meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch),
-                               eye, _material(meshes.materials, meshes, batch))
-        return self._composite(interpolate(meshes.packed(rgb, batch), meshes.faces, fragments), fragments, meshes)
+        points, normals = meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch)
+
+        def evaluate(values: dict[str, Tensor]) -> Tensor:
+            return meshes.packed(self._illuminate(points, normals, eye, _material(values, meshes, batch)), batch)
+
+        return self._image(meshes.materials, evaluate, lambda rgb: interpolate(rgb, meshes.faces, fragments),
+                           fragments, meshes)
 
 
 class FlatShading(_MeshShading):
@@ -334,7 +359,10 @@ class FlatShading(_MeshShading):
     def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
         batch = meshes.face_batch
         materials = {name: face_corners(value, meshes.faces).mean(dim=1) for name, value in meshes.materials.items()}
-        rgb = self._illuminate(meshes.padded(face_corners(meshes.vertices, meshes.faces).mean(dim=1), batch),
-                               meshes.padded(face_normals(meshes.vertices, meshes.faces), batch),
-                               eye, _material(materials, meshes, batch))
-        return self._composite(face_values(meshes.packed(rgb, batch), fragments), fragments, meshes)
+        points = meshes.padded(face_corners(meshes.vertices, meshes.faces).mean(dim=1), batch)
+        normals = meshes.padded(face_normals(meshes.vertices, meshes.faces), batch)
+
+        def evaluate(values: dict[str, Tensor]) -> Tensor:
+            return meshes.packed(self._illuminate(points, normals, eye, _material(values, meshes, batch)), batch)
+
+        return self._image(materials, evaluate, lambda rgb: face_values(rgb, fragments), fragments, meshes)

@@ -3,24 +3,26 @@
 What a file gives (each a default that the scene's ``material`` keys override):
 
 - OBJ + MTL: ``Ka``, ``Kd``, ``Ks`` and ``Ns`` as ``ka``, ``kd``, ``ks`` and ``shininess``
-  (read here at full precision), ``map_Kd`` and ``map_Ks`` as ``kd`` and ``ks`` textures.
+  (read at full precision, see :mod:`torchphong.mesh_files`), ``map_Kd`` and ``map_Ks``
+  as ``kd`` and ``ks`` textures.
 - glTF / GLB: ``baseColorFactor`` as ``kd`` (trimesh holds it in 8 bits) and
   ``baseColorTexture`` as a ``kd`` texture; glTF has no Phong specular term, so ``ks`` and
   the shininess come from the scene.
 
-A texture multiplies its factor (MTL: "multiplied by Kd"; glTF: factor times texture).
-Texture images are 8-bit sRGB, decoded to linear RGB (kornia) once at load. Sampling is
+A texture multiplies its own term's factor, in every shading mode (MTL: "multiplied by
+Kd"; glTF: factor times texture). Texture images are sRGB: 8-bit images (palette, grey,
+grey-alpha and RGBA ones too; alpha is not used) and 16-bit PNGs are kept as their integer
+texels, decoded once per image file, and turned into linear RGB only where sampled, so a
+frame costs what its sampled pixels cost, not what the texture holds. Sampling is
 bilinear between texel centres with the texture repeated (OpenGL's ``GL_REPEAT`` and
-``GL_LINEAR``, no mipmaps), in linear RGB, ``v`` up (``v = 0`` is the bottom row of the image, as in OBJ, and as trimesh
-turns glTF's UVs). A texture file that a mesh file names but that cannot be read is an
-error naming both, where trimesh alone would drop it silently.
+``GL_LINEAR``, no mipmaps), in linear RGB, ``v`` up (``v = 0`` is the bottom row of the
+image, as in OBJ, and as trimesh turns glTF's UVs).
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
-import os
+import io
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -28,36 +30,75 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from ._checks import InputError
 from .limits import check_limit, maximum
+from .mesh_files import MTL_MAPS
 from .raster import Fragments, covered, interpolate_at, scatter_hits
 
-#: The MTL texture maps read, and the material term each one multiplies.
-MTL_MAPS = {"map_kd": "kd", "map_ks": "ks"}
-_MTL_VALUES = {"ka": "ka", "kd": "kd", "ks": "ks", "ns": "shininess"}
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: PNG colour types kornia-rs decodes at 16 bits, and its name for each.
+_PNG16_MODES = {0: "mono", 2: "rgb", 6: "rgba"}
+#: The code value of 1.0 for each integer texel type (see :func:`linear_texels`).
+_FULL_SCALE = {torch.uint8: 255, torch.int32: 65535}
 
 
-def linear_texture(image: Any, where: str) -> Tensor:
-    """An 8-bit sRGB image (PIL, or an ``H x W x C`` array) as linear RGB ``(3, H, W)`` float64."""
-    array = np.asarray(image.convert("RGB") if hasattr(image, "convert") else image)
-    if array.ndim != 3 or array.shape[2] < 3 or array.dtype != np.uint8:
-        raise InputError(f"{where}: expected an 8-bit RGB image, got {array.dtype} of shape {array.shape}")
-    srgb = torch.from_numpy(np.array(array[..., :3])).permute(2, 0, 1).double() / 255.0
+def linear_texels(texels: Tensor, dtype: torch.dtype) -> Tensor:
+    """Texel values as linear RGB in ``dtype``: integer texels are sRGB code values (``uint8``
+    8-bit, ``int32`` 16-bit), decoded through a table of every code value; floating texels
+    are already linear (a user's texture)."""
+    if texels.is_floating_point():
+        return texels.to(dtype)
     import kornia  # here, not at import: kornia costs half a second of start-up
 
-    return kornia.color.rgb_to_linear_rgb(srgb)
+    full_scale = _FULL_SCALE[texels.dtype]
+    codes = torch.arange(full_scale + 1, dtype=dtype, device=texels.device) / full_scale
+    table = kornia.color.rgb_to_linear_rgb(codes.reshape(1, -1, 1).expand(3, -1, -1))[0, :, 0]
+    return torch.take(table, texels.long())
 
 
-def _open_image(path: Path, where: str) -> Tensor:
+def _png16(data: bytes | None) -> np.ndarray | None:
+    """A 16-bit grey, RGB or RGBA PNG's texels ``H x W x C`` uint16 (Pillow keeps 8 of their
+    bits, or clips grey to 8 bits), or None for any other image."""
+    if data is None or data[:8] != _PNG_SIGNATURE or len(data) < 26 or data[24] != 16 or data[25] not in _PNG16_MODES:
+        return None
+    import kornia_rs
+
+    shape = (int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big"))
+    return np.asarray(kornia_rs.io.decode_image_png_u16(data, shape, _PNG16_MODES[data[25]]))
+
+
+def image_texels(image: Any, where: str, data: bytes | None = None) -> Tensor:
+    """The texels ``(3, H, W)`` of a PIL image (``data``: its file's bytes, when known), as
+    :func:`linear_texels` reads them: ``uint8``, or ``int32`` for 16-bit and floating-point
+    images."""
+    check_limit("texture_pixels", image.width * image.height, f"{where}: texture")
+    try:
+        sixteen = _png16(data)
+        if sixteen is not None:
+            array = sixteen.astype(np.int32)
+        elif image.mode.startswith("I"):  # 16- or 32-bit grey, read as 16-bit code values
+            array = np.clip(np.asarray(image, dtype=np.int64), 0, 65535).astype(np.int32)
+        elif image.mode == "F":  # floating-point grey in [0, 1], kept to 16 bits
+            array = np.round(np.clip(np.asarray(image, dtype=np.float64), 0.0, 1.0) * 65535).astype(np.int32)
+        else:
+            array = np.asarray(image.convert("RGB"))
+    except (OSError, ValueError) as error:
+        raise InputError(f"{where}: cannot decode texture ({error})") from None
+    array = array.reshape(array.shape[0], array.shape[1], -1)
+    array = np.repeat(array, 3, axis=2) if array.shape[2] == 1 else array[..., :3]
+    # Channels interleaved in memory (a view of H x W x 3), so a texel's three are read together.
+    return torch.from_numpy(np.array(array)).permute(2, 0, 1)
+
+
+def _read_texture(path: Path, where: str) -> Tensor:
     from PIL import Image
 
     try:
-        with Image.open(path) as image:  # the header only, so far
-            check_limit("texture_pixels", image.width * image.height, f"{where}: texture {path}")
-            return linear_texture(image, where)
+        data = path.read_bytes()
+        with Image.open(io.BytesIO(data)) as image:  # the header only, so far
+            return image_texels(image, f"{where}: {path}", data)
     except OSError as error:
         raise InputError(f"{where}: cannot read texture {path} ({error})") from None
 
@@ -78,127 +119,85 @@ def texture_pixel_limit() -> Iterator[None]:
         Image.MAX_IMAGE_PIXELS = before
 
 
-#: Set to 1 to let a mesh file name material libraries and textures outside its own folder tree.
-ANYWHERE = "TORCHPHONG_ASSETS_ANYWHERE"
+def _embedded_bytes(image: Any) -> bytes | None:
+    """The encoded bytes of an image trimesh opened from a glTF buffer and has not decoded."""
+    stream = getattr(image, "fp", None)
+    return stream.getvalue() if isinstance(stream, io.BytesIO) else None
 
 
-def _beside(named: Path, mesh: Path, where: str, what: str) -> Path:
-    """``named``, a file that the mesh file ``mesh`` names, if it lies in ``mesh``'s folder tree
-    (a scene's assets stay where the scene is) or ``TORCHPHONG_ASSETS_ANYWHERE=1`` allows it."""
-    if os.environ.get(ANYWHERE) != "1" and not named.resolve().is_relative_to(mesh.parent.resolve()):
-        raise InputError(f"{where}.path: {mesh} names {what} {named}, outside its folder "
-                         f"(set {ANYWHERE}=1 to allow that)")
-    return named
+class TextureCache:
+    """Textures decoded once per image file or embedded image, shared by every mesh that
+    names it (within one scene)."""
+
+    def __init__(self) -> None:
+        self._decoded: dict[Any, tuple[Any, Tensor]] = {}
+
+    def file(self, path: Path, where: str) -> Tensor:
+        key = path.resolve()
+        if key not in self._decoded:
+            self._decoded[key] = (None, _read_texture(path, where))
+        return self._decoded[key][1]
+
+    def image(self, image: Any, where: str) -> Tensor:
+        key = id(image)  # the image is held with its texels, so its id is not reused meanwhile
+        if key not in self._decoded:
+            self._decoded[key] = (image, image_texels(image, where, _embedded_bytes(image)))
+        return self._decoded[key][1]
 
 
-def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
-    """The materials of an OBJ's MTL libraries: ``{name: {"values": {...}, "maps": {key: path}}}``,
-    read here at full precision (trimesh keeps 8-bit colours, and drops a library it cannot
-    parse, such as one with a single-number ``Ks``, which the MTL format allows).
-
-    Every MTL library and texture the file names must exist: a missing one is an error
-    naming it (trimesh would render the mesh without it).
-    """
-    materials: dict[str, dict[str, Any]] = {}
-    for line in path.read_text(errors="replace").splitlines():
-        words = line.split()
-        if len(words) < 2 or words[0] != "mtllib":
-            continue
-        library = _beside(path.parent / line.split(None, 1)[1].strip(), path, where, "material library")
-        if not library.is_file():
-            raise InputError(f"{where}.path: {path} names material library {library}, which does not exist")
-        current = None
-        for number, mtl_line in enumerate(library.read_text(errors="replace").splitlines(), start=1):
-            mtl_words = mtl_line.split()
-            if not mtl_words:
-                continue
-            key = mtl_words[0].lower()
-            if key == "newmtl":
-                current = materials.setdefault(" ".join(mtl_words[1:]), {"values": {}, "maps": {}})
-            elif current is None or len(mtl_words) < 2:
-                continue
-            elif key in MTL_MAPS:
-                texture = _beside(library.parent / mtl_words[-1], path, where, "texture")  # options come first
-                if not texture.is_file():
-                    raise InputError(f"{where}.path: {library} line {number} names texture {texture}, "
-                                     "which does not exist")
-                current["maps"][key] = texture
-            elif key in _MTL_VALUES:
-                try:
-                    numbers = [float(w) for w in mtl_words[1:4]]
-                except ValueError:
-                    raise InputError(f"{where}.path: {library} line {number}: {mtl_words[0]} needs a number "
-                                     "or an RGB triple") from None
-                name = _MTL_VALUES[key]
-                # "Ks r [g b]": g and b default to r.
-                current["values"][name] = numbers[0] if name == "shininess" else (numbers + numbers[:1] * 2)[:3]
-    return materials
-
-
-def check_gltf_references(path: Path, where: str) -> None:
-    """A ``.gltf``'s external buffers and images must exist (a ``.glb`` embeds its own)."""
-    try:
-        document = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{where}.path: cannot read glTF {path} ({error})") from None
-    except RecursionError:
-        raise InputError(f"{where}.path: cannot read glTF {path} (nested too deeply)") from None
-    if not isinstance(document, dict):
-        raise InputError(f"{where}.path: {path} is not a glTF document (its JSON is not an object)")
-    for kind in ("buffers", "images"):
-        if not isinstance(document.get(kind, []), list):
-            raise InputError(f"{where}.path: {path}: glTF {kind!r} must be a list")
-        for item in document.get(kind, []):
-            uri = item.get("uri") if isinstance(item, dict) else None
-            if isinstance(uri, str) and not uri.startswith("data:") and \
-                    not _beside(path.parent / uri, path, where, kind[:-1]).is_file():
-                raise InputError(f"{where}.path: {path} names {kind[:-1]} {path.parent / uri}, which does not exist")
-
-
-def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str) -> tuple[dict, dict]:
+def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
+                  textures: TextureCache) -> tuple[dict, dict]:
     """``(values, textures)`` that a trimesh visual's file gives: material terms
-    (``kd: [r, g, b]``, ``shininess: n``) and textures (``kd: (3, H, W)`` linear).
+    (``kd: [r, g, b]``, ``shininess: n``) and textures (``kd: (3, H, W)`` texels).
 
     Args:
-        mtl: the OBJ's :func:`obj_materials` (empty for other formats); a mesh is matched
-            to its material by name, or to the only one there is.
+        mtl: the OBJ's :func:`~torchphong.mesh_files.obj_materials` (empty for other
+            formats); a mesh is matched to its material by name, or to the only one there is.
+        textures: where decoded textures are kept for the other meshes that name them.
     """
     material = getattr(visual, "material", None)
     if hasattr(material, "baseColorFactor"):  # glTF's PBR material
-        values, textures = {}, {}
+        values, maps = {}, {}
         if material.baseColorFactor is not None:
             values["kd"] = (np.asarray(material.baseColorFactor, dtype=np.float64)[:3] / 255.0).tolist()
         if material.baseColorTexture is not None:
-            textures["kd"] = linear_texture(material.baseColorTexture, f"{where} (baseColorTexture)")
-        return values, textures
+            maps["kd"] = textures.image(material.baseColorTexture, f"{where} (baseColorTexture)")
+        return values, maps
     entry = mtl.get(getattr(material, "name", None)) or (next(iter(mtl.values())) if len(mtl) == 1 else None)
     if entry is None:
         return {}, {}
-    textures = {MTL_MAPS[key]: _open_image(path, f"{where} ({key})") for key, path in entry["maps"].items()}
-    return dict(entry["values"]), textures
+    maps = {MTL_MAPS[key]: textures.file(path, f"{where} ({key})") for key, path in entry["maps"].items()}
+    return dict(entry["values"]), maps
 
 
 def sample(texture: Tensor, uv: Tensor) -> Tensor:
-    """Bilinear, repeated samples of ``texture`` ``(C, H, W)`` at ``uv`` ``(N, 2)``: ``(C, N)``.
+    """Bilinear, repeated samples of ``texture`` ``(C, H, W)`` at ``uv`` ``(N, 2)``: ``(C, N)``
+    linear values in ``uv``'s dtype (see :func:`linear_texels`).
 
-    Differentiable with respect to ``texture`` and ``uv``.
+    Only the four texels around each point are read and decoded. Differentiable with
+    respect to ``uv`` and a floating ``texture``.
 
     Examples:
         >>> texture = torch.tensor([[[0.0, 1.0], [2.0, 3.0]]])  # row 0 is the top (v = 1)
         >>> sample(texture, torch.tensor([[0.25, 0.75], [0.75, 0.25], [1.25, 0.75]])).tolist()
         [[0.0, 3.0, 0.0]]
     """
-    # GL_REPEAT: coordinates wrapped into [0, 1), and the texture padded by one texel from
-    # its opposite sides, so that the half texel at each border blends with the other side.
-    wrapped = uv - torch.floor(uv)
-    height, width = texture.shape[1:]
-    padded = F.pad(texture[None], (1, 1, 1, 1), mode="circular")
-    x = (wrapped[:, 0] * width + 1.0) / (width + 2.0)
-    y = ((1.0 - wrapped[:, 1]) * height + 1.0) / (height + 2.0)  # v up, image rows down
-    grid = torch.stack([2.0 * x - 1.0, 2.0 * y - 1.0], dim=1)
-    samples = F.grid_sample(padded, grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border",
-                            align_corners=False)
-    return samples[0, :, 0]
+    channels, height, width = texture.shape
+    # Texel coordinates with texel centres at integers; v up, image rows down; GL_REPEAT
+    # wraps the neighbours of border texels to the opposite side.
+    x = (uv[:, 0] - torch.floor(uv[:, 0])) * width - 0.5
+    y = (1 - (uv[:, 1] - torch.floor(uv[:, 1]))) * height - 0.5
+    left, top = torch.floor(x), torch.floor(y)
+    fx, fy = x - left, y - top
+    column = torch.stack([left, left + 1]).long() % width  # (2, N)
+    row = torch.stack([top, top + 1]).long() % height
+    corners = (row[:, None] * width + column[None]).reshape(-1)  # (top|bottom) x (left|right) x N
+    # Texels as rows of their channels (a view for the textures files give, see image_texels).
+    rows = texture.permute(1, 2, 0).reshape(-1, channels).index_select(0, corners)
+    texels = linear_texels(rows, uv.dtype).reshape(4, -1, channels)
+    wx, wy = torch.stack([1 - fx, fx]), torch.stack([1 - fy, fy])
+    weights = (wy[:, None] * wx[None]).reshape(4, -1, 1)
+    return (texels * weights).sum(dim=0).t()
 
 
 def sample_textures(textures: Sequence[Tensor], face_texture: Tensor, face: Tensor, uv: Tensor) -> Tensor:
@@ -235,5 +234,4 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
         return {}
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
-    return {name: scatter_hits(sample_textures([m.to(uv.dtype) for m in textures[name][0]], textures[name][1], face,
-                                               uv_hit), hit, fragments) for name in names}
+    return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}

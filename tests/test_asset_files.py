@@ -1,0 +1,323 @@
+"""Mesh files as their authors wrote them: the forms real assets use that a plain reading
+gets wrong (names with spaces, out-of-range legacy materials, compressed glTF geometry,
+relative OBJ indices, 16-bit and palette textures, authored hard edges), each written
+here in a small file, and the one rule by which a texture applies in every mode.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+import torchphong as tp
+from torchphong.cli import main
+from torchphong.mesh import MeshBatch, load_mesh_file
+from torchphong.mesh_files import absolute_obj_indices, map_file_name
+from torchphong.textures import TextureCache, image_texels, linear_texels
+
+from .test_assets import HEAD_ON, QUAD_OBJ, scene_file, srgb_to_linear, write_quad
+
+
+def render_cli(tmp_path, scene: str, capsys) -> tuple[int, str]:
+    code = main(["render", scene, "-o", str(tmp_path / "out.png")])
+    return code, capsys.readouterr().err
+
+
+# 1. Texture names with spaces, after any options.
+
+@pytest.mark.parametrize(("line", "name"), [
+    ("map_Kd fuze uv.jpg", "fuze uv.jpg"),
+    ("map_Kd -s 1 1 1 -o 0 0 my  tex.png", "my  tex.png"),
+    ("map_Kd -blendu on -mm 0 1 -clamp off -bm 0.5 -imfchan r a b.png", "a b.png"),
+    ("map_Kd -o 0.5 tex.png", "tex.png"),
+    ('map_Kd "quoted name.png"', "quoted name.png"),
+    ("map_Kd -s 2 2.png", "2.png"),  # the last word is always the file's
+    ("map_Ks 12.png", "12.png"),
+])
+def test_a_map_names_the_rest_of_its_line_after_the_options(line, name):
+    assert map_file_name(line) == name
+
+
+def test_texture_and_library_names_with_spaces_load(tmp_path):
+    Image.fromarray(np.full((2, 2, 3), [200, 100, 50], np.uint8)).save(tmp_path / "fuze uv.png")
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ.replace("mtllib quad.mtl", "mtllib my materials.mtl"))
+    (tmp_path / "my materials.mtl").write_text("newmtl mat\nKd 1 1 1\nmap_Kd -s 1 1 1 fuze uv.png\n")
+    image = tp.render(tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}])))
+    np.testing.assert_allclose(image[0].numpy(), np.broadcast_to(srgb_to_linear([200, 100, 50])[:, None, None],
+                                                                 (3, 4, 4)), atol=1e-6)
+
+
+# 2. A file's material out of range: an error unless the scene overrides it.
+
+def test_out_of_range_file_material_is_overridable(tmp_path, capsys):
+    write_quad(tmp_path, "newmtl light\nKa 20 20 20\nKd 0.5 0.5 0.5\n")
+    scene = scene_file(tmp_path, [{"path": "quad.obj"}])
+    with pytest.raises(tp.InputError, match=r"meshes\[0\]\.path: .*quad\.obj.*ka.*\[0, 1\].*meshes\[0\]\.material\.ka"):
+        tp.load_scene(scene)
+    code, err = render_cli(tmp_path, scene, capsys)
+    assert code == 2 and "quad.obj" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out.png").exists()
+    overridden = tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj", "material": {"ka": 0.1}}]))
+    assert overridden.meshes[0][1]["ka"] == [0.1] * 3 and overridden.meshes[0][1]["kd"] == [0.5] * 3
+    np.testing.assert_allclose(tp.render(overridden).numpy(), 0.5, atol=1e-6)  # head-on: kd, no ambient light
+
+
+def test_illum_without_highlights_drops_the_files_ks(tmp_path):
+    write_quad(tmp_path, "newmtl mat\nKs 1 1 1\nNs 10\nillum 1\n")
+    assert tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}])).meshes[0][1]["ks"] == [0.0] * 3
+
+
+# 3. Compressed glTF geometry.
+
+def _draco_glb(path) -> None:
+    """A glTF whose one primitive is Draco-compressed: its accessors have no buffer view,
+    the geometry lies in the extension's (here, bytes no decoder reads)."""
+    blob = b"DRACO\x02\x02\x01\x01\x00\x00\x00" + bytes(20)
+    document = {
+        "asset": {"version": "2.0"}, "extensionsUsed": ["KHR_draco_mesh_compression"],
+        "extensionsRequired": ["KHR_draco_mesh_compression"], "scene": 0, "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}], "buffers": [{"byteLength": len(blob)}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(blob)}],
+        "accessors": [{"componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+                      {"componentType": 5125, "count": 3, "type": "SCALAR"}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "extensions": {
+            "KHR_draco_mesh_compression": {"bufferView": 0, "attributes": {"POSITION": 0}}}}]}],
+    }
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    chunks = (len(text).to_bytes(4, "little") + b"JSON" + text + len(blob).to_bytes(4, "little") + b"BIN\x00" + blob)
+    path.write_bytes(b"glTF" + (2).to_bytes(4, "little") + (12 + len(chunks)).to_bytes(4, "little") + chunks)
+
+
+def test_undecodable_draco_geometry_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    _draco_glb(tmp_path / "box.glb")
+    scene = scene_file(tmp_path, [{"path": "box.glb"}])
+    monkeypatch.setitem(sys.modules, "DracoPy", None)  # no decoder installed
+    with pytest.raises(tp.InputError, match=r"box\.glb.*KHR_draco_mesh_compression.*DracoPy.*torchphong\[draco\]"):
+        tp.load_scene(scene)
+    code, err = render_cli(tmp_path, scene, capsys)
+    assert code == 2 and "box.glb" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out.png").exists()
+    monkeypatch.delitem(sys.modules, "DracoPy")
+    if importlib_available("DracoPy"):  # installed, the damaged blob is named as such
+        with pytest.raises(tp.InputError, match=r"box\.glb.*could not decode"):
+            tp.load_scene(scene)
+
+
+def importlib_available(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def test_draco_compressed_glb_renders_like_the_uncompressed(tmp_path):
+    pytest.importorskip("DracoPy")
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    mesh.export(tmp_path / "plain.glb")
+    mesh.export(tmp_path / "draco.glb", extension_draco=True)
+    lights = [{"type": "point", "position": [2, 2, 3], "color": 1}]
+    images = [tp.render(tp.load_scene(scene_file(tmp_path, [{"path": f"{name}.glb"}], size=24, lights=lights,
+                                                 camera={"eye": [0, 0, 3]})), shading="gouraud")
+              for name in ("plain", "draco")]
+    assert images[0].abs().max() > 0.05
+    torch.testing.assert_close(images[1], images[0], atol=2e-3, rtol=0)  # Draco quantises positions to 14 bits
+
+
+# 4. Relative (negative) OBJ face indices.
+
+RELATIVE_OBJ = """v -1 -1 0
+v 1 -1 0
+v 1 1 0
+v -1 1 0
+vn 0 0 1
+f -4//-1 -3//-1 -2//-1 -1//-1
+v -0.5 -0.5 0.5
+v 0.5 -0.5 0.5
+v 0 0.5 0.5
+vn 0 0 1
+f -3//-1 -2//-1 -1//-1 # a comment
+"""
+
+
+def test_relative_indices_count_back_from_the_face():
+    assert absolute_obj_indices("v 0 0 0\nf 1 2 3\n") is None
+    assert absolute_obj_indices(RELATIVE_OBJ).splitlines()[5] == "f 1//1 2//1 3//1 4//1"
+    assert absolute_obj_indices(RELATIVE_OBJ).splitlines()[10] == "f 5//2 6//2 7//2"
+    assert absolute_obj_indices("v 0 0 0\nv 1 0 0\nvt 0 0\nv 0 1 0\nf -3/-1 2/1 -1/-1\n").splitlines()[-1] == \
+        "f 1/1 2/1 3/1"
+
+
+def test_relative_indices_give_the_geometry_ray_casting_sees(tmp_path):
+    """The square and the triangle in front of it, against trimesh's ray casting of the
+    same geometry written with absolute indices."""
+    (tmp_path / "relative.obj").write_text(RELATIVE_OBJ)
+    scene = tp.load_scene(scene_file(tmp_path, [{"path": "relative.obj"}], size=16))
+    _, gbuffer = tp.render_with_gbuffer(scene)
+    absolute = trimesh.Trimesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [-0.5, -0.5, 0.5], [0.5, -0.5, 0.5],
+                                [0, 0.5, 0.5]], [[0, 1, 2], [0, 2, 3], [4, 5, 6]], process=False)
+    centres = (np.arange(16) + 0.5) / 8 - 1
+    x, y = np.meshgrid(centres, -centres)
+    origins = np.stack([x.ravel(), y.ravel(), np.full(x.size, 3.0)], axis=1)
+    locations, rays, _ = absolute.ray.intersects_location(origins, np.tile([0.0, 0, -1], (x.size, 1)),
+                                                         multiple_hits=False)
+    expected = np.zeros((x.size, 3))
+    expected[rays] = locations
+    hit = np.zeros(x.size, bool)
+    hit[rays] = True
+    np.testing.assert_array_equal(gbuffer.mask[0, 0].numpy().ravel() > 0, hit)
+    np.testing.assert_allclose(gbuffer.position[0].numpy().reshape(3, -1).T[hit], expected[hit], atol=1e-9)
+
+
+# 5. Textures of every 8- and 16-bit kind, as linear values.
+
+def _png16(path, texels: np.ndarray) -> None:
+    import kornia_rs
+
+    mode = {1: "mono", 3: "rgb", 4: "rgba"}[texels.shape[2]]
+    kornia_rs.io.write_image_png_u16(str(path), np.ascontiguousarray(texels), mode)
+
+
+TEXTURE_KINDS = {
+    # name: (write the file, the linear RGB every texel should read as)
+    "gray16": (lambda p: _png16(p, np.full((2, 2, 1), 1000, np.uint16)), srgb_to_linear([1000 * 255 / 65535] * 3)),
+    "rgb16": (lambda p: _png16(p, np.full((2, 2, 3), [1000, 30000, 65535], np.uint16)),
+              srgb_to_linear(np.array([1000, 30000, 65535]) * 255 / 65535)),
+    "rgba16": (lambda p: _png16(p, np.full((2, 2, 4), [1000, 30000, 65535, 9], np.uint16)),
+               srgb_to_linear(np.array([1000, 30000, 65535]) * 255 / 65535)),
+    "palette": (lambda p: _palette(p), srgb_to_linear([10, 200, 30])),
+    "gray_alpha": (lambda p: Image.fromarray(np.full((2, 2, 2), [90, 7], np.uint8), mode="LA").save(p),
+                   srgb_to_linear([90] * 3)),
+    "gray": (lambda p: Image.fromarray(np.full((2, 2), 77, np.uint8), mode="L").save(p), srgb_to_linear([77] * 3)),
+    "rgba": (lambda p: Image.fromarray(np.full((2, 2, 4), [1, 2, 3, 0], np.uint8), mode="RGBA").save(p),
+             srgb_to_linear([1, 2, 3])),
+}
+
+
+def _palette(path) -> None:
+    image = Image.new("P", (2, 2), 1)
+    image.putpalette([0, 0, 0, 10, 200, 30] + [0] * 762)
+    image.save(path)
+
+
+@pytest.mark.parametrize("kind", sorted(TEXTURE_KINDS))
+def test_texture_kinds_read_as_their_linear_values(tmp_path, kind):
+    write, expected = TEXTURE_KINDS[kind]
+    write(tmp_path / "tex.png")
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ)
+    (tmp_path / "quad.mtl").write_text("newmtl mat\nKd 1 1 1\nmap_Kd tex.png\n")
+    image = tp.render(tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}])), dtype=torch.float64)
+    np.testing.assert_allclose(image[0].numpy(), np.broadcast_to(expected[:, None, None], (3, 4, 4)), atol=1e-9)
+
+
+def test_an_embedded_16_bit_png_keeps_its_16_bits(tmp_path):
+    """What trimesh gives for a glTF image: a PIL image opened on the buffer's bytes."""
+    _png16(tmp_path / "t.png", np.full((2, 2, 3), [1000, 30000, 65535], np.uint16))
+    image = Image.open(io.BytesIO((tmp_path / "t.png").read_bytes()))
+    texels = TextureCache().image(image, "glb")
+    assert texels.dtype == torch.int32 and texels[:, 0, 0].tolist() == [1000, 30000, 65535]
+
+
+def test_texels_stay_integers_and_decode_where_sampled():
+    texels = image_texels(Image.fromarray(np.full((3, 5, 3), [0, 128, 255], np.uint8)), "t")
+    assert texels.dtype == torch.uint8 and texels.shape == (3, 3, 5)
+    np.testing.assert_allclose(linear_texels(texels[:, 0, 0], torch.float64).numpy(),
+                               srgb_to_linear([0, 128, 255]), atol=1e-12)
+    assert linear_texels(texels[:, 0, 0], torch.float32).dtype == torch.float32
+
+
+# 6. Vertex normals: the file's by default, so authored hard edges stay hard.
+
+def _hard_box(path, **export) -> None:
+    """A cube with split vertices per face and each face's normal at its corners."""
+    box = trimesh.creation.box()
+    faces = np.arange(36).reshape(-1, 3)
+    normals = np.repeat(box.face_normals, 3, axis=0)
+    trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), faces, vertex_normals=normals,
+                    process=False).export(path, **export)
+
+
+@pytest.mark.parametrize("suffix", ["glb", "obj"])
+def test_auto_normals_keep_authored_hard_edges(tmp_path, suffix):
+    _hard_box(tmp_path / f"box.{suffix}", **({"include_normals": True} if suffix == "obj" else {}))
+    lights = [{"type": "directional", "direction": [-1, -2, -3], "diffuse": 1}]
+    camera = {"eye": [2, 2.5, 3], "projection": "perspective"}
+
+    def image(shading, **entry):
+        return tp.render(tp.load_scene(scene_file(tmp_path, [{"path": f"box.{suffix}", **entry}], size=32,
+                                                  lights=lights, camera=camera)), shading=shading)
+
+    flat = image("flat")
+    for shading in ("gouraud", "phong"):
+        torch.testing.assert_close(image(shading), flat, atol=1e-5, rtol=0)  # each face lit as one
+        torch.testing.assert_close(image(shading, vertex_normals="file"), flat, atol=1e-5, rtol=0)
+        assert (image(shading, vertex_normals="average") - flat).abs().max() > 0.1  # smoothed corners
+
+
+def test_auto_normals_average_where_the_file_has_none(tmp_path):
+    trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "sphere.stl")
+    scene = lambda **entry: scene_file(tmp_path, [{"path": "sphere.stl", **entry}], size=16)  # noqa: E731
+    auto = tp.load_scene(scene()).meshes[0][0]
+    average = tp.load_scene(scene(vertex_normals="average")).meshes[0][0]
+    torch.testing.assert_close(auto.vertex_normals, average.vertex_normals, atol=0, rtol=0)
+    assert len(auto.vertices) == 162  # the STL's triangle soup welded
+    with pytest.raises(tp.InputError, match="no vertex normals"):
+        tp.load_scene(scene(vertex_normals="file"))
+
+
+# 7. One decoded image per file, shared.
+
+def test_an_image_is_decoded_once_and_sampled_as_one(tmp_path):
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nmap_Kd tex.png\n")
+    scene = tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}, {"path": "quad.obj", "transform": [
+        [1, 0, 0, 3], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}]))
+    first, second = (mesh.textures["kd"] for mesh, _ in scene.meshes)
+    assert first is second and first.dtype == torch.uint8
+    packed = MeshBatch.pack([scene.meshes])
+    assert len(packed.textures["kd"][0]) == 1 and packed.textures["kd"][1].tolist() == [0] * 4
+    wheels = trimesh.Scene()
+    textured = trimesh.load(tmp_path / "quad.obj", process=False)
+    for offset in (-2, 2):
+        wheels.add_geometry(textured, geom_name="wheel", node_name=f"wheel{offset}",
+                            transform=trimesh.transformations.translation_matrix([offset, 0, 0]))
+    wheels.export(tmp_path / "wheels.glb")
+    meshes = load_mesh_file(tmp_path / "wheels.glb")
+    assert len(meshes) == 2 and meshes[0].textures["kd"] is meshes[1].textures["kd"]
+
+
+# 8. One rule in every mode: a texture multiplies its own term.
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_a_texture_multiplies_its_term_in_every_mode(tmp_path, shading):
+    """A constant texture t renders as the untextured mesh with kd * t (ks * t), with a
+    point light, ambient light and highlights, in every mode."""
+    colour = np.array([200, 90, 30], np.uint8)
+    Image.fromarray(np.full((2, 2, 3), colour, np.uint8)).save(tmp_path / "tex.png")
+    t = srgb_to_linear(colour)
+    sphere = trimesh.creation.uv_sphere(count=[12, 12])
+    uv = np.random.default_rng(0).random((len(sphere.vertices), 2))
+    (tmp_path / "ball.obj").write_text("mtllib ball.mtl\nusemtl mat\n" + "".join(
+        [f"v {x} {y} {z}\n" for x, y, z in sphere.vertices] + [f"vt {u} {v}\n" for u, v in uv]
+        + [f"f {a}/{a} {b}/{b} {c}/{c}\n" for a, b, c in sphere.faces + 1]))
+    lights = [{"type": "ambient", "color": 0.2}, {"type": "point", "position": [2, 2, 3], "color": 1}]
+    base = {"ka": [0.5, 0.4, 0.3], "kd": [0.8, 0.7, 0.6], "ks": [0.3, 0.5, 0.7], "shininess": 12}
+
+    def render(mtl_maps: str, **material):
+        (tmp_path / "ball.mtl").write_text(f"newmtl mat\n{mtl_maps}")
+        scene = scene_file(tmp_path, [{"path": "ball.obj", "material": {**base, **material}}], size=24, lights=lights)
+        return tp.render(tp.load_scene(scene), shading=shading, dtype=torch.float64)
+
+    for term, key in (("kd", "map_Kd"), ("ks", "map_Ks")):
+        textured = render(f"{key} tex.png\n")
+        plain = render("", **{term: (np.array(base[term]) * t).tolist()})
+        assert plain.abs().max() > 0.1
+        torch.testing.assert_close(textured, plain, atol=1e-12, rtol=0)
+    torch.testing.assert_close(render("map_Kd tex.png\nmap_Ks tex.png\n"),
+                               render("", kd=(np.array(base["kd"]) * t).tolist(), ks=(np.array(base["ks"]) * t).tolist()),
+                               atol=1e-12, rtol=0)
