@@ -38,6 +38,7 @@ nav:
   - Concepts and conventions: concepts.md
   - The lighting model: lighting.md
   - Rendering meshes: rendering.md
+  - Gallery: gallery.md
   - Files:
       - The scene file: scene-file.md
       - The lights file and random variants: lights-file.md

@@ -57,6 +57,7 @@ PRINTS = {
     "memory_bounds": ["| render 32x32", "| relight 3 x 16x16, batch 2, workers 1 |"],
     "benchmark_specular": ["| exact, shared 32 (squaring) |", "| lyon16, map |"],
     "benchmark_startup": ["| `import torchphong` / `import torch` |", "imported by `import torchphong` among"],
+    "benchmark_textures": ["| this tree |", "three 64x64 textures"],
 }
 
 

@@ -127,3 +127,29 @@ def test_fit_lights_converges(capsys):
     assert 40 < recovered["shininess"].item() < 200  # from 30; true 120
     assert shape["losses"][-1] < shape["losses"][0] / 5
     assert shape["radius_rmse_end"] < shape["radius_rmse_start"] / 1.5
+
+
+def test_gallery_assets_are_what_the_gallery_says(tmp_path):
+    """make_assets writes the committed assets' kinds: each loads with the property its
+    row of the gallery shows."""
+    runpy.run_path("examples/gallery/make_assets.py")["main"](["--out", str(tmp_path)])
+    for name in ("barrel.obj", "barrel.mtl"):  # the text files, written here alone, are the committed ones
+        assert (tmp_path / name).read_text() == Path("examples/gallery", name).read_text(), name
+    from torchphong.mesh import has_file_normals, load_mesh_file
+
+    barrel, = load_mesh_file(tmp_path / "barrel.obj")
+    assert set(barrel.textures) == {"kd", "ks"} and barrel.material["shininess"] == 40
+    truck = load_mesh_file(tmp_path / "truck.glb")
+    assert len(truck) == 4 and len({id(m.textures["kd"]) for m in truck}) == 3
+    import trimesh
+
+    scan = trimesh.load(tmp_path / "scan.ply", process=False)
+    assert not has_file_normals(scan) and not scan.is_watertight
+    gem, = load_mesh_file(tmp_path / "gem.glb")
+    assert len(gem.vertices) == 3 * len(gem.faces)  # split: hard edges kept
+
+
+def test_gallery_page_shows_the_gem_scene_as_it_is():
+    page = Path("docs/gallery.md").read_text()
+    shown = page[page.index("```json") + len("```json"):].split("```")[0]
+    assert json.loads(shown) == json.loads(Path("examples/gallery/gem.json").read_text())

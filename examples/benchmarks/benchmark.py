@@ -56,6 +56,11 @@ RUNS: dict[str, Run] = {
         "Mesa are installed) and a brute-force bound.",
         ["--sizes", "128", "256", "1024", "--batches", "1", "8", "--repeats", "9"],
         ["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"]),
+    "benchmark_textures": Run(
+        "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
+        "same frame without textures, and peak memory; the same measured on revision ad85e6d, whose textures "
+        "were float64 linear RGB copied and padded on every frame.",
+        ["--repeats", "9", "--compare-with", "ad85e6d"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
     "benchmark_onnx": Run(
         "The ONNX stage in onnxruntime", "The exported shading stage against the C loop, eager and compiled "
         "PyTorch; node counts of exported graphs; the float16 model's error.",
