@@ -26,7 +26,7 @@ def calls(monkeypatch):
 
     monkeypatch.setattr(compiled, "_compiled_shade", fake_compiled)
     monkeypatch.setattr(compiled, "_compiled_configurations", set())
-    monkeypatch.setattr(compiled, "_seen_configurations", set())
+    monkeypatch.setattr(compiled, "_announced", set())
     monkeypatch.setattr(compiled, "_compile_failure", None)
     monkeypatch.delenv("TORCHPHONG_COMPILE", raising=False)
     return record
@@ -49,17 +49,25 @@ def test_small_calls_run_eagerly_and_big_ones_compiled(calls, monkeypatch):
     assert len(calls) == 2 and calls[0] == calls[1]
 
 
-def test_a_configuration_that_comes_back_compiles_on_its_second_call(calls):
-    side = int((compiled.REPEAT_MIN_WORK / 2) ** 0.5) + 1
+def test_a_configuration_that_comes_back_stays_eager(calls):
+    """No surprise: a loop of calls too small to pay for a compilation never compiles."""
     other = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "point", "position": [3, 2, 1],
                                                                      "color": 1}]
-    tp.relight(_gbuffer(side), tp.load_lights(other))
+    for lights in (other, other[::-1], other):
+        tp.relight(_gbuffer(256), tp.load_lights(lights))
     assert calls == []
-    tp.relight(_gbuffer(side), tp.load_lights(other[::-1]))  # other values, same configuration
-    assert len(calls) == 1
-    for _ in range(3):
-        tp.relight(_gbuffer(8), tp.load_lights(LIGHTS))  # tiny calls never compile
-    assert len(calls) == 1
+
+
+def test_a_first_compilation_is_announced_once(calls):
+    lights, gbuffer = tp.load_lights(LIGHTS), _gbuffer(8)
+    with pytest.warns(compiled.CompileNotice, match="compiling the shading stage .*TORCHPHONG_COMPILE=0"):
+        tp.relight(gbuffer, lights, compile=True)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tp.relight(gbuffer, lights, compile=True)  # compiled already: nothing to say
+    assert len(calls) == 2
 
 
 def test_a_job_compiles_when_its_whole_work_is_big_enough(calls):
@@ -122,50 +130,52 @@ def test_compiled_shading_equals_eager():
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
 
 
-def test_kernels_compile_from_their_second_sizeable_call(calls, monkeypatch):
-    """run_kernel: eager first, compiled from the second call of at least REPEAT_MIN_WORK
-    elements (or the kernel's own ``min_work``); never with TORCHPHONG_COMPILE=0, always with =1; a failing compiler warns once."""
+def test_kernels_compile_only_on_request(calls, monkeypatch):
+    """run_kernel: eager however often it is called; compiled with TORCHPHONG_COMPILE=1
+    (announced once for all kernels), never with gradients; a failing compiler warns once."""
     ran = []
     eager = lambda x: ran.append("eager") or x  # noqa: E731
     fake = lambda x: ran.append("compiled") or x  # noqa: E731
     x = torch.zeros(3)
-    big, small = compiled.REPEAT_MIN_WORK, compiled.REPEAT_MIN_WORK - 1
-    for work in (big, small, big, small):
-        compiled.run_kernel("k", eager, fake, x, work=work)
-    assert ran == ["eager", "eager", "compiled", "compiled"]  # once compiled, it stays compiled
+    for _ in range(3):
+        compiled.run_kernel("k", eager, fake, x)
+    assert ran == ["eager"] * 3
     ran.clear()
-    for work in (100, 99, 100):  # a kernel whose eager form is slow per element says so
-        compiled.run_kernel("slow", eager, fake, x, work=work, min_work=100)
-    assert ran == ["eager", "eager", "compiled"]
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
-    ran.clear()
-    compiled.run_kernel("k", eager, fake, x, work=big)
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
-    compiled.run_kernel("other", eager, fake, x, work=1)
-    assert ran == ["eager", "compiled"]
+    with pytest.warns(compiled.CompileNotice, match="the renderer's kernels"):
+        compiled.run_kernel("k", eager, fake, x)
+    compiled.run_kernel("other", eager, fake, x)
+    compiled.run_kernel("k", eager, fake, x.clone().requires_grad_())
+    assert ran == ["compiled", "compiled", "eager"]
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    compiled.run_kernel("k", eager, fake, x)
+    assert ran[-1] == "eager"
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
 
     def broken(x):
         raise RuntimeError("no compiler")
 
     with pytest.warns(RuntimeWarning, match="no compiler"):
-        assert compiled.run_kernel("third", eager, broken, x, work=1) is x
-    assert compiled.run_kernel("other", eager, fake, x, work=1) is x and ran[-1] == "eager"  # not tried again
+        assert compiled.run_kernel("third", eager, broken, x) is x
+    assert compiled.run_kernel("other", eager, fake, x) is x and ran[-1] == "eager"  # not tried again
 
 
-def test_one_frame_in_many_chunks_is_one_call_of_the_row_kernel(calls, monkeypatch):
-    """A frame whose candidates take many chunks runs the row kernel eagerly throughout
-    (its chunks are not a loop over frames, and a cold compilation costs seconds); the next
-    such frame compiles it."""
+def test_one_frame_in_many_chunks_runs_the_row_kernel_as_one_decision(calls, monkeypatch):
+    """A frame whose candidates take many chunks runs the row kernel eagerly throughout by
+    default, however many frames come; with TORCHPHONG_COMPILE=1, compiled in every chunk."""
     from torchphong import raster
 
     ran = []
     monkeypatch.setattr(raster, "_compiled_row_keys", lambda *args: ran.append("compiled") or raster._row_keys(*args))
     monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1 << 30)  # rows only
     clip = torch.tensor([[-1.0, -1.0, 0.0, 1.0], [3.0, -1.0, 0.0, 1.0], [-1.0, 3.0, 0.0, 1.0]], dtype=torch.float64)
-    size = int(compiled.REPEAT_MIN_WORK ** 0.5) + 8  # the triangle covers the whole image
+    size = 264  # the triangle covers the whole image
     options = dict(batch_size=1, height=size, width=size, near=torch.tensor([0.1]), far=torch.tensor([10.0]),
                    chunk_pixels=4 * size)
-    first = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
-    assert ran == [] and bool(first.mask.all())
-    second = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
-    assert len(ran) == -(-size // 4) and torch.equal(first.face_id, second.face_id)
+    frames = [raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+              for _ in range(2)]
+    assert ran == [] and bool(frames[0].mask.all())
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    with pytest.warns(compiled.CompileNotice):
+        again = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    assert len(ran) == -(-size // 4) and torch.equal(frames[0].face_id, again.face_id)

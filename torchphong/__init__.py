@@ -10,6 +10,7 @@ formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 from ._checks import InputError
 from . import camera, mesh, raster, renderer
 from .analytic import sphere_gbuffer
+from .data import GBufferDataset, collate
 from .gbuffer import GBuffer, load_gbuffer
 from .lights import (
     AmbientLights,
@@ -22,6 +23,7 @@ from .lights import (
 )
 from .lights_file import load_light_variants, load_lights, parse_lights
 from .materials import PhongMaterial
+from .random_lights import RandomLights
 from .reflection import phong_illumination
 from .relight import relight
 from .render import render, render_with_gbuffer
@@ -36,17 +38,20 @@ __all__ = [
     "DirectionalLights",
     "FlatShading",
     "GBuffer",
+    "GBufferDataset",
     "GouraudShading",
     "InputError",
     "Lights",
     "PhongMaterial",
     "PhongShading",
     "PointLights",
+    "RandomLights",
     "Scene",
     "SpotLights",
     "Vectors",
     "attenuation",
     "camera",
+    "collate",
     "load_gbuffer",
     "load_light_variants",
     "load_lights",

@@ -118,17 +118,18 @@ class Camera:
     @staticmethod
     def look_at(
         eye: Sequence[float],
-        target: Sequence[float],
-        up: Sequence[float],
+        target: Sequence[float] = (0.0, 0.0, 0.0),
+        up: Sequence[float] = (0.0, 1.0, 0.0),
         *,
-        aspect: float,
+        aspect: float = 1.0,
         fov_y: float = 45.0,
         near: float = 0.01,
         far: float = 100.0,
         projection: str = "perspective",
         ortho_height: float = 2.0,
     ) -> Camera:
-        """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md)."""
+        """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md);
+        ``aspect`` is width / height (1, a square image, by default, as in PyTorch3D)."""
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
         if projection == "perspective":

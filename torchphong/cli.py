@@ -7,6 +7,7 @@ import math
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 
 import torch
@@ -230,11 +231,17 @@ def _exit_on_sigterm(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning on the command line: its message, one line (compiling, a compiler that failed)."""
+    print(str(message).splitlines()[0], file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (2 for bad input)."""
     args = _parser().parse_args(argv)
     if argv is None:  # the real command line, not a call from Python
         signal.signal(signal.SIGTERM, _exit_on_sigterm)
+        warnings.showwarning = _warning_line
     try:
         return {"render": _render, "export": _export, "relight": _relight}[args.command](args)
     except InputError as error:

@@ -1,26 +1,24 @@
-"""The default path of the shading stage: ``torch.compile`` when it pays, eager otherwise.
+"""When torchphong compiles (``torch.compile``), in one place: on request, or for a big job.
 
-Compiled (inductor), the stage is one fused loop per frame and runs at about the speed of
-a hand-written C loop; eager, it is a few dozen passes over memory, ~4x slower. But a
-first compilation costs seconds (~6-13 s for a new configuration in a fresh process on 2
-cores; ~1.5-6 s when inductor's on-disk cache has it), so by default
-(:func:`run_stage` with ``compile=None``) a call is compiled only when
+Compiled (inductor), the shading stage is one fused loop per frame and runs at about the
+speed of a hand-written C loop; eager, it is a few dozen passes over memory, ~4x slower.
+But a first compilation costs seconds to a minute (see the benchmarks page), so nothing
+compiles unless
 
-- the caller says how much work is coming (``work``, as ``torchphong relight`` does for its
-  whole job) and it is at least :data:`COMPILE_MIN_WORK` pixel-lights; or, not knowing,
-  the call alone is that big, or its configuration comes back (a second call of at least
-  :data:`REPEAT_MIN_WORK`: a loop over frames), or it is compiled already in this
-  process, and
-- no gradients are wanted (training pipelines compile their own graphs), and
-- the environment does not say ``TORCHPHONG_COMPILE=0`` (``=1`` compiles every call),
+- you ask: ``TORCHPHONG_COMPILE=1`` (every stage and kernel, from the first call), or
+  ``compile=True`` (``tp.relight``); or
+- a call or job is big enough to pay it back: at least :data:`COMPILE_MIN_WORK`
+  pixel-lights (``B * H * W * L``), counted over the whole job where the caller says how
+  much is coming (``torchphong relight`` does) — about 250 frames of 512x512 with 4 lights;
 
-and falls back to eager (with one warning) when compilation fails, for example without
-a C++ compiler. :func:`run_kernel` applies the same settings to smaller pieces (the
-rasterizer's kernels, the interpolation of vertex attributes), compiled from their second
-sizeable call (each kernel says what size its eager form takes about a millisecond at),
-never with gradients. Compiled code is shared by every stage of the same configuration (light
-kinds and counts, convention, fields read, dtype, device): light *values* are inputs, so
-new lights or variants recompile nothing, and shapes are dynamic.
+and never when gradients are wanted (a training pipeline compiles its own graph, through
+which torchphong traces: see the training page of the docs), nor with
+``TORCHPHONG_COMPILE=0``. A configuration compiled once stays compiled for the process.
+Each first compilation says so, once, with a :class:`CompileNotice` warning, before it
+starts. A compiler that fails (no C++ compiler, say) warns once and everything runs
+eagerly from then on, with the same values. Compiled code is shared by every stage of the
+same configuration (light kinds and counts, convention, fields read, dtype, device): light
+*values* are inputs, so new lights or variants recompile nothing, and shapes are dynamic.
 """
 
 from __future__ import annotations
@@ -37,19 +35,28 @@ from ._checks import InputError
 from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 
-#: Pixel-lights (``B * H * W * L``) from which a job compiles by default: where the eager
-#: time saved (~15 ms per million pixel-lights, measured) pays back a ~5 s compilation;
-#: about 250 frames of 512x512 with 4 lights.
+#: Pixel-lights (``B * H * W * L``) from which a call or job compiles by default: where the
+#: eager time saved (~15 ms per million pixel-lights, measured) pays back a ~5 s
+#: compilation; about 250 frames of 512x512 with 4 lights.
 COMPILE_MIN_WORK = 1 << 28
-#: Pixel-lights from which a configuration's second call compiles (128x128 with 4 lights):
-#: below it eager shading takes about a millisecond.
-REPEAT_MIN_WORK = 1 << 16
 #: Distinct configurations compiled per process (dynamo's cache entries for the stage).
 MAX_CONFIGURATIONS = 64
 
-_seen_configurations: set[tuple] = set()
 _compiled_configurations: set[tuple] = set()
+_announced: set[tuple] = set()
 _compile_failure: str | None = None
+
+
+class CompileNotice(UserWarning):
+    """Said once per configuration, just before torchphong compiles it (seconds to a minute)."""
+
+
+def _notice(what: str, key: tuple) -> None:
+    """Say, once per ``key``, that ``what`` is about to compile."""
+    if key not in _announced:
+        _announced.add(key)
+        warnings.warn(f"torchphong: compiling {what} with torch.compile, once per process (seconds to a "
+                      "minute; TORCHPHONG_COMPILE=0 runs eagerly)", CompileNotice, stacklevel=4)
 
 
 def compile_lazily(function: Callable, **options) -> Callable:
@@ -105,15 +112,11 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     tensors = [*vars(gbuffer).values(), *stage.buffers(), *stage.parameters()]
     if gradients_needed(t for t in tensors if isinstance(t, Tensor)):
         return False
-    key = configuration(stage, gbuffer)
-    if setting == "1" or key in _compiled_configurations:
+    if setting == "1" or configuration(stage, gbuffer) in _compiled_configurations:
         return True
-    if work is not None:
-        return work >= COMPILE_MIN_WORK
-    work = gbuffer.mask.numel() * max(1, light_count(stage))
-    repeated = key in _seen_configurations and work >= REPEAT_MIN_WORK
-    _seen_configurations.add(key)
-    return repeated or work >= COMPILE_MIN_WORK
+    if work is None:
+        work = gbuffer.mask.numel() * max(1, light_count(stage))
+    return work >= COMPILE_MIN_WORK
 
 
 def _failed(what: str, error: Exception) -> None:
@@ -124,18 +127,11 @@ def _failed(what: str, error: Exception) -> None:
                   RuntimeWarning, stacklevel=3)
 
 
-def kernel_compiles(name: str, *, work: int, min_work: int = REPEAT_MIN_WORK, args: tuple = ()) -> bool:
-    """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call (and note the
-    call): from its second call in this process that handles at least ``min_work``
-    elements (``work``; the kernel's count at which its eager form takes about a
-    millisecond), when none of ``args`` needs gradients. ``TORCHPHONG_COMPILE`` and a
-    failed compiler are honoured as for :func:`run_stage`."""
-    setting = _setting()
-    key = ("kernel", name)
-    wanted = setting == "1" or key in _compiled_configurations or (
-        setting == "" and key in _seen_configurations and work >= min_work)
-    _seen_configurations.add(key)
-    return setting != "0" and wanted and _compile_failure is None and not gradients_needed(
+def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
+    """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call: with
+    ``TORCHPHONG_COMPILE=1``, when none of ``args`` needs gradients and the compiler has not
+    failed (a single frame's kernels never pay back their compilation by themselves)."""
+    return _setting() == "1" and _compile_failure is None and not gradients_needed(
         arg for arg in args if isinstance(arg, Tensor))
 
 
@@ -144,6 +140,7 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
     (the same values) if compiling fails: then with one warning, and never compiled again."""
     if _compile_failure is not None:
         return eager(*args)
+    _notice("the renderer's kernels", ("kernels",))
     try:
         result = compiled(*args)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
@@ -153,11 +150,11 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
     return result
 
 
-def run_kernel(name: str, eager: Callable, compiled: Callable, *args, work: int, min_work: int = REPEAT_MIN_WORK):
+def run_kernel(name: str, eager: Callable, compiled: Callable, *args):
     """``eager(*args)``, or ``compiled(*args)`` (the same values, under ``torch.compile``,
     dynamic shapes, without gradients) where :func:`kernel_compiles`: a part of the
-    rasterizer, say, which a loop over frames calls again and again."""
-    if kernel_compiles(name, work=work, min_work=min_work, args=args):
+    rasterizer, say."""
+    if kernel_compiles(name, args=args):
         return run_compiled(name, eager, compiled, *args)
     return eager(*args)
 
@@ -180,6 +177,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     import torch._dynamo  # only here: compiling is what needs it
 
     key = configuration(stage, gbuffer)
+    _notice("the shading stage for this configuration", key)
     try:
         with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS):
             result = _compiled_shade(stage, gbuffer)

@@ -13,6 +13,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -78,17 +79,19 @@ class GBuffer:
         """A copy with some fields replaced (or dropped with None)."""
         return dataclasses.replace(self, **changes)
 
+    # Sizes as the shapes give them: ints, or symbols while torch.export traces (no int(),
+    # which would fix them to the example's).
     @property
     def batch_size(self) -> int:
-        return int(self.mask.shape[0])
+        return self.mask.shape[0]
 
     @property
     def height(self) -> int:
-        return int(self.mask.shape[2])
+        return self.mask.shape[2]
 
     @property
     def width(self) -> int:
-        return int(self.mask.shape[3])
+        return self.mask.shape[3]
 
     def rows(self, start: int, stop: int) -> GBuffer:
         """The image rows ``start:stop`` of every image-like field (``eye`` is kept)."""
@@ -110,6 +113,38 @@ class GBuffer:
                 value = value.to(dtype)
             changes[name] = value.to(device) if device is not None else value
         return self.replace(**changes)
+
+    def dynamic_shapes(self, *, batch: bool = True, size: bool = True) -> list[dict[int, Any] | None]:
+        """The ``dynamic_shapes`` entry of this G-buffer for ``torch.export.export``: a
+        dynamic batch (``batch``) and image height and width (``size``), the same symbols
+        across its fields. torch.export sees a G-buffer as the list of its present fields,
+        so the spec is a list in field order, not a ``GBuffer``.
+
+        The example G-buffer must be at least 2 along each dynamic axis (torch.export
+        specialises sizes 0 and 1): :meth:`cat` two frames for a dynamic batch.
+
+        Examples:
+            >>> from torchphong import PhongShading, load_lights, sphere_gbuffer
+            >>> shade = PhongShading(load_lights([{"type": "point", "position": [0, 2, 3], "color": 1}]))
+            >>> example = GBuffer.cat([sphere_gbuffer(height=8, width=8)] * 2)
+            >>> program = torch.export.export(shade, (example,), dynamic_shapes=(example.dynamic_shapes(),))
+            >>> program.module()(GBuffer.cat([sphere_gbuffer(height=5, width=7)] * 3)).shape
+            torch.Size([3, 3, 5, 7])
+        """
+        dims = {"batch": torch.export.Dim("batch") if batch else None,
+                "height": torch.export.Dim("height") if size else None,
+                "width": torch.export.Dim("width") if size else None}
+        small = [axis for axis, size_ in (("batch", self.batch_size), ("height", self.height), ("width", self.width))
+                 if dims[axis] is not None and size_ < 2]
+        if small:
+            raise InputError(f"GBuffer.dynamic_shapes: the example must be at least 2 along each dynamic axis "
+                             f"(torch.export specialises 1), but its {' and '.join(small)} is 1; "
+                             "GBuffer.cat two frames, or pass batch=False / size=False")
+        spec = []
+        for name, value in self.fields().items():
+            axes = {0: dims["batch"]} if name == "eye" else {0: dims["batch"], 2: dims["height"], 3: dims["width"]}
+            spec.append({axis: dim for axis, dim in axes.items() if dim is not None} or None)
+        return spec
 
     def detach(self) -> GBuffer:
         return self.replace(**{name: value.detach() for name, value in self.fields().items()})

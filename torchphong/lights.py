@@ -15,12 +15,13 @@ Every emitting group answers one question, :meth:`incident`: for light ``k`` and
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
 
-from ._checks import InputError, check_light_field, check_same_lights
+from ._checks import InputError, check_light_field, check_same_batch, check_same_lights
 from ._numerics import one_minus_cosine, power_of_cosine, reciprocal, step, unit, unit_and_length
 from .vectors import Vectors
 
@@ -143,11 +144,23 @@ def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -
     if attenuation is not None:
         return attenuation
     position = torch.as_tensor(position)
-    return position.new_tensor(LECTURE_ATTENUATION).expand_as(position).clone()
+    shape = (*position.shape[:-1], 3) if position.ndim else (3,)  # a wrong shape is named by the group's check
+    default = position.new_tensor(LECTURE_ATTENUATION) if position.is_floating_point() else torch.tensor(
+        LECTURE_ATTENUATION)
+    return default.expand(shape).clone()
+
+
+class NoIntensityWarning(UserWarning):
+    """A light made with no ambient, diffuse or specular intensity: it adds nothing."""
 
 
 class LightGroup(nn.Module):
-    """Common storage of a group of lights: ``(B, L, ...)`` buffers, optional intensities."""
+    """Common storage of a group of lights: ``(B, L, ...)`` buffers, optional intensities.
+
+    Every field is checked here: its shape (naming the field and its shape), that the
+    fields agree on ``L`` and on ``B`` (1 broadcasts). A group of emitters with no
+    intensity at all warns (:class:`NoIntensityWarning`).
+    """
 
     #: Fields of shape ``(B, L, 3)`` (or ``(B, L)`` for names in ``_scalar_fields``).
     _fields: tuple[str, ...] = ()
@@ -173,12 +186,31 @@ class LightGroup(nn.Module):
             shapes[name] = value.shape
             self.register_buffer(name, value)
         check_same_lights(type(self).__name__, shapes)
+        check_same_batch(type(self).__name__, shapes)
         self._count = next(iter(shapes.values()))[1]
+        intensities = [name for name in ("ambient", "diffuse", "specular") if name in self._fields]
+        if intensities and all(fields[name] is None for name in intensities):
+            warnings.warn(f"{type(self).__name__} has no ambient, diffuse or specular intensity: these lights "
+                          "add nothing to the image", NoIntensityWarning, stacklevel=3)
 
     @property
     def count(self) -> int:
         """``L``, the number of lights in the group."""
         return self._count
+
+    def fields(self) -> dict[str, Tensor]:
+        """The fields present (buffers or parameters), by name."""
+        values = {name: getattr(self, name) for name in self._fields}
+        return {name: value for name, value in values.items() if value is not None}
+
+    def batch(self, index: int | slice) -> LightGroup:
+        """Batch element(s) ``index`` of every field (a field of batch size 1 is shared)."""
+        index = slice(index, index + 1 if index != -1 else None) if isinstance(index, int) else index
+        fields = {name: None if value is None else value if value.shape[0] == 1 else value[index]
+                  for name, value in ((name, getattr(self, name)) for name in self._fields)}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NoIntensityWarning)  # said when the group was made
+            return type(self)(**fields)
 
     def learn(self, *names: str) -> LightGroup:
         """Turn the named buffers into ``nn.Parameter`` s (in place) and return ``self``.
@@ -372,6 +404,10 @@ class SpotLights(PointLights):
         return to_light, att * falloff
 
 
+#: The light kinds of :class:`Lights`, in order.
+KINDS = ("ambient", "directional", "point", "spot")
+
+
 class Lights(nn.Module):
     """The lights of one scene variant, one optional group per kind.
 
@@ -401,9 +437,11 @@ class Lights(nn.Module):
         self.point = point
         self.spot = spot
         if not torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
-            sizes = {int(t.shape[0]) for t in self.buffers()} | {int(p.shape[0]) for p in self.parameters()}
-            if len(sizes - {1}) > 1:
-                raise InputError(f"light groups disagree on the batch size: {sorted(sizes)}")
+            shapes = {}
+            for kind in KINDS:
+                group = getattr(self, kind)
+                shapes.update({} if group is None else {f"{kind}.{n}": v.shape for n, v in group.fields().items()})
+            check_same_batch("lights", shapes)
 
     @staticmethod
     def cat(variants: Sequence[Lights]) -> Lights:
@@ -413,7 +451,7 @@ class Lights(nn.Module):
         intensities present), as the variants of one scene or random spec do.
         """
         groups = {}
-        for kind in ("ambient", "directional", "point", "spot"):
+        for kind in KINDS:
             present = [getattr(v, kind) for v in variants]
             if all(g is None for g in present):
                 continue
@@ -440,6 +478,30 @@ class Lights(nn.Module):
         return Lights(ambient=self.ambient, directional=self.directional,
                       point=None if self.point is None else self.point.fixed(),
                       spot=None if self.spot is None else self.spot.fixed())
+
+    def __getitem__(self, index: int | slice) -> Lights:
+        """The lights of batch element(s) ``index`` (an int keeps the batch axis, of size 1).
+
+        Examples:
+            >>> lights = Lights(point=PointLights(torch.rand(4, 2, 3), diffuse=torch.ones(1, 2, 3)))
+            >>> lights[1].point.position.shape, lights[1:3].point.position.shape
+            (torch.Size([1, 2, 3]), torch.Size([2, 2, 3]))
+        """
+        if not isinstance(index, (int, slice)):
+            raise InputError(f"lights are indexed by an int or a slice of batch elements, got {type(index).__name__}")
+        groups = {kind: getattr(self, kind) for kind in KINDS}
+        return Lights(**{kind: None if group is None else group.batch(index) for kind, group in groups.items()})
+
+    def groups(self) -> list[LightGroup]:
+        """The groups present (ambient, directional, point, spot), in that order."""
+        return [g for g in (self.ambient, self.directional, self.point, self.spot) if g is not None]
+
+    def tensors(self) -> list[Tensor]:
+        """Every field of every group (buffers and parameters), read by name: what
+        ``torch.compile`` traces through where ``buffers()`` of a module built inside the
+        compiled function would break the graph."""
+        values = [getattr(group, name) for group in self.groups() for name in group._fields]
+        return [value for value in values if value is not None]
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

@@ -8,6 +8,7 @@ the scene reader, except ``convention``, which sets the default attenuation).
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from .lights import (
     AmbientLights,
     DirectionalLights,
     Lights,
+    NoIntensityWarning,
     PointLights,
     SpotLights,
 )
@@ -60,6 +62,9 @@ def _parse_light(entry: Any, where: str, convention: str) -> tuple[str, dict[str
     if kind not in _KEYS:
         raise InputError(f"{where}.type: unknown light type {entry['type']!r} (one of {', '.join(_KEYS)})")
     check_object(entry, where, allowed=_KEYS[kind], required=_REQUIRED[kind])
+    if not any(key in entry for key in _INTENSITIES):
+        warnings.warn(f"{where} ({kind} light) has none of {', '.join(k for k in _INTENSITIES if k in _KEYS[kind])}: "
+                      "it adds nothing to the image", NoIntensityWarning, stacklevel=2)
     color = rgb(entry.get("color", 0.0), f"{where}.color")
     if kind == "ambient":
         return kind, {"color": color}
@@ -130,7 +135,9 @@ def parse_lights(
         kind, fields = _parse_light(entry, f"{where}[{i}]", convention)
         by_kind[kind].append(fields)
     dtype = dtype or torch.float64
-    return Lights(**{kind: _stack(kind, found, dtype) for kind, found in by_kind.items()})
+    with warnings.catch_warnings():  # a light without intensities was named above
+        warnings.simplefilter("ignore", NoIntensityWarning)
+        return Lights(**{kind: _stack(kind, found, dtype) for kind, found in by_kind.items()})
 
 
 def read_lights_json(source: str | os.PathLike | list | dict) -> tuple[list[list], dict[str, Any], str]:

@@ -68,7 +68,8 @@ class Mesh:
     Attributes:
         vertices: ``(V, 3)`` float64.
         faces: ``(F, 3)`` int64, counter-clockwise = front facing.
-        vertex_normals: ``(V, 3)`` unit normals (the file's, or averaged).
+        vertex_normals: ``(V, 3)`` unit normals (the file's, or averaged); None (the
+            default, for a mesh made from tensors) computes :func:`average_vertex_normals`.
         vertex_colors: ``(V, 3)`` in [0, 1], or None when the mesh has none.
         uv: ``(V, 2)`` texture coordinates, or None.
         material: the material terms the file gives (``kd: [r, g, b]``, ``shininess: n``),
@@ -79,11 +80,25 @@ class Mesh:
 
     vertices: Tensor
     faces: Tensor
-    vertex_normals: Tensor
+    vertex_normals: Tensor | None = None
     vertex_colors: Tensor | None = None
     uv: Tensor | None = None
     material: dict[str, Any] = field(default_factory=dict)
     textures: dict[str, Tensor] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        vertices, faces = self.vertices, self.faces
+        if not isinstance(vertices, Tensor) or not vertices.is_floating_point() or vertices.ndim != 2 \
+                or vertices.shape[1] != 3:
+            raise InputError(f"Mesh.vertices must be a floating tensor of shape (V, 3), got "
+                             f"{getattr(vertices, 'shape', type(vertices).__name__)}")
+        if not isinstance(faces, Tensor) or faces.is_floating_point() or faces.ndim != 2 or faces.shape[1] != 3:
+            raise InputError(f"Mesh.faces must be an integer tensor of shape (F, 3), got "
+                             f"{getattr(faces, 'shape', type(faces).__name__)}")
+        if len(faces) and not torch.compiler.is_compiling() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
+            raise InputError(f"Mesh.faces: indices must be in [0, {len(vertices)}) for {len(vertices)} vertices")
+        if self.vertex_normals is None:
+            object.__setattr__(self, "vertex_normals", average_vertex_normals(vertices, faces.long()))
 
     @staticmethod
     def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,

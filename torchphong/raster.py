@@ -240,14 +240,6 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
 
 _compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
 
-#: Triangles from which the screen-space and set-up kernels compile on their second call:
-#: eagerly they take ~0.2 us a triangle here (about a millisecond at this many), compiled
-#: 3-10x less.
-TRIANGLES_MIN_WORK = 1 << 13
-#: Rows (the spans' kernel) and candidates (the row keys') from which those kernels
-#: compile on their second call: eagerly ~0.05-0.07 us each (a millisecond at this many).
-ROWS_MIN_WORK = 1 << 14
-
 #: Sentinel depth-test key of a pixel no triangle reached.
 NEVER = torch.iinfo(torch.int64).max
 
@@ -344,12 +336,12 @@ def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width:
 
 def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
     """Step 6 from the depth-test keys ``(P,)`` of ``P`` pixels, at the covered ones only:
-    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` float32 and
+    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` float64 and
     ``(P,)`` float32 (0 on the background)."""
     hit = torch.nonzero(key != NEVER).squeeze(1)
     tri = key.index_select(0, hit) & 0xFFFFFFFF
-    bary = torch.zeros(3, len(key), dtype=torch.float32, device=key.device)
-    bary.index_copy_(1, hit, torch.stack(_winner_bary(tris, tri, hit, height, width)).float())
+    bary = torch.zeros(3, len(key), dtype=tris.bary_over_w.dtype, device=key.device)
+    bary.index_copy_(1, hit, torch.stack(_winner_bary(tris, tri, hit, height, width)))
     face = torch.full_like(key, -1).index_copy_(0, hit, tris.source.index_select(0, tri))
     depth = torch.where(face >= 0, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
     return face, bary, depth
@@ -361,16 +353,15 @@ def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int)
     hit = key != NEVER
     tri = torch.where(hit, key & 0xFFFFFFFF, 0)
     # Channel by channel: a (3, P) expression would be one loop per channel, each redoing the gathers.
-    bary = torch.stack([torch.where(hit, channel.float(), 0.0) for channel in
+    bary = torch.stack([torch.where(hit, channel, 0.0) for channel in
                         _winner_bary(tris, tri, torch.arange(len(key), device=key.device), height, width)])
     face = torch.where(hit, tris.source.index_select(0, tri), -1)
     depth = torch.where(hit, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
     return face, bary, depth
 
 
-# Each a few fused loops where eager takes a dozen passes; compiled from their second
-# sizeable call (see torchphong.compiled.run_kernel): pixels for the winners and tiles,
-# the sizes below for the others.
+# Each a few fused loops where eager takes a dozen passes; compiled on request (see
+# torchphong.compiled.run_kernel).
 _compiled_row_keys = compile_lazily(_row_keys, dynamic=True)
 _compiled_tile_keys = compile_lazily(_tile_keys, dynamic=True)
 _compiled_winners = compile_lazily(_winners_every_pixel, dynamic=True)
@@ -461,8 +452,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
 
     # 2. Screen space.
     x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
-        "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces,
-        work=len(clip), min_work=TRIANGLES_MIN_WORK)
+        "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces)
     # In the order of the source faces (clipping appends its pieces): the depth test's
     # ties then go to the lower face.
     order = torch.nonzero(drawn).squeeze(1)
@@ -470,7 +460,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
     planes, bary_over_w = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        exact_area, clip[..., 3].contiguous(), depth, work=len(order), min_work=TRIANGLES_MIN_WORK)
+        exact_area, clip[..., 3].contiguous(), depth)
     box = box.index_select(0, order).to(torch.int64)  # within the image where drawn
     source = source.index_select(0, order)
     return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
@@ -525,14 +515,13 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     item_tri = torch.repeat_interleave(chosen, rows)
     item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
-                                     item_y, width, work=len(item_tri), min_work=ROWS_MIN_WORK)
+                                     item_y, width)
     before = _starts(item_count)  # candidates before each row
     item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
     # Compiled or not for the whole call: a frame's chunks are not a loop over frames.
-    compiled = kernel_compiles("raster.rows", work=int(before[-1] + item_count[-1]) if len(before) else 0,
-                               min_work=ROWS_MIN_WORK)
+    compiled = kernel_compiles("raster.rows")
     row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else _row_keys
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
@@ -649,6 +638,7 @@ def rasterize(
     cull_backfaces: bool = False,
     chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
     count_coverage: bool = False,
+    dtype: torch.dtype | None = None,
 ) -> Fragments:
     """Rasterize packed triangles into ``batch_size`` images of ``height x width``.
 
@@ -664,10 +654,13 @@ def rasterize(
             on (triangle, tile) pairs tile by tile, and on tiles per call of the tile kernel.
         count_coverage: also count the triangles covering each pixel centre (for tests of
             the fill rule: a closed mesh culled to its front faces covers each centre once).
+        dtype: of the fragments' ``bary`` and ``depth`` (None: ``verts_clip``'s). The
+            barycentrics are computed in float64; the depth is the depth test's, float32.
 
     Returns:
         :class:`Fragments`.
     """
+    dtype = verts_clip.dtype if dtype is None else dtype
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
     if not torch.compiler.is_compiling():
@@ -685,7 +678,7 @@ def rasterize(
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
         tiled = _box_cells(tris.box) >= TILED_MIN_PIXELS
         tiled &= _box_cells(tris.box // TILE) <= chunk_pixels
-        if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles", work=pixels):
+        if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles"):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
         _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage, **options)
@@ -697,12 +690,12 @@ def rasterize(
             face, bary, depth = _winners_covered(tris, key, height, width)
         else:
             face, bary, depth = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key, height,
-                                           width, work=pixels)
+                                           width)
         shape = (batch_size, height, width)
         return Fragments(
             face_id=face.view(shape).unsqueeze(1),
-            bary=bary.view(3, *shape).transpose(0, 1).contiguous(),
-            depth=depth.view(shape).unsqueeze(1),
+            bary=bary.view(3, *shape).transpose(0, 1).to(dtype, memory_format=torch.contiguous_format),
+            depth=depth.view(shape).unsqueeze(1).to(dtype),
             mask=(face >= 0).view(shape).unsqueeze(1),
             coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
         )
@@ -768,11 +761,10 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
 
     Background pixels are 0. Differentiable with respect to ``values`` (not through
     coverage): with gradients, only covered pixels are computed, channels first throughout
-    (no image-sized transposes); without, from the second sizeable call, one compiled loop
+    (no image-sized transposes); without, one compiled loop where compiling is asked for
     (:func:`torchphong.compiled.run_kernel`), with the same values.
 
     Returns:
         ``(B, C, H, W)``.
     """
-    return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments,
-                      work=fragments.face_id.numel())
+    return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments)

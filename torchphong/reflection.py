@@ -181,7 +181,7 @@ def phong_illumination(
     check_vectors("normal", normal)
     opengl = convention == "opengl"
     out_dtype = normal.dtype
-    safe = gradients_needed([position, normal, eye, *material.buffers(), *lights.buffers(), *lights.parameters()])
+    safe = gradients_needed([position, normal, eye, *material.buffers(), *lights.tensors()])
     n = unit_direction(Vectors.of(normal.to(compute_dtype(out_dtype))), safe_gradients=safe)
     ka, kd, ks = (material.field(name, n) for name in ("ka", "kd", "ks"))
     shininess = material.field("shininess", n) if ks is not None else None

@@ -37,7 +37,7 @@ def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int,
     clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
     return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
                      width=width, near=camera.near, far=camera.far, cull_backfaces=cull_backfaces,
-                     chunk_pixels=chunk_pixels, count_coverage=count_coverage)
+                     chunk_pixels=chunk_pixels, count_coverage=count_coverage, dtype=meshes.vertices.dtype)
 
 
 def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Camera, fields: Iterable[str], *,

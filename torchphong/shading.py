@@ -141,7 +141,7 @@ def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], 
     check_lights_fit(lights, gbuffer)
     mask = gbuffer.mask > 0.5
     read = [getattr(gbuffer, name) for name in required if name != "mask"]
-    safe = gradients_needed([*read, *lights.buffers(), *lights.parameters()])
+    safe = gradients_needed([*read, *lights.tensors()])
     material = PhongMaterial(
         **{name: _hit(getattr(gbuffer, name), mask, safe) for name in ("ka", "kd", "ks", "shininess")
            if name in required},
