@@ -48,6 +48,7 @@ nav:
   - The ONNX model: onnx.md
   - Relighting datasets: datasets.md
   - Inverse rendering: inverse-rendering.md
+  - Training: training.md
   - Numerics and tolerances: numerics.md
   - The speed/accuracy trade: speed-accuracy.md
   - Benchmarks: benchmarks.md

@@ -56,6 +56,15 @@ RUNS: dict[str, Run] = {
         "Mesa are installed) and a brute-force bound.",
         ["--sizes", "128", "256", "1024", "--batches", "1", "8", "--repeats", "9"],
         ["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"]),
+    "benchmark_compile": Run(
+        "Compilation", "First compilations of the shading stage and of a training step with an empty and with a "
+        "warm inductor cache, and the training step eager against compiled.", ["--steps", "20"],
+        ["--size", "16", "--steps", "1"]),
+    "benchmark_training": Run(
+        "A training step", "`examples/train_relighting.py`: a CNN and an unknown ambient light trained through "
+        "`tp.relight` on a DataLoader of G-buffers with random lights, eager and under "
+        "`torch.compile(fullgraph=True)` from the same start; speeds and final values.", [],
+        ["--quick", "--backend", "aot_eager", "--workers", "0"], ["training.png"]),
     "benchmark_textures": Run(
         "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
         "same frame without textures, and peak memory; the same measured on revision ad85e6d, whose textures "

@@ -48,10 +48,11 @@ def main(argv: list[str] | None = None) -> None:
                                 ks=(0.6,) * 3, shininess=32.0, dtype=torch.float32)
 
     library = build()
-    print("\nThe default path (`tp.relight`), its eager fallback (`compile=False`) and the hand-written C loop "
+    print("\n`tp.relight` compiled (`compile=True`), eager (`compile=False`, the default at these sizes) and the "
+          "hand-written C loop "
           "(`examples/benchmarks/c_loop/phong_loop.c`, gcc " + " ".join(CFLAGS[:4]) + ", 2 threads) on the same G-buffer; "
           "ms per frame, ratios to the C loop from this run:\n")
-    print("| lights | C loop | default | default / C | eager | eager / C | default's first two calls (s) |")
+    print("| lights | C loop | compiled | compiled / C | eager | eager / C | compiled's first two calls (s) |")
     print("|---|---|---|---|---|---|---|")
     with torch.inference_mode():
         for count in (1, 4, 16):
@@ -66,13 +67,13 @@ def main(argv: list[str] | None = None) -> None:
                       f"{ms['eager'] / ms['c']:.1f}x | - |")
                 continue
             first = []
-            for _ in range(2):  # eager, then compiled (a configuration that comes back), or both compiled
+            for _ in range(2):  # the first compiles
                 begin = time.perf_counter()
-                tp.relight(gbuffer, lights)
+                tp.relight(gbuffer, lights, compile=True)
                 first.append(time.perf_counter() - begin)
-            runs["default"] = lambda: tp.relight(gbuffer, lights)
+            runs["compiled"] = lambda: tp.relight(gbuffer, lights, compile=True)
             ms = {name: s * 1e3 for name, s in interleaved_medians(runs, args.repeats).items()}
-            print(f"| {count} point | {ms['c']:.1f} | {ms['default']:.1f} | {ms['default'] / ms['c']:.1f}x | "
+            print(f"| {count} point | {ms['c']:.1f} | {ms['compiled']:.1f} | {ms['compiled'] / ms['c']:.1f}x | "
                   f"{ms['eager']:.1f} | {ms['eager'] / ms['c']:.1f}x | {first[0]:.2f}, {first[1]:.2f} |")
 
     print("\nOnly what the scene requires (eager, same G-buffer):")

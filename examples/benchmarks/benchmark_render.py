@@ -10,11 +10,16 @@ With ``moderngl`` and Mesa's EGL installed, the same scene is drawn by Mesa llvm
 native software OpenGL rasterizer) in the same run, for the ratios: warm (set up once)
 and with its set-up per frame (see :func:`mesa_seconds`); and a brute-force pixels x
 faces rasterizer gives the other bound.
+
+Compiled, as a loop over frames asks for it: run as a script, it sets
+``TORCHPHONG_COMPILE=1`` (unless the environment sets it); each measurement's warm-up call
+compiles.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import subprocess
 import sys
@@ -186,4 +191,5 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    os.environ.setdefault("TORCHPHONG_COMPILE", "1")  # the kernels and stages of a loop over frames
     main()

@@ -13,11 +13,16 @@ absolute error over the interior and the silhouette, PSNR (kornia) over the imag
 median time per frame. Prints a summary, the Pareto front (interior max error vs time, at
 shininess 64) and a guide; writes every row to ``--csv``, and the plot when matplotlib is
 installed.
+
+Compiled, as a loop over frames asks for it: run as a script, it sets
+``TORCHPHONG_COMPILE=1`` (unless the environment sets it); each measurement's warm-up call
+compiles.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import csv
 import sys
 from pathlib import Path
@@ -189,4 +194,5 @@ def plot(rows: list[dict], path: str, shininess: float) -> None:
 
 
 if __name__ == "__main__":
+    os.environ.setdefault("TORCHPHONG_COMPILE", "1")  # the kernels and stages of a loop over frames
     main()
