@@ -29,11 +29,11 @@ def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
         [0.0, 0.0, 0.0, 1.0]
     """
     forward = target - eye
-    if float(forward.norm()) == 0.0:
+    if float(forward.detach().norm()) == 0.0:
         raise InputError("camera: eye and target coincide")
     forward = forward / forward.norm()
     right = torch.linalg.cross(forward, up)
-    if float(right.norm()) <= 1e-12 * float(up.norm()):
+    if float(right.detach().norm()) <= 1e-12 * float(up.detach().norm()):
         raise InputError("camera: up is parallel to the viewing direction")
     right = right / right.norm()
     true_up = torch.linalg.cross(right, forward)
@@ -77,9 +77,11 @@ def pixel_rays_world(
     return directions_world, -world_from_view_rotation[:, 2]
 
 
-def perspective(fov_y: float, aspect: float, near: float, far: float, *, dtype: torch.dtype = torch.float64) -> Tensor:
-    """OpenGL's ``clip_from_view`` (4 x 4) for a pinhole camera; ``w_clip = -z_view`` (the depth)."""
-    f = 1.0 / math.tan(math.radians(fov_y) / 2.0)
+def perspective(fov_y: float | Tensor, aspect: float, near: float, far: float, *,
+                dtype: torch.dtype = torch.float64) -> Tensor:
+    """OpenGL's ``clip_from_view`` (4 x 4) for a pinhole camera; ``w_clip = -z_view`` (the depth).
+    Differentiable with respect to a tensor ``fov_y``."""
+    f = 1.0 / torch.tan(torch.as_tensor(fov_y, dtype=dtype) * (math.pi / 360.0))
     m = torch.zeros(4, 4, dtype=dtype)
     m[0, 0], m[1, 1] = f / aspect, f
     m[2, 2], m[2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
@@ -129,7 +131,11 @@ class Camera:
         ortho_height: float = 2.0,
     ) -> Camera:
         """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md);
-        ``aspect`` is width / height (1, a square image, by default, as in PyTorch3D)."""
+        ``aspect`` is width / height (1, a square image, by default, as in PyTorch3D).
+
+        Differentiable with respect to ``eye``, ``target`` and ``up`` given as tensors, and
+        a tensor ``fov_y``: an antialiased render's gradients reach them.
+        """
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
         if projection == "perspective":
@@ -142,8 +148,9 @@ class Camera:
             clip_from_view = orthographic(ortho_height, aspect, near, far)
         else:
             raise InputError(f"camera.projection must be one of {PROJECTIONS}, got {projection!r}")
-        eye_t = torch.tensor(eye, dtype=torch.float64)
-        view_from_world = look_at(eye_t, torch.tensor(target, dtype=torch.float64), torch.tensor(up, dtype=torch.float64))
+        eye_t = torch.as_tensor(eye, dtype=torch.float64)
+        view_from_world = look_at(eye_t, torch.as_tensor(target, dtype=torch.float64),
+                                  torch.as_tensor(up, dtype=torch.float64))
         return Camera(view_from_world[None], clip_from_view[None], eye_t[None],
                       torch.tensor([near], dtype=torch.float64), torch.tensor([far], dtype=torch.float64))
 

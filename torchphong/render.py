@@ -13,7 +13,8 @@ from .renderer import GBUFFER_FIELDS, SHADING_MODES, Renderer, gbuffer_from_frag
 from .scene import Scene
 
 
-def _setup(scene: Scene, shading: str | None, device: torch.device | str | None, dtype: torch.dtype | None):
+def _setup(scene: Scene, shading: str | None, device: torch.device | str | None, dtype: torch.dtype | None,
+           antialias: bool | None = None):
     shading = shading or scene.shading
     if shading not in SHADING_MODES:
         raise InputError(f"shading must be one of {', '.join(SHADING_MODES)}, got {shading!r}")
@@ -21,7 +22,8 @@ def _setup(scene: Scene, shading: str | None, device: torch.device | str | None,
     device = torch.device(device or "cpu")
     meshes = MeshBatch.pack([scene.meshes]).to(device, dtype)
     renderer = Renderer(scene.lights, shading=shading, convention=scene.convention, two_sided=scene.two_sided,
-                        background=scene.background, specular_power=scene.specular_power).to(device)
+                        background=scene.background, specular_power=scene.specular_power,
+                        antialias=scene.antialias if antialias is None else antialias).to(device)
     return renderer, meshes
 
 
@@ -34,7 +36,7 @@ def samples_per_side(samples_per_pixel: int) -> int:
 
 
 def render(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
-           dtype: torch.dtype | None = None, samples_per_pixel: int = 1) -> Tensor:
+           dtype: torch.dtype | None = None, samples_per_pixel: int = 1, antialias: bool | None = None) -> Tensor:
     """The scene's image, ``(1, 3, H, W)`` linear RGB (float32 unless ``dtype``).
 
     Args:
@@ -44,24 +46,27 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
         dtype: the precision to render in (default float32).
         samples_per_pixel: ``s * s`` samples on a regular grid in each pixel, averaged (a
             box filter): the image is rendered ``s`` times larger and average-pooled.
+        antialias: overrides the scene's ``"antialias"``: antialiased silhouette and
+            occlusion edges (:mod:`torchphong.antialias`).
     """
     check_limit("pixels", scene.width * scene.height * samples_per_pixel, "samples_per_pixel: pixels to render")
     side = samples_per_side(samples_per_pixel)
-    renderer, meshes = _setup(scene, shading, device, dtype)
+    renderer, meshes = _setup(scene, shading, device, dtype, antialias)
     image = renderer(meshes, scene.camera, scene.height * side, scene.width * side)
     return image if side == 1 else torch.nn.functional.avg_pool2d(image, side)
 
 
 def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
-                        dtype: torch.dtype | None = None) -> tuple[Tensor, GBuffer]:
+                        dtype: torch.dtype | None = None, antialias: bool | None = None) -> tuple[Tensor, GBuffer]:
     """The image and the full G-buffer of the same rasterization (docs/gbuffer-file.md).
 
     The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
-    shading, the renormalised interpolated vertex normal otherwise.
+    shading, the renormalised interpolated vertex normal otherwise. ``antialias`` as for
+    :func:`render` (the image only: the G-buffer is the hard rasterization's).
     """
-    renderer, meshes = _setup(scene, shading, device, dtype)
+    renderer, meshes = _setup(scene, shading, device, dtype, antialias)
     fragments = renderer.fragments(meshes, scene.camera, scene.height, scene.width)
-    image = renderer.shade(fragments, meshes, scene.camera)
+    image = renderer.image(fragments, meshes, scene.camera)
     gbuffer = gbuffer_from_fragments(fragments, meshes, scene.camera, GBUFFER_FIELDS,
                                      face_normal=renderer.mode == "flat")
     return image, gbuffer

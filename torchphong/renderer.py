@@ -14,6 +14,7 @@ from torch import Tensor, nn
 
 from ._checks import check_choice
 from ._numerics import unit_field
+from .antialias import antialias
 from .camera import Camera
 from .compiled import run_stage
 from .gbuffer import GBuffer
@@ -107,6 +108,9 @@ class Renderer(nn.Module):
         specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``.
         cull_backfaces: skip triangles facing away from the camera.
         chunk_pixels: the rasterizer's memory bound (see :mod:`torchphong.raster`).
+        antialias: antialias silhouette and occlusion edges (:mod:`torchphong.antialias`),
+            which makes the image continuous in vertex positions and the camera and
+            differentiable through them.
 
     Shape:
         - Input: a :class:`~torchphong.mesh.MeshBatch` of ``B`` images, a ``B``-camera
@@ -118,7 +122,7 @@ class Renderer(nn.Module):
     def __init__(self, lights: Lights, *, shading: str = "phong", convention: str = "lecture",
                  two_sided: bool = False, background: Sequence[float] = (0.0, 0.0, 0.0),
                  cull_backfaces: bool = False, chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
-                 specular_power: str = "exact") -> None:
+                 specular_power: str = "exact", antialias: bool = False) -> None:
         super().__init__()
         check_choice("shading", shading, SHADING_MODES)
         mode = {"flat": FlatShading, "gouraud": GouraudShading, "phong": PhongShading}[shading]
@@ -127,6 +131,7 @@ class Renderer(nn.Module):
         self.mode = shading
         self.cull_backfaces = cull_backfaces
         self.chunk_pixels = chunk_pixels
+        self.antialias = antialias
 
     def fragments(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Fragments:
         return rasterize_meshes(meshes, camera, height, width, cull_backfaces=self.cull_backfaces,
@@ -143,6 +148,14 @@ class Renderer(nn.Module):
             return run_stage(stage, gbuffer, eager=lambda: shade_in_tiles(stage, gbuffer))
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
+    def image(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
+        """:meth:`shade`, then its edges antialiased where the renderer says so."""
+        image = self.shade(fragments, meshes, camera)
+        if not self.antialias:
+            return image
+        clip, _ = camera.for_images(meshes.batch_size).project(meshes.vertices, meshes.vertex_batch)  # with gradients
+        return antialias(image, fragments, clip, meshes.faces)
+
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
         camera = camera.for_images(meshes.batch_size)
-        return self.shade(self.fragments(meshes, camera, height, width), meshes, camera)
+        return self.image(self.fragments(meshes, camera, height, width), meshes, camera)

@@ -46,7 +46,8 @@ class Scene:
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
         meshes: ``[(mesh, material)]`` with every material key resolved.
         lights: the :class:`~torchphong.lights.Lights`.
-        convention, two_sided, specular_power: as in docs/lighting.md and docs/scene-file.md.
+        convention, two_sided, specular_power, antialias: as in docs/lighting.md and
+            docs/scene-file.md.
     """
 
     width: int
@@ -59,6 +60,7 @@ class Scene:
     convention: str = "lecture"
     two_sided: bool = False
     specular_power: str = "exact"
+    antialias: bool = False
 
 
 def _integer(value: Any, where: str, *, minimum: int) -> int:
@@ -158,7 +160,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
 def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
     """A :class:`Scene` from a parsed scene JSON; mesh paths are relative to ``base``."""
     check_object(document, "scene", allowed=("image", "camera", "shading", "meshes", "lights", "convention",
-                                             "two_sided", "specular_power"), required=("meshes",))
+                                             "two_sided", "specular_power", "antialias"), required=("meshes",))
     convention = _choice(document.get("convention", "lecture"), "convention", CONVENTIONS)
     image = dict(IMAGE_DEFAULTS, **check_object(document.get("image", {}), "image", allowed=IMAGE_DEFAULTS))
     width = _integer(image["width"], "image.width", minimum=1)
@@ -185,6 +187,7 @@ def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
         convention=convention,
         two_sided=_boolean(document.get("two_sided", False), "two_sided"),
         specular_power=_choice(document.get("specular_power", "exact"), "specular_power", SPECULAR_POWERS),
+        antialias=_boolean(document.get("antialias", False), "antialias"),
     )
 
 

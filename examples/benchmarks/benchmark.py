@@ -56,6 +56,10 @@ RUNS: dict[str, Run] = {
         "Mesa are installed) and a brute-force bound.",
         ["--sizes", "128", "256", "1024", "--batches", "1", "8", "--repeats", "9"],
         ["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"]),
+    "benchmark_antialias": Run(
+        "Antialiasing", "Edge error of hard and antialiased images against 16 x 16 samples per pixel, and the "
+        "antialiasing pass's time forward and backward against a Phong frame.", ["--repeats", "7"],
+        ["--size", "16", "--repeats", "1"]),
     "benchmark_compile": Run(
         "Compilation", "First compilations of the shading stage and of a training step with an empty and with a "
         "warm inductor cache, and the training step eager against compiled.", ["--steps", "20"],

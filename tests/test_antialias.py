@@ -1,0 +1,197 @@
+"""Antialiased silhouette and occlusion edges: against a supersampled reference, gradients
+against central finite differences in float64 (vertices and camera, at silhouettes and at
+occlusion edges), untouched interiors, and the degenerate cases.
+
+Colours are constant per mesh (ambient light only) where finite differences are taken, so
+that a pixel's value changes only through coverage: the hard image's gradients to the
+geometry are those of attributes attached to the surface, which is what the interior
+keeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import runpy
+
+import numpy as np
+import pytest
+import torch
+
+import torchphong as tp
+from torchphong.antialias import antialias
+from torchphong.camera import Camera
+from torchphong.cli import main
+from torchphong.mesh import MeshBatch
+from torchphong.renderer import Renderer, rasterize_meshes
+
+SIZE = 24
+AMBIENT = [{"type": "ambient", "color": 1}]
+
+
+def rotation_z(degrees: float) -> list[list[float]]:
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    return [[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+
+def scene(meshes: list[dict], lights=AMBIENT, size: int = SIZE, **extra) -> tp.Scene:
+    return tp.load_scene({"image": {"width": size, "height": size}, "camera": {"eye": [0.2, 0.1, 3.0]},
+                          "meshes": meshes, "lights": lights, **extra})
+
+
+SPHERE = {"primitive": "icosphere", "subdivisions": 2, "radius": 0.7, "material": {"ka": 0.9, "kd": 0}}
+BOX = {"primitive": "box", "extents": [0.8, 0.8, 0.8], "material": {"ka": [0.9, 0.3, 0.1], "kd": 0}}
+#: A box half in front of the sphere: occlusion edges between two meshes.
+OCCLUDED = [SPHERE, dict(BOX, transform=[[1, 0, 0, 0.45], [0, 1, 0, 0.35], [0, 0, 1, 0.9], [0, 0, 0, 1]])]
+
+
+def weights(size: int = SIZE) -> torch.Tensor:
+    return torch.rand(1, 3, size, size, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+
+
+def image_of(loaded: tp.Scene, vertices: torch.Tensor, camera: Camera | None = None, antialiased: bool = True):
+    base = MeshBatch.pack([loaded.meshes]).to(dtype=torch.float64)
+    renderer = Renderer(loaded.lights, shading="phong", background=loaded.background, antialias=antialiased)
+    return renderer(dataclasses.replace(base, vertices=vertices), camera or loaded.camera, loaded.height, loaded.width)
+
+
+def check_gradient(loss, parameter: torch.Tensor, directions: list[list[float]], h: float = 1e-6) -> None:
+    value = loss(parameter.clone().requires_grad_())
+    parameter = parameter.clone().requires_grad_()
+    loss(parameter).backward()
+    assert torch.isfinite(value)
+    for direction in directions:
+        d = torch.tensor(direction, dtype=torch.float64).reshape(parameter.shape)
+        numeric = (loss(parameter.detach() + h * d) - loss(parameter.detach() - h * d)) / (2 * h)
+        analytic = (parameter.grad * d).sum()
+        assert abs(float(analytic)) > 1e-3, "the loss does not depend on the edges"
+        np.testing.assert_allclose(float(analytic), float(numeric), rtol=1e-4, err_msg=str(direction))
+
+
+@pytest.mark.parametrize("meshes", [[SPHERE], [dict(BOX, transform=rotation_z(30))], OCCLUDED],
+                         ids=["sphere silhouette", "rotated box", "occlusion"])
+def test_vertex_gradients_match_finite_differences(meshes):
+    loaded, w = scene(meshes), weights()
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
+    count = len(loaded.meshes[0][0].vertices)
+
+    def moved(offset):  # the first mesh translated (and scaled in x) by offset's (dx, dy, sx)
+        first = vertices[:count] * torch.stack([1 + offset[2], torch.ones_like(offset[2]), torch.ones_like(offset[2])])
+        first = first + torch.stack([offset[0], offset[1], torch.zeros_like(offset[0])])
+        return (image_of(loaded, torch.cat([first, vertices[count:]])) * w).sum()
+
+    check_gradient(moved, torch.zeros(3, dtype=torch.float64), [[1, 0, 0], [0, 1, 0], [0.6, -0.8, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("meshes", [[SPHERE], OCCLUDED], ids=["silhouette", "occlusion"])
+def test_camera_gradients_match_finite_differences(meshes):
+    loaded, w = scene(meshes), weights()
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
+
+    def seen(parameters):  # eye x, eye y, fov_y
+        eye = torch.cat([parameters[:2], torch.tensor([3.0], dtype=torch.float64)])
+        camera = Camera.look_at(eye, fov_y=parameters[2])
+        return (image_of(loaded, vertices, camera) * w).sum()
+
+    check_gradient(seen, torch.tensor([0.2, 0.1, 45.0], dtype=torch.float64),
+                   [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0]])
+
+
+def test_edge_error_falls_well_below_the_hard_images():
+    """Coverage against 16 x 16 samples per pixel of the same scene: mean error over the
+    pixels the outlines cross."""
+    errors = {}
+    for name, meshes in {"sphere": [SPHERE], "rotated box": [dict(BOX, transform=rotation_z(20))],
+                         "occlusion": OCCLUDED}.items():
+        loaded = scene(meshes, size=32)
+        reference = tp.render(loaded, dtype=torch.float64, samples_per_pixel=256)
+        hard = tp.render(loaded, dtype=torch.float64)
+        smooth = tp.render(loaded, dtype=torch.float64, antialias=True)
+        edge = ((reference - hard).abs().sum(1) > 1e-9)[0]
+        errors[name] = [float((image - reference).abs()[0][:, edge].mean()) for image in (hard, smooth)]
+        assert errors[name][1] < 0.6 * errors[name][0], (name, errors[name])
+
+
+def test_interior_pixels_keep_their_values_and_gradients():
+    """Where no neighbour shows another triangle, the image and its gradients (to a
+    material and to the vertices) are the hard image's, bit for bit."""
+    loaded = scene([dict(SPHERE, material={"kd": 0.8, "ks": 0.4, "shininess": 10})],
+                   lights=[{"type": "point", "position": [2, 2, 3], "color": 1}])
+    base = MeshBatch.pack([loaded.meshes]).to(dtype=torch.float64)
+    fragments = rasterize_meshes(base, loaded.camera, SIZE, SIZE)
+    face = fragments.face_id[0, 0]
+    padded = torch.nn.functional.pad(face[None, None].double(), (1, 1, 1, 1), mode="replicate")[0, 0]
+    interior = torch.stack([padded[1:-1, 1:-1] == padded[1 + dy:SIZE + 1 + dy, 1 + dx:SIZE + 1 + dx]
+                            for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1))]).all(0)
+    results = []
+    for antialiased in (False, True):
+        vertices = base.vertices.clone().requires_grad_()
+        image = image_of(loaded, vertices, antialiased=antialiased)
+        (image[0][:, interior] * 1.7).sum().backward()
+        results.append((image.detach(), vertices.grad))
+    assert torch.equal(results[0][0][..., interior], results[1][0][..., interior])
+    assert torch.equal(results[0][1], results[1][1])
+    assert not torch.equal(results[0][0], results[1][0])  # the outline did change
+
+
+@pytest.mark.parametrize("case", ["rows", "centre", "sub-pixel", "near plane"])
+def test_degenerate_cases_stay_finite(case):
+    if case == "rows":  # edges parallel to pixel rows and columns, through pixel centres
+        loaded = tp.load_scene({"image": {"width": 16, "height": 16},
+                                "camera": {"eye": [0, 0, 3], "projection": "orthographic", "ortho_height": 2},
+                                "meshes": [dict(BOX, extents=[1.0, 1.0, 0.5])], "lights": AMBIENT})
+    elif case == "centre":  # a vertex exactly on a pixel centre
+        loaded = tp.load_scene({"image": {"width": 16, "height": 16},
+                                "camera": {"eye": [0, 0, 3], "projection": "orthographic", "ortho_height": 2},
+                                "meshes": [dict(BOX, extents=[1.125, 1.125, 0.5], transform=rotation_z(45))],
+                                "lights": AMBIENT})
+    elif case == "sub-pixel":
+        loaded = scene([dict(SPHERE, radius=0.01), dict(BOX, extents=[0.02, 0.05, 0.02], transform=rotation_z(10)),
+                        dict(SPHERE, radius=0.3, transform=[[1, 0, 0, 0.6], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])],
+                       size=16)
+    else:  # the camera inside a box's corner region: triangles cross the near plane
+        loaded = tp.load_scene({"image": {"width": 16, "height": 16}, "camera": {"eye": [0.9, 0.9, 0.9], "near": 0.01},
+                                "meshes": [dict(BOX, extents=[2, 2, 2]), SPHERE], "lights": AMBIENT,
+                                "two_sided": True})
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double().requires_grad_()
+    image = image_of(loaded, vertices)
+    (image * weights(16)).sum().backward()
+    assert torch.isfinite(image).all() and torch.isfinite(vertices.grad).all()
+
+
+def test_the_scene_key_the_keyword_and_the_command_line(tmp_path, capsys):
+    loaded = scene([SPHERE], antialias=True)
+    assert loaded.antialias and not scene([SPHERE]).antialias
+    hard = tp.render(loaded, antialias=False)
+    smooth = tp.render(loaded)
+    assert not torch.equal(hard, smooth) and torch.equal(tp.render(scene([SPHERE]), antialias=True), smooth)
+    with pytest.raises(tp.InputError, match="antialias: expected true or false"):
+        scene([SPHERE], antialias="yes")
+    document = {"image": {"width": SIZE, "height": SIZE}, "camera": {"eye": [0.2, 0.1, 3.0]}, "meshes": [SPHERE],
+                "lights": AMBIENT, "antialias": True}
+    (tmp_path / "scene.json").write_text(json.dumps(document))
+    assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / "out.npy")]) == 0
+    np.testing.assert_allclose(np.load(tmp_path / "out.npy"), smooth[0].permute(1, 2, 0).numpy(), atol=1e-6)
+
+
+def test_the_standalone_function_takes_any_shading():
+    loaded = scene(OCCLUDED)
+    base = MeshBatch.pack([loaded.meshes]).to(dtype=torch.float64)
+    fragments = rasterize_meshes(base, loaded.camera, SIZE, SIZE)
+    mine = fragments.face_id.double().clamp(min=0) % 7 / 7  # a user's own per-face colouring
+    clip, _ = loaded.camera.project(base.vertices, base.vertex_batch)
+    smooth = antialias(mine.expand(-1, 2, -1, -1), fragments, clip, base.faces)
+    assert smooth.shape == (1, 2, SIZE, SIZE) and not torch.equal(smooth, mine.expand(-1, 2, -1, -1))
+    with pytest.raises(tp.InputError, match="does not match fragments"):
+        antialias(mine[..., :5], fragments, clip, base.faces)
+
+
+def test_pose_example_converges_quick():
+    result = runpy.run_path("examples/fit_pose.py")["main"](["--quick"])
+    assert result["degrees"] < 1.0 and result["losses"][-1] < 0.1 * result["losses"][0]
+
+
+def test_shape_example_converges_quick():
+    result = runpy.run_path("examples/fit_shape.py")["main"](["--quick"])
+    assert result["iou_before"] < 0.8 and result["iou"] > 0.95

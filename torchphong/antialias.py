@@ -1,0 +1,207 @@
+"""Antialiased silhouette and occlusion edges: an image continuous in the geometry, with
+gradients to vertex positions and the camera (the analytic approach of nvdiffrast's
+``antialias``).
+
+Hard rasterization gives every pixel one triangle, so coverage has no gradient. Here,
+at every pair of neighbouring pixels (horizontal and vertical) that show different
+triangles, the nearer one's triangle ``T`` (the other may be background) is followed
+from its pixel's centre towards the other's, to the first of its *silhouette* edges
+that the segment crosses (an edge with no neighbour across it in the same mesh, or a
+neighbour facing the other way on screen); a pair whose segment crosses none is left
+alone (an interior edge between two triangles of one surface, say). At the crossing, ``t`` in ``[0, 1)`` of the way
+from one centre to the other, the pixel on the far side of the midpoint takes a share
+``|t - 1/2|`` of the other's colour (each edge across the axis it is closer to
+perpendicular to: a steep edge by horizontal pairs, a flat one by vertical pairs): the edge's position, a function of its corners'
+screen coordinates, enters the image linearly, and with it the gradient. Pixels in no
+such pair are returned untouched (their gradients are those of the hard image, bit for
+bit). Triangles with a corner at or behind the eye (``w <= 0``; the rasterizer clips
+those) are not antialiased.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ._checks import InputError
+from .raster import Fragments, face_corners
+
+#: The edges of a triangle, corner to corner: edge ``e`` runs from corner ``e`` to ``e + 1``.
+_EDGES = ((0, 1), (1, 2), (2, 0))
+
+
+def screen_corners(clip: Tensor, faces: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Each face's corners in pixel coordinates (``x`` right, ``y`` down, pixel ``(i, j)``'s
+    centre at ``(i + 1/2, j + 1/2)``), as the rasterizer places them: ``x, y`` ``(F, 3)``,
+    and ``(F,)`` whether every corner is in front of the eye (``w > 0``)."""
+    corners = face_corners(clip, faces)  # (F, 3, 4)
+    w = corners[..., 3]
+    in_front = (w > 0).all(dim=1)
+    safe_w = torch.where(w > 0, w, torch.ones((), dtype=w.dtype, device=w.device))
+    x = (corners[..., 0] / safe_w + 1.0) * (0.5 * width)
+    y = (1.0 - corners[..., 1] / safe_w) * (0.5 * height)
+    return x, y, in_front
+
+
+#: How many triangles a pixel pair's segment is followed through to its silhouette edge:
+#: near an outline, the last triangles are foreshortened slivers that cover no pixel centre.
+MAX_STEPS = 8
+
+
+def weld(points: Tensor) -> Tensor:
+    """``(N,)`` one id per distinct row of ``points`` ``(N, C)``: rows hashed to one integer
+    (``torch.unique`` of rows is slow), the hash checked, and rows compared in full where
+    two distinct rows share one."""
+    bits = points.contiguous().view(torch.int32).to(torch.int64) if points.dtype == torch.float32 else \
+        points.double().contiguous().view(torch.int64)
+    key = torch.zeros(len(points), dtype=torch.int64, device=points.device)
+    for column in bits.unbind(1):
+        key = key * 1000003 + column  # wraps around: a hash, checked below
+    _, ids = torch.unique(key, return_inverse=True)
+    first = torch.full((int(ids.max()) + 1 if len(ids) else 0,), len(points), dtype=torch.int64,
+                       device=points.device).scatter_reduce(0, ids, torch.arange(len(points), device=points.device), "amin")
+    if bool((points == points[first[ids]]).all()):
+        return ids
+    return torch.unique(points, dim=0, return_inverse=True)[1]  # a hash collision: compare rows
+
+
+def edge_neighbours(clip: Tensor, faces: Tensor, x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+    """``(silhouette, neighbour)``, each ``(F, 3)``: whether edge ``e`` of each face is a
+    silhouette on screen (no other face shares it, corners welded by clip position so split
+    vertices still meet; or the faces that do are not all wound the same way on screen),
+    and the face across it where exactly one other face shares it (else -1)."""
+    welded = weld(clip.detach())
+    corner = welded[faces]  # (F, 3)
+    a = torch.stack([corner[:, i] for i, _ in _EDGES], dim=1)
+    b = torch.stack([corner[:, j] for _, j in _EDGES], dim=1)
+    keys = (torch.minimum(a, b) * (int(welded.max()) + 1) + torch.maximum(a, b)).reshape(-1)
+    area = ((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])).detach()
+    facing = torch.sign(area).repeat_interleave(3)  # (3F,)
+    _, group, count = torch.unique(keys, return_inverse=True, return_counts=True)
+    lowest = torch.full((len(count),), 2.0, dtype=facing.dtype, device=facing.device).scatter_reduce(
+        0, group, facing, "amin")
+    highest = torch.full((len(count),), -2.0, dtype=facing.dtype, device=facing.device).scatter_reduce(
+        0, group, facing, "amax")
+    silhouette = (count[group] == 1) | (lowest[group] != highest[group])
+    # The two occurrences of an edge that two faces share sit side by side once sorted by group.
+    order = torch.argsort(group, stable=True)
+    start = torch.cumsum(count, 0) - count
+    pair = torch.nonzero(count == 2).squeeze(1)
+    first, second = order[start[pair]], order[start[pair] + 1]
+    neighbour = torch.full_like(keys, -1)
+    neighbour[first], neighbour[second] = second // 3, first // 3
+    return silhouette.view(-1, 3), neighbour.view(-1, 3)
+
+
+def edge_planes(x: Tensor, y: Tensor) -> Tensor:
+    """``(F, 3, 3)``: for each face's edges, ``(a, b, c)`` with ``a px + b py + c`` positive
+    inside the face (either winding) and zero on the edge."""
+    area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])
+    orientation = torch.sign(area.detach())[:, None]
+    start, end = [i for i, _ in _EDGES], [j for _, j in _EDGES]
+    ex, ey = x[:, end] - x[:, start], y[:, end] - y[:, start]  # (F, 3)
+    # (x_j - x_i)(py - y_i) - (y_j - y_i)(px - x_i)
+    return torch.stack([-ey, ex, ey * x[:, start] - ex * y[:, start]], dim=2) * orientation[..., None]
+
+
+def _exit(planes: Tensor, ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, after: Tensor) -> tuple[Tensor, Tensor]:
+    """Where the segment from ``a`` to ``b`` leaves each triangle (edge ``planes`` ``(K, 3, 3)``),
+    beyond ``after``: ``(t, edge)``, ``t`` 2 where it does not leave within the segment."""
+    a, b, c = planes.unbind(2)  # (K, 3) each
+    at_a = a * ax[:, None] + b * ay[:, None] + c
+    at_b = a * bx[:, None] + b * by[:, None] + c
+    falling = at_a - at_b
+    leaves = (falling > 0) & (at_b < 0)
+    t = at_a / torch.where(leaves, falling, torch.ones((), dtype=falling.dtype, device=falling.device))
+    t = torch.where(leaves & (t >= after[:, None]), t, torch.full((), 2.0, dtype=t.dtype, device=t.device))
+    return t.min(dim=1)
+
+
+def _pairs(face_id: Tensor, depth: Tensor, axis: int) -> tuple[Tensor, Tensor]:
+    """Flat pixel indices ``(front, other)`` of the neighbour pairs along ``axis`` (3: x,
+    2: y) that show different triangles, the nearer (or the only) triangle's pixel first."""
+    batch, _, height, width = face_id.shape
+    index = torch.arange(batch * height * width, device=face_id.device).view(batch, 1, height, width)
+    first, second = (index[..., :-1], index[..., 1:]) if axis == 3 else (index[:, :, :-1], index[:, :, 1:])
+    face = face_id.reshape(-1)
+    near = depth.reshape(-1)
+    first, second = first.reshape(-1), second.reshape(-1)
+    differ = face[first] != face[second]
+    first, second = first[differ], second[differ]
+    fa, fb = face[first], face[second]
+    second_in_front = (fa < 0) | ((fb >= 0) & (near[second] < near[first]))
+    return torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
+
+
+def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """The centres ``(x, y)`` of flat pixel indices ``b * H * W + row * W + column``."""
+    within = pixel % (height * width)
+    return (within % width).to(dtype) + 0.5, (within // width).to(dtype) + 0.5
+
+
+def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) -> Tensor:
+    """``image`` with its silhouette and occlusion edges antialiased (module docstring).
+
+    Args:
+        image: ``(B, C, H, W)``, the hard image of ``fragments`` (any shading: your own too).
+        fragments: the rasterization of ``faces`` (:func:`~torchphong.raster.rasterize`).
+        clip: ``(V, 4)`` clip coordinates of the vertices, as rasterized; gradients reach
+            whatever they were computed from (vertex positions, camera matrices).
+        faces: ``(F, 3)`` int64 vertex indices, as rasterized.
+
+    Returns:
+        ``(B, C, H, W)``, differentiable with respect to ``image`` and ``clip``.
+    """
+    if image.ndim != 4 or image.shape[0] != fragments.face_id.shape[0] or image.shape[2:] != fragments.face_id.shape[2:]:
+        raise InputError(f"antialias: image {tuple(image.shape)} does not match fragments "
+                         f"{tuple(fragments.face_id.shape)} (B x C x H x W)")
+    batch, channels, height, width = image.shape
+    if len(faces) == 0:
+        return image
+    x, y, in_front = screen_corners(clip.to(image.dtype), faces, height, width)
+    silhouette, neighbour = edge_neighbours(clip, faces, x, y)
+    planes = edge_planes(x, y)
+    colours = image.permute(0, 2, 3, 1).reshape(-1, channels)
+    delta = torch.zeros_like(colours)
+    for axis in (3, 2):
+        front, other = _pairs(fragments.face_id, fragments.depth, axis)
+        triangle = fragments.face_id.reshape(-1)[front]
+        ax, ay = _centre(front, height, width, image.dtype)
+        bx, by = _centre(other, height, width, image.dtype)
+        # Follow each segment through the triangles it crosses to a silhouette edge.
+        t = torch.zeros_like(ax)
+        found = torch.zeros_like(front, dtype=torch.bool)
+        crossed = torch.zeros_like(front)  # the silhouette edge found: 3 * face + edge
+        active = torch.nonzero(in_front[triangle]).squeeze(1)
+        for _ in range(MAX_STEPS):
+            if len(active) == 0:
+                break
+            here = triangle[active]
+            step, edge = _exit(planes[here], ax[active], ay[active], bx[active], by[active], t[active].detach())
+            leaves = step <= 1.0
+            active, here, step, edge = active[leaves], here[leaves], step[leaves], edge[leaves]
+            t = t.index_copy(0, active, step)
+            at_silhouette = silhouette[here, edge]
+            done = active[at_silhouette]
+            found[done] = True
+            crossed[done] = 3 * here[at_silhouette] + edge[at_silhouette]
+            across = neighbour[here, edge]
+            onward = ~at_silhouette & (across >= 0)
+            active, across = active[onward], across[onward]
+            triangle = triangle.index_copy(0, active, across)
+            active = active[in_front[across]]
+        # Each edge is antialiased across the axis it is closer to perpendicular to (as in
+        # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
+        start = torch.tensor([i for i, _ in _EDGES], device=front.device)[crossed % 3]
+        end = torch.tensor([j for _, j in _EDGES], device=front.device)[crossed % 3]
+        face = crossed // 3
+        dx = (x[face, end] - x[face, start]).detach().abs()
+        dy = (y[face, end] - y[face, start]).detach().abs()
+        found = found & ((dy >= dx) if axis == 3 else (dx > dy))
+        front, other, t = front[found], other[found], t[found]
+        share = (t - 0.5).unsqueeze(1)  # > 0: the edge lies in the other pixel's half
+        difference = colours[front] - colours[other]
+        into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
+        into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
+        delta = delta.index_add(0, other, into_other).index_add(0, front, into_front)
+    return (colours + delta).view(batch, height, width, channels).permute(0, 3, 1, 2).contiguous()
