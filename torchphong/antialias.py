@@ -4,18 +4,19 @@ gradients to vertex positions and the camera (the analytic approach of nvdiffras
 
 Hard rasterization gives every pixel one triangle, so coverage has no gradient. Here,
 at every pair of neighbouring pixels (horizontal and vertical) that show different
-triangles, the nearer one's triangle ``T`` (the other may be background) is followed
-from its pixel's centre towards the other's, to the first of its *silhouette* edges
-that the segment crosses (an edge with no neighbour across it in the same mesh, or a
-neighbour facing the other way on screen); a pair whose segment crosses none is left
-alone (an interior edge between two triangles of one surface, say). At the crossing, ``t`` in ``[0, 1)`` of the way
-from one centre to the other, the pixel on the far side of the midpoint takes a share
-``|t - 1/2|`` of the other's colour (each edge across the axis it is closer to
-perpendicular to: a steep edge by horizontal pairs, a flat one by vertical pairs): the edge's position, a function of its corners'
-screen coordinates, enters the image linearly, and with it the gradient. Pixels in no
-such pair are returned untouched (their gradients are those of the hard image, bit for
-bit). Triangles with a corner at or behind the eye (``w <= 0``; the rasterizer clips
-those) are not antialiased.
+triangles, the segment between their centres is followed from the nearer one's triangle
+(the other may be background) through the triangles it crosses, up to
+:data:`MAX_STEPS` of them, to the first *silhouette* edge (an edge with no neighbour
+across it in the same mesh, or a neighbour facing the other way on screen); a pair whose
+segment crosses none is left alone (two triangles of one surface, say). At the crossing,
+``t`` in ``[0, 1)`` of the way from one centre to the other, the pixel on the far side of
+the midpoint takes a share ``|t - 1/2|`` of the other's colour. Each edge is antialiased
+across the axis it is closer to perpendicular to: a steep edge by horizontal pairs, a
+flat one by vertical pairs. The edge's position, a function of its corners' screen
+coordinates, so enters the image linearly, and with it the gradient. Pixels in no such
+pair are returned untouched (their gradients are those of the hard image, bit for bit).
+Triangles with a corner at or behind the eye (``w <= 0``; the rasterizer clips those) are
+not antialiased.
 """
 
 from __future__ import annotations
@@ -162,46 +163,51 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     silhouette, neighbour = edge_neighbours(clip, faces, x, y)
     planes = edge_planes(x, y)
     colours = image.permute(0, 2, 3, 1).reshape(-1, channels)
-    delta = torch.zeros_like(colours)
-    for axis in (3, 2):
-        front, other = _pairs(fragments.face_id, fragments.depth, axis)
-        triangle = fragments.face_id.reshape(-1)[front]
-        ax, ay = _centre(front, height, width, image.dtype)
-        bx, by = _centre(other, height, width, image.dtype)
-        # Follow each segment through the triangles it crosses to a silhouette edge.
-        t = torch.zeros_like(ax)
-        found = torch.zeros_like(front, dtype=torch.bool)
-        crossed = torch.zeros_like(front)  # the silhouette edge found: 3 * face + edge
-        active = torch.nonzero(in_front[triangle]).squeeze(1)
-        for _ in range(MAX_STEPS):
-            if len(active) == 0:
-                break
-            here = triangle[active]
-            step, edge = _exit(planes[here], ax[active], ay[active], bx[active], by[active], t[active].detach())
-            leaves = step <= 1.0
-            active, here, step, edge = active[leaves], here[leaves], step[leaves], edge[leaves]
-            t = t.index_copy(0, active, step)
-            at_silhouette = silhouette[here, edge]
-            done = active[at_silhouette]
-            found[done] = True
-            crossed[done] = 3 * here[at_silhouette] + edge[at_silhouette]
-            across = neighbour[here, edge]
-            onward = ~at_silhouette & (across >= 0)
-            active, across = active[onward], across[onward]
-            triangle = triangle.index_copy(0, active, across)
-            active = active[in_front[across]]
-        # Each edge is antialiased across the axis it is closer to perpendicular to (as in
-        # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
-        start = torch.tensor([i for i, _ in _EDGES], device=front.device)[crossed % 3]
-        end = torch.tensor([j for _, j in _EDGES], device=front.device)[crossed % 3]
-        face = crossed // 3
-        dx = (x[face, end] - x[face, start]).detach().abs()
-        dy = (y[face, end] - y[face, start]).detach().abs()
-        found = found & ((dy >= dx) if axis == 3 else (dx > dy))
-        front, other, t = front[found], other[found], t[found]
-        share = (t - 0.5).unsqueeze(1)  # > 0: the edge lies in the other pixel's half
-        difference = colours[front] - colours[other]
-        into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
-        into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
-        delta = delta.index_add(0, other, into_other).index_add(0, front, into_front)
+    (front_x, other_x), (front_y, other_y) = (_pairs(fragments.face_id, fragments.depth, axis) for axis in (3, 2))
+    front, other = torch.cat([front_x, front_y]), torch.cat([other_x, other_y])
+    horizontal = torch.arange(len(front), device=front.device) < len(front_x)
+    face_of = fragments.face_id.reshape(-1)
+    triangle, beyond = face_of[front], face_of[other]
+    # Two triangles of one surface, side by side across an edge that is no silhouette: no
+    # outline between their pixels (most pairs).
+    joined = ((neighbour[triangle] == beyond[:, None]) & ~silhouette[triangle]).any(dim=1)
+    keep = in_front[triangle] & ~joined
+    front, other, horizontal, triangle = front[keep], other[keep], horizontal[keep], triangle[keep]
+    ax, ay = _centre(front, height, width, image.dtype)
+    bx, by = _centre(other, height, width, image.dtype)
+    # Follow each segment through the triangles it crosses to a silhouette edge.
+    t = torch.zeros_like(ax)
+    found = torch.zeros_like(front, dtype=torch.bool)
+    crossed = torch.zeros_like(front)  # the silhouette edge found: 3 * face + edge
+    active = torch.arange(len(front), device=front.device)
+    for _ in range(MAX_STEPS):
+        if len(active) == 0:
+            break
+        here = triangle[active]
+        step, edge = _exit(planes[here], ax[active], ay[active], bx[active], by[active], t[active].detach())
+        leaves = step <= 1.0
+        active, here, step, edge = active[leaves], here[leaves], step[leaves], edge[leaves]
+        t = t.index_copy(0, active, step)
+        at_silhouette = silhouette[here, edge]
+        done = active[at_silhouette]
+        found[done] = True
+        crossed[done] = 3 * here[at_silhouette] + edge[at_silhouette]
+        across = neighbour[here, edge]
+        onward = ~at_silhouette & (across >= 0)
+        active, across = active[onward], across[onward]
+        triangle = triangle.index_copy(0, active, across)
+        active = active[in_front[across]]
+    # Each edge is antialiased across the axis it is closer to perpendicular to (as in
+    # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
+    start = torch.tensor([i for i, _ in _EDGES], device=front.device)[crossed % 3]
+    end = torch.tensor([j for _, j in _EDGES], device=front.device)[crossed % 3]
+    face = crossed // 3
+    steep = (y[face, end] - y[face, start]).detach().abs() >= (x[face, end] - x[face, start]).detach().abs()
+    found = found & (steep == horizontal)
+    front, other, t = front[found], other[found], t[found]
+    share = (t - 0.5).unsqueeze(1)  # > 0: the edge lies in the other pixel's half
+    difference = colours[front] - colours[other]
+    into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
+    into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
+    delta = torch.zeros_like(colours).index_add(0, other, into_other).index_add(0, front, into_front)
     return (colours + delta).view(batch, height, width, channels).permute(0, 3, 1, 2).contiguous()

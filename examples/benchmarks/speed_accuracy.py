@@ -14,9 +14,9 @@ median time per frame. Prints a summary, the Pareto front (interior max error vs
 shininess 64) and a guide; writes every row to ``--csv``, and the plot when matplotlib is
 installed.
 
-Compiled, as a loop over frames asks for it: run as a script, it sets
-``TORCHPHONG_COMPILE=1`` (unless the environment sets it); each measurement's warm-up call
-compiles.
+Eager, as interactive calls run by default: run as a script, it sets
+``TORCHPHONG_COMPILE=0`` (unless the environment sets it), so the sweep's hundreds of
+configurations are not each compiled.
 """
 
 from __future__ import annotations
@@ -194,5 +194,5 @@ def plot(rows: list[dict], path: str, shininess: float) -> None:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("TORCHPHONG_COMPILE", "1")  # the kernels and stages of a loop over frames
+    os.environ.setdefault("TORCHPHONG_COMPILE", "0")  # the default path of interactive calls
     main()
