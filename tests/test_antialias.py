@@ -89,13 +89,16 @@ def test_camera_gradients_match_finite_differences(meshes):
     loaded, w = scene(meshes), weights()
     vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
 
-    def seen(parameters):  # eye x, eye y, fov_y
+    def seen(parameters):  # eye x, eye y, fov_y, target x, target y, up x
         eye = torch.cat([parameters[:2], torch.tensor([3.0], dtype=torch.float64)])
-        camera = Camera.look_at(eye, fov_y=parameters[2])
+        target = torch.cat([parameters[3:5], torch.zeros(1, dtype=torch.float64)])
+        up = torch.cat([parameters[5:6], torch.ones(1, dtype=torch.float64), torch.zeros(1, dtype=torch.float64)])
+        camera = Camera.look_at(eye, target, up, fov_y=parameters[2])
         return (image_of(loaded, vertices, camera) * w).sum()
 
-    check_gradient(seen, torch.tensor([0.2, 0.1, 45.0], dtype=torch.float64),
-                   [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0]])
+    check_gradient(seen, torch.tensor([0.2, 0.1, 45.0, 0.05, -0.05, 0.1], dtype=torch.float64),
+                   [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0],
+                    [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1], [0.5, 0.5, 0, 0.3, 0, 0.2]])
 
 
 def test_edge_error_falls_well_below_the_hard_images():

@@ -1,7 +1,7 @@
 """What antialiasing buys and costs: edge error against a supersampled reference, and the
-antialiasing pass's time, forward and backward, against a Phong frame.
+antialiasing pass's time, forward and backward, against a Phong frame; its memory.
 
-    python examples/benchmarks/benchmark_antialias.py [--size 256] [--repeats 7]
+    python examples/benchmarks/benchmark_antialias.py [--size 256] [--repeats 7] [--memory-sizes 256 512 1024]
 
 Edge error: scenes of constant colours (ambient light only, so a pixel's value is its
 coverage) at 64x64, against 16 x 16 samples per pixel of the same scene by the same
@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import subprocess
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -90,14 +91,45 @@ def costs(size: int, repeats: int) -> None:
     print(f"| the frame's own backward (to the vertices) | {1e3 * frame_backward:.1f} | {frame_backward / frame:.2f} |")
 
 
+#: Peak resident memory of one render with backward, hard or antialiased, in a fresh process.
+PEAK = """
+import dataclasses, json, sys, torch, torchphong as tp
+from torchphong.mesh import MeshBatch
+from torchphong.renderer import Renderer
+size, antialiased = int(sys.argv[1]), sys.argv[2] == "1"
+scene = tp.load_scene(json.loads(sys.argv[3]))
+meshes = MeshBatch.pack([scene.meshes])
+vertices = meshes.vertices.clone().requires_grad_()
+renderer = Renderer(scene.lights, antialias=antialiased)
+renderer(dataclasses.replace(meshes, vertices=vertices), scene.camera, size, size).sum().backward()
+with open("/proc/self/status") as status:
+    print(next(int(line.split()[1]) for line in status if line.startswith("VmHWM")) / 1024)
+"""
+
+
+def memory(sizes: list[int]) -> None:
+    document = {"camera": {"eye": [0.2, 0.1, 3.0]}, "meshes": [SPHERE, BOX],
+                "lights": [{"type": "point", "position": [2, 2, 3], "color": 1}]}
+    print("\nPeak RSS of one frame with its backward to the vertices (fresh processes):\n")
+    print("| size | hard MB | antialiased MB | difference MB | difference per pixel (bytes) |")
+    print("|---|---|---|---|---|")
+    for size in sizes:
+        document["image"] = {"width": size, "height": size}
+        hard, smooth = (float(subprocess.run([sys.executable, "-c", PEAK, str(size), flag, json.dumps(document)],
+                                             capture_output=True, text=True, check=True).stdout) for flag in "01")
+        print(f"| {size} | {hard:.0f} | {smooth:.0f} | {smooth - hard:.0f} | {(smooth - hard) * 2**20 / size**2:.0f} |")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--memory-sizes", type=int, nargs="*", default=[256, 512, 1024])
     args = parser.parse_args(argv)
     print("$ python examples/benchmarks/benchmark_antialias.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     edge_errors()
     costs(args.size, args.repeats)
+    memory(args.memory_sizes)
 
 
 if __name__ == "__main__":
