@@ -66,24 +66,23 @@ def weld(points: Tensor) -> Tensor:
     return torch.unique(points, dim=0, return_inverse=True)[1]  # a hash collision: compare rows
 
 
-def edge_neighbours(clip: Tensor, faces: Tensor, x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
-    """``(silhouette, neighbour)``, each ``(F, 3)``: whether edge ``e`` of each face is a
-    silhouette on screen (no other face shares it, corners welded by clip position so split
-    vertices still meet; or the faces that do are not all wound the same way on screen),
-    and the face across it where exactly one other face shares it (else -1)."""
+def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
+    """``(F, 3)``: the face across edge ``e`` of each face where exactly one other face shares
+    it, corners welded by clip position so that split vertices still meet; -1 for a
+    boundary edge, or one that more than two faces share.
+
+    It depends on the mesh's connectivity only, so it is worked out once for a ``faces``
+    tensor (the last one seen): a fitting loop that moves the vertices reuses it.
+    """
+    cached = _NEIGHBOURS.get("faces")
+    if cached is faces and faces._version == _NEIGHBOURS["version"] and len(clip) == _NEIGHBOURS["vertices"]:
+        return _NEIGHBOURS["neighbour"]
     welded = weld(clip.detach())
     corner = welded[faces]  # (F, 3)
     a = torch.stack([corner[:, i] for i, _ in _EDGES], dim=1)
     b = torch.stack([corner[:, j] for _, j in _EDGES], dim=1)
     keys = (torch.minimum(a, b) * (int(welded.max()) + 1) + torch.maximum(a, b)).reshape(-1)
-    area = ((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])).detach()
-    facing = torch.sign(area).repeat_interleave(3)  # (3F,)
     _, group, count = torch.unique(keys, return_inverse=True, return_counts=True)
-    lowest = torch.full((len(count),), 2.0, dtype=facing.dtype, device=facing.device).scatter_reduce(
-        0, group, facing, "amin")
-    highest = torch.full((len(count),), -2.0, dtype=facing.dtype, device=facing.device).scatter_reduce(
-        0, group, facing, "amax")
-    silhouette = (count[group] == 1) | (lowest[group] != highest[group])
     # The two occurrences of an edge that two faces share sit side by side once sorted by group.
     order = torch.argsort(group, stable=True)
     start = torch.cumsum(count, 0) - count
@@ -91,7 +90,22 @@ def edge_neighbours(clip: Tensor, faces: Tensor, x: Tensor, y: Tensor) -> tuple[
     first, second = order[start[pair]], order[start[pair] + 1]
     neighbour = torch.full_like(keys, -1)
     neighbour[first], neighbour[second] = second // 3, first // 3
-    return silhouette.view(-1, 3), neighbour.view(-1, 3)
+    neighbour = neighbour.view(-1, 3)
+    _NEIGHBOURS.update(faces=faces, version=faces._version, vertices=len(clip), neighbour=neighbour)
+    return neighbour
+
+
+#: :func:`edge_neighbours`' last answer, and the ``faces`` tensor it is for (held, so that
+#: no other tensor can take its place in memory meanwhile).
+_NEIGHBOURS: dict = {}
+
+
+def silhouettes(neighbour: Tensor, x: Tensor, y: Tensor) -> Tensor:
+    """``(F, 3)`` bool: whether edge ``e`` of each face is a silhouette on screen: it has no
+    single neighbour (:func:`edge_neighbours`), or the neighbour is wound the other way."""
+    area = ((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])).detach()
+    facing = torch.sign(area)
+    return (neighbour < 0) | (facing[neighbour.clamp(min=0)] != facing[:, None])
 
 
 def edge_planes(x: Tensor, y: Tensor) -> Tensor:
@@ -160,7 +174,8 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     if len(faces) == 0:
         return image
     x, y, in_front = screen_corners(clip.to(image.dtype), faces, height, width)
-    silhouette, neighbour = edge_neighbours(clip, faces, x, y)
+    neighbour = edge_neighbours(clip, faces)
+    silhouette = silhouettes(neighbour, x, y)
     planes = edge_planes(x, y)
     colours = image.permute(0, 2, 3, 1).reshape(-1, channels)
     (front_x, other_x), (front_y, other_y) = (_pairs(fragments.face_id, fragments.depth, axis) for axis in (3, 2))

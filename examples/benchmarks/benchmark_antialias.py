@@ -7,7 +7,8 @@ Edge error: scenes of constant colours (ambient light only, so a pixel's value i
 coverage) at 64x64, against 16 x 16 samples per pixel of the same scene by the same
 rasterizer; the mean absolute error over the pixels the outlines cross, hard and
 antialiased. Cost: an icosphere of 5,120 faces and a box in front of it, Phong shading,
-one point light, float32, at ``--size`` squared, eager; medians of ``--repeats``.
+one point light, float32, at ``--size`` squared, eager; medians of ``--repeats``, the mesh's
+connectivity worked out once (as in a fitting loop, which keeps its ``faces``).
 """
 
 from __future__ import annotations
