@@ -9,7 +9,6 @@ generation, which would cost a minute per test on two cores).
 
 from __future__ import annotations
 
-import json
 import runpy
 import warnings
 
@@ -249,4 +248,3 @@ def test_training_example_quick():
                                                                        "--workers", "1"])
     assert set(results) == {"eager", "compiled"}
     np.testing.assert_allclose(results["compiled"]["losses"], results["eager"]["losses"], rtol=1e-4)
-    json.dumps(results)

@@ -25,23 +25,29 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
-from .raster import Fragments, face_corners
+from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
 
-#: The edges of a triangle, corner to corner: edge ``e`` runs from corner ``e`` to ``e + 1``.
-_EDGES = ((0, 1), (1, 2), (2, 0))
+#: The edges of a triangle as the rasterizer numbers them: edge ``i``, opposite corner ``i``,
+#: runs from corner ``i + 1`` to ``i + 2`` (mod 3).
+_EDGES = tuple(((i + 1) % 3, (i + 2) % 3) for i in range(3))
 
 
 def screen_corners(clip: Tensor, faces: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
-    """Each face's corners in pixel coordinates (``x`` right, ``y`` down, pixel ``(i, j)``'s
-    centre at ``(i + 1/2, j + 1/2)``), as the rasterizer places them: ``x, y`` ``(F, 3)``,
-    and ``(F,)`` whether every corner is in front of the eye (``w > 0``)."""
+    """Each face's corners in pixel coordinates, as the rasterizer places them
+    (:func:`~torchphong.raster.pixel_coordinates`): ``x, y`` ``(F, 3)``, and ``(F,)``
+    whether every corner is in front of the eye (``w > 0``)."""
     corners = face_corners(clip, faces)  # (F, 3, 4)
     w = corners[..., 3]
     in_front = (w > 0).all(dim=1)
     safe_w = torch.where(w > 0, w, torch.ones((), dtype=w.dtype, device=w.device))
-    x = (corners[..., 0] / safe_w + 1.0) * (0.5 * width)
-    y = (1.0 - corners[..., 1] / safe_w) * (0.5 * height)
+    x, y = pixel_coordinates(corners[..., 0], corners[..., 1], safe_w, height, width)
     return x, y, in_front
+
+
+def facing(x: Tensor, y: Tensor) -> Tensor:
+    """``(F,)`` the sign of each face's signed area on the screen (its winding there), without
+    gradient."""
+    return torch.sign(_edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])).detach()
 
 
 #: How many triangles a pixel pair's segment is followed through to its silhouette edge:
@@ -100,23 +106,18 @@ def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
 _NEIGHBOURS: dict = {}
 
 
-def silhouettes(neighbour: Tensor, x: Tensor, y: Tensor) -> Tensor:
+def silhouettes(neighbour: Tensor, winding: Tensor) -> Tensor:
     """``(F, 3)`` bool: whether edge ``e`` of each face is a silhouette on screen: it has no
-    single neighbour (:func:`edge_neighbours`), or the neighbour is wound the other way."""
-    area = ((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])).detach()
-    facing = torch.sign(area)
-    return (neighbour < 0) | (facing[neighbour.clamp(min=0)] != facing[:, None])
+    single neighbour (:func:`edge_neighbours`), or the neighbour is wound the other way
+    (``winding``: :func:`facing`)."""
+    return (neighbour < 0) | (winding[neighbour.clamp(min=0)] != winding[:, None])
 
 
-def edge_planes(x: Tensor, y: Tensor) -> Tensor:
+def edge_planes(x: Tensor, y: Tensor, winding: Tensor) -> Tensor:
     """``(F, 3, 3)``: for each face's edges, ``(a, b, c)`` with ``a px + b py + c`` positive
-    inside the face (either winding) and zero on the edge."""
-    area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0])
-    orientation = torch.sign(area.detach())[:, None]
-    start, end = [i for i, _ in _EDGES], [j for _, j in _EDGES]
-    ex, ey = x[:, end] - x[:, start], y[:, end] - y[:, start]  # (F, 3)
-    # (x_j - x_i)(py - y_i) - (y_j - y_i)(px - x_i)
-    return torch.stack([-ey, ex, ey * x[:, start] - ex * y[:, start]], dim=2) * orientation[..., None]
+    inside the face (either ``winding``) and zero on the edge: the rasterizer's edge planes."""
+    planes = _edge_planes(list(x.unbind(1)), list(y.unbind(1)), winding)
+    return torch.stack([torch.stack(plane, dim=1) for plane in planes], dim=1)
 
 
 def _exit(planes: Tensor, ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, after: Tensor) -> tuple[Tensor, Tensor]:
@@ -175,8 +176,9 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
         return image
     x, y, in_front = screen_corners(clip.to(image.dtype), faces, height, width)
     neighbour = edge_neighbours(clip, faces)
-    silhouette = silhouettes(neighbour, x, y)
-    planes = edge_planes(x, y)
+    winding = facing(x, y)
+    silhouette = silhouettes(neighbour, winding)
+    planes = edge_planes(x, y, winding)
     colours = image.permute(0, 2, 3, 1).reshape(-1, channels)
     (front_x, other_x), (front_y, other_y) = (_pairs(fragments.face_id, fragments.depth, axis) for axis in (3, 2))
     front, other = torch.cat([front_x, front_y]), torch.cat([other_x, other_y])
@@ -214,9 +216,7 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
         active = active[in_front[across]]
     # Each edge is antialiased across the axis it is closer to perpendicular to (as in
     # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
-    start = torch.tensor([i for i, _ in _EDGES], device=front.device)[crossed % 3]
-    end = torch.tensor([j for _, j in _EDGES], device=front.device)[crossed % 3]
-    face = crossed // 3
+    face, start, end = crossed // 3, (crossed + 1) % 3, (crossed + 2) % 3  # edge i: corners i+1 -> i+2
     steep = (y[face, end] - y[face, start]).detach().abs() >= (x[face, end] - x[face, start]).detach().abs()
     found = found & (steep == horizontal)
     front, other, t = front[found], other[found], t[found]

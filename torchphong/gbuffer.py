@@ -134,8 +134,8 @@ class GBuffer:
         dims = {"batch": torch.export.Dim("batch") if batch else None,
                 "height": torch.export.Dim("height") if size else None,
                 "width": torch.export.Dim("width") if size else None}
-        small = [axis for axis, size_ in (("batch", self.batch_size), ("height", self.height), ("width", self.width))
-                 if dims[axis] is not None and size_ < 2]
+        sizes = {"batch": self.batch_size, "height": self.height, "width": self.width}
+        small = [axis for axis, dim in dims.items() if dim is not None and sizes[axis] < 2]
         if small:
             raise InputError(f"GBuffer.dynamic_shapes: the example must be at least 2 along each dynamic axis "
                              f"(torch.export specialises 1), but its {' and '.join(small)} is 1; "

@@ -205,7 +205,7 @@ class LightGroup(nn.Module):
 
     def batch(self, index: int | slice) -> LightGroup:
         """Batch element(s) ``index`` of every field (a field of batch size 1 is shared)."""
-        index = slice(index, index + 1 if index != -1 else None) if isinstance(index, int) else index
+        index = slice(index, index + 1 or None) if isinstance(index, int) else index  # -1: to the end
         fields = {name: None if value is None else value if value.shape[0] == 1 else value[index]
                   for name, value in ((name, getattr(self, name)) for name in self._fields)}
         with warnings.catch_warnings():
@@ -500,8 +500,7 @@ class Lights(nn.Module):
         """Every field of every group (buffers and parameters), read by name: what
         ``torch.compile`` traces through where ``buffers()`` of a module built inside the
         compiled function would break the graph."""
-        values = [getattr(group, name) for group in self.groups() for name in group._fields]
-        return [value for value in values if value is not None]
+        return [value for group in self.groups() for value in group.fields().values()]
 
     def emitters(self) -> list[LightGroup]:
         """The groups with a direction (directional, point, spot), in that order."""

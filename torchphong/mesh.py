@@ -123,8 +123,6 @@ class Mesh:
         if np.linalg.det(linear) < 0:
             faces = faces[:, ::-1].copy()
         vertices_t, faces_t = torch.from_numpy(vertices), torch.from_numpy(faces)
-        if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-            raise InputError(f"{name}: face indices out of range for {len(vertices)} vertices")
         if vertex_normals == "file" and not has_file_normals(mesh):
             raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
         if vertex_normals != "average" and has_file_normals(mesh):
@@ -140,7 +138,10 @@ class Mesh:
             uv = torch.from_numpy(np.asarray(mesh.visual.uv, dtype=np.float64)[:, :2].copy())
         else:
             maps = {}  # a texture without coordinates cannot be sampled: its factor stays
-        return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, maps)
+        try:
+            return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, maps)
+        except InputError as error:  # a file's bad face indices, say: name the mesh
+            raise InputError(f"{name}: {error}") from None
 
 
 def consistent_winding(mesh: trimesh.Trimesh) -> None:
@@ -261,7 +262,7 @@ class MeshBatch:
         to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``."""
         vertices, faces, normals, vertex_batch, face_batch, uv = [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
-        textures: dict[str, list[Tensor]] = {}
+        textures: dict[str, dict[int, tuple[int, Tensor]]] = {}
         face_texture: dict[str, list[tuple[int, int, int]]] = {}  # (texture, first face, count) per mesh
         present = set()
         offset = face_offset = 0
@@ -273,12 +274,9 @@ class MeshBatch:
                 normals.append(mesh.vertex_normals)
                 uv.append(mesh.uv if mesh.uv is not None else mesh.vertices.new_zeros(count, 2))
                 for name, texture in mesh.textures.items():
-                    maps = textures.setdefault(name, [])
-                    shared = [i for i, m in enumerate(maps) if m is texture]  # one image, sampled as one
-                    if not shared:
-                        maps.append(texture)
-                    face_texture.setdefault(name, []).append((shared[0] if shared else len(maps) - 1,
-                                                             face_offset, len(mesh.faces)))
+                    maps = textures.setdefault(name, {})  # by identity: one image is sampled as one
+                    index = maps.setdefault(id(texture), (len(maps), texture))[0]
+                    face_texture.setdefault(name, []).append((index, face_offset, len(mesh.faces)))
                 face_offset += len(mesh.faces)
                 vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
                 face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
@@ -306,7 +304,7 @@ class MeshBatch:
             index = torch.full((face_offset,), -1, dtype=torch.int64)
             for t, first, count in face_texture[name]:
                 index[first:first + count] = t
-            packed_textures[name] = (tuple(maps), index)
+            packed_textures[name] = (tuple(texture for _, texture in maps.values()), index)
         return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),
                          torch.cat(face_batch), materials, len(images), torch.cat(uv) if packed_textures else None,
                          packed_textures)

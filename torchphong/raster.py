@@ -177,6 +177,12 @@ def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor
     return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
+def pixel_coordinates(x: Tensor, y: Tensor, w: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
+    """Clip coordinates ``x, y, w`` on the screen, in pixels: ``x`` right, ``y`` down, pixel
+    ``(i, j)``'s centre at ``(i + 1/2, j + 1/2)``."""
+    return (x / w + 1.0) * (0.5 * width), (1.0 - y / w) * (0.5 * height)
+
+
 def _edge_planes(x: Sequence[Tensor], y: Sequence[Tensor], scale: Tensor) -> list[list[Tensor]]:
     """For edge ``i`` (corners ``i+1 -> i+2``) the ``[A, B, C]`` of
     ``scale * _edge(a, b, p) = A p_x + B p_y + C``, from the corners' ``x, y`` (3 x ``(T,)``)
@@ -416,9 +422,7 @@ def _screen_corners(clip: Tensor, height: int, width: int,
         ``(N, 4)`` (float64), and ``(N,)`` bool: the triangles that face the right way (any,
         without culling), are not degenerate, and whose box holds a pixel centre of the image.
     """
-    corners = clip.unbind(1)
-    exact_x = [(c[:, 0] / c[:, 3] + 1.0) * (0.5 * width) for c in corners]
-    exact_y = [(1.0 - c[:, 1] / c[:, 3]) * (0.5 * height) for c in corners]
+    exact_x, exact_y = zip(*(pixel_coordinates(c[:, 0], c[:, 1], c[:, 3], height, width) for c in clip.unbind(1)))
     x = [torch.round(t * SUBPIXEL) / SUBPIXEL for t in exact_x]
     y = [torch.round(t * SUBPIXEL) / SUBPIXEL for t in exact_y]
     area = _edge(x[0], y[0], x[1], y[1], x[2], y[2])

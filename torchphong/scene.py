@@ -88,9 +88,16 @@ def _material(value: Any, where: str, file: dict[str, Any] | None = None, file_w
     defaults, resolved. Only the values used are checked: a file's value out of range is
     an error (naming ``file_where``) unless the scene overrides it."""
     check_object(value, where, allowed=MATERIAL_DEFAULTS)
-    sources = {name: (value[name], f"{where}.{name}") if name in value else
-               (file[name], f"{file_where}: the file's material {name}") if file and name in file else
-               (default, name) for name, default in MATERIAL_DEFAULTS.items()}
+
+    def source(name: str) -> tuple[Any, str]:
+        """The value of key ``name`` and what to call it in an error."""
+        if name in value:
+            return value[name], f"{where}.{name}"
+        if file and name in file:
+            return file[name], f"{file_where}: the file's material {name}"
+        return MATERIAL_DEFAULTS[name], name
+
+    sources = {name: source(name) for name in MATERIAL_DEFAULTS}
     resolved = {}
     for name in ("ka", "kd", "ks"):
         given, label = sources[name]

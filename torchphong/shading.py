@@ -307,9 +307,11 @@ class _MeshShading(_Shading):
         return phong_illumination(points, normals, eye, material, self.lights, convention=self.convention,
                                   two_sided=self.two_sided, specular_power=self.specular_power)
 
-    def _image(self, materials: dict[str, Tensor], evaluate, spread, fragments: Fragments, meshes: MeshBatch) -> Tensor:
-        """The image over the background: ``evaluate`` (material values -> ``(N, 3)`` colours
-        of mesh elements) then ``spread`` (to ``(B, 3, H, W)`` pixels).
+    def _image(self, materials: dict[str, Tensor], points: Tensor, normals: Tensor, eye: Tensor, batch: Tensor,
+               spread, fragments: Fragments, meshes: MeshBatch) -> Tensor:
+        """The image over the background: the model evaluated at mesh elements (``points``
+        and ``normals`` ``(B, 3, N_max)``, each of image ``batch`` ``(N,)``, with
+        ``materials`` ``(N, C)``), then ``spread`` from ``(N, 3)`` to ``(B, 3, H, W)`` pixels.
 
         A texture multiplies its own term, as in Phong shading: each textured term is
         evaluated on its own, spread, and multiplied by its texture at every pixel (the
@@ -320,7 +322,8 @@ class _MeshShading(_Shading):
         images = texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments)
         rgb = None
         for values, term in _term_groups(materials, textured):
-            part = spread(evaluate(values))
+            rgb_at = self._illuminate(points, normals, eye, _material(values, meshes, batch))
+            part = spread(meshes.packed(rgb_at, batch))
             part = part if term is None else part * images[term]
             rgb = part if rgb is None else rgb + part
         return over_background(rgb, fragments.mask, self.background)
@@ -339,12 +342,8 @@ class GouraudShading(_MeshShading):
     def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
         batch = meshes.vertex_batch
         points, normals = meshes.padded(meshes.vertices, batch), meshes.padded(meshes.vertex_normals, batch)
-
-        def evaluate(values: dict[str, Tensor]) -> Tensor:
-            return meshes.packed(self._illuminate(points, normals, eye, _material(values, meshes, batch)), batch)
-
-        return self._image(meshes.materials, evaluate, lambda rgb: interpolate(rgb, meshes.faces, fragments),
-                           fragments, meshes)
+        return self._image(meshes.materials, points, normals, eye, batch,
+                           lambda rgb: interpolate(rgb, meshes.faces, fragments), fragments, meshes)
 
 
 class FlatShading(_MeshShading):
@@ -361,8 +360,5 @@ class FlatShading(_MeshShading):
         materials = {name: face_corners(value, meshes.faces).mean(dim=1) for name, value in meshes.materials.items()}
         points = meshes.padded(face_corners(meshes.vertices, meshes.faces).mean(dim=1), batch)
         normals = meshes.padded(face_normals(meshes.vertices, meshes.faces), batch)
-
-        def evaluate(values: dict[str, Tensor]) -> Tensor:
-            return meshes.packed(self._illuminate(points, normals, eye, _material(values, meshes, batch)), batch)
-
-        return self._image(materials, evaluate, lambda rgb: face_values(rgb, fragments), fragments, meshes)
+        return self._image(materials, points, normals, eye, batch, lambda rgb: face_values(rgb, fragments),
+                           fragments, meshes)

@@ -22,6 +22,7 @@ image, as in OBJ, and as trimesh turns glTF's UVs).
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import warnings
 from collections.abc import Iterator, Sequence
@@ -50,12 +51,16 @@ def linear_texels(texels: Tensor, dtype: torch.dtype) -> Tensor:
     are already linear (a user's texture)."""
     if texels.is_floating_point():
         return texels.to(dtype)
+    return torch.take(_decoding_table(_FULL_SCALE[texels.dtype], dtype, texels.device), texels.long())
+
+
+@functools.lru_cache(maxsize=16)
+def _decoding_table(full_scale: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """The linear value of every sRGB code value ``0 .. full_scale``, made once per kind."""
     import kornia  # here, not at import: kornia costs half a second of start-up
 
-    full_scale = _FULL_SCALE[texels.dtype]
-    codes = torch.arange(full_scale + 1, dtype=dtype, device=texels.device) / full_scale
-    table = kornia.color.rgb_to_linear_rgb(codes.reshape(1, -1, 1).expand(3, -1, -1))[0, :, 0]
-    return torch.take(table, texels.long())
+    codes = torch.arange(full_scale + 1, dtype=dtype, device=device) / full_scale
+    return kornia.color.rgb_to_linear_rgb(codes.reshape(1, -1, 1).expand(3, -1, -1))[0, :, 0]
 
 
 def _png16(data: bytes | None) -> np.ndarray | None:
