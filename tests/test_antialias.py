@@ -103,17 +103,18 @@ def test_camera_gradients_match_finite_differences(meshes):
 
 def test_edge_error_falls_well_below_the_hard_images():
     """Coverage against 16 x 16 samples per pixel of the same scene: mean error over the
-    pixels the outlines cross."""
+    pixels the outlines cross. The dense sphere puts dozens of foreshortened slivers
+    between two pixel centres at its outline, all of which the walk must cross."""
     errors = {}
-    for name, meshes in {"sphere": [SPHERE], "rotated box": [dict(BOX, transform=rotation_z(20))],
-                         "occlusion": OCCLUDED}.items():
+    for name, meshes in {"sphere": [SPHERE], "dense sphere": [dict(SPHERE, subdivisions=6)],
+                         "rotated box": [dict(BOX, transform=rotation_z(20))], "occlusion": OCCLUDED}.items():
         loaded = scene(meshes, size=32)
         reference = tp.render(loaded, dtype=torch.float64, samples_per_pixel=256)
         hard = tp.render(loaded, dtype=torch.float64)
         smooth = tp.render(loaded, dtype=torch.float64, antialias=True)
         edge = ((reference - hard).abs().sum(1) > 1e-9)[0]
         errors[name] = [float((image - reference).abs()[0][:, edge].mean()) for image in (hard, smooth)]
-        assert errors[name][1] < 0.6 * errors[name][0], (name, errors[name])
+        assert errors[name][1] < 0.35 * errors[name][0], (name, errors[name])
 
 
 def test_interior_pixels_keep_their_values_and_gradients():
@@ -161,6 +162,47 @@ def test_degenerate_cases_stay_finite(case):
     image = image_of(loaded, vertices)
     (image * weights(16)).sum().backward()
     assert torch.isfinite(image).all() and torch.isfinite(vertices.grad).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_a_batch_antialiases_each_image_as_alone(dtype):
+    """Two images of different meshes and cameras in one batch: each is the image rendered
+    alone (float32: to the rounding of a batched projection), and gradients reach each
+    image's own vertices."""
+    first, second = scene(OCCLUDED), scene([dict(BOX, transform=rotation_z(25))])
+    second_camera = Camera.look_at([0.6, -0.4, 2.5], fov_y=40.0)
+    renderer = Renderer(first.lights, shading="phong", background=first.background, antialias=True)
+    both = MeshBatch.pack([first.meshes, second.meshes]).to(dtype=dtype)
+    vertices = both.vertices.clone().requires_grad_()
+    images = renderer(dataclasses.replace(both, vertices=vertices), Camera.cat([first.camera, second_camera]),
+                      SIZE, SIZE)
+    for b, (loaded, camera) in enumerate(((first, first.camera), (second, second_camera))):
+        alone = renderer(MeshBatch.pack([loaded.meshes]).to(dtype=dtype), camera, SIZE, SIZE)
+        torch.testing.assert_close(images[b:b + 1], alone, rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-12)
+    images[1].sum().backward()
+    assert images.dtype == dtype and vertices.grad[both.vertex_batch == 0].abs().max() == 0
+    assert vertices.grad[both.vertex_batch == 1].abs().max() > 0
+
+
+def test_connectivity_is_reused_while_it_holds():
+    """The welded edge neighbours are worked out once for equal faces (a scene rendered
+    again packs new tensors), and again when split vertices it welded move apart."""
+    from torchphong import antialias as module
+
+    square = torch.tensor([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1], [-1, -1, 0, 1]],
+                          dtype=torch.float64)  # two triangles that share an edge through split vertices
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    joined = module.edge_neighbours(square, faces)
+    assert sorted(joined[joined >= 0].tolist()) == [0, 1]
+    assert module.edge_neighbours(square.clone(), faces.clone()) is joined
+    split = square.clone()
+    split[3, 0] += 0.1  # one copy of a shared corner moves: the diagonal is an outline on both sides
+    assert (module.edge_neighbours(split, faces) == -1).all()
+    loaded = scene([SPHERE], antialias=True)
+    tp.render(loaded)
+    cached = module._NEIGHBOURS["neighbour"]
+    tp.render(loaded)
+    assert module._NEIGHBOURS["neighbour"] is cached
 
 
 def test_the_scene_key_the_keyword_and_the_command_line(tmp_path, capsys):

@@ -50,26 +50,35 @@ def facing(x: Tensor, y: Tensor) -> Tensor:
     return torch.sign(_edge(x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2])).detach()
 
 
-#: How many triangles a pixel pair's segment is followed through to its silhouette edge:
-#: near an outline, the last triangles are foreshortened slivers that cover no pixel centre.
-MAX_STEPS = 8
+#: The most triangles a pixel pair's segment is followed through to its silhouette edge.
+#: Near an outline the last triangles are foreshortened slivers that cover no pixel centre,
+#: and a dense mesh at a small size puts dozens of them between two centres; the walk ends
+#: as soon as every segment has met its edge or its far end, and this only bounds walks
+#: that stop advancing (a segment through a vertex).
+MAX_STEPS = 256
 
 
 def weld(points: Tensor) -> Tensor:
-    """``(N,)`` one id per distinct row of ``points`` ``(N, C)``: rows hashed to one integer
-    (``torch.unique`` of rows is slow), the hash checked, and rows compared in full where
-    two distinct rows share one."""
+    """``(N,)`` for each row of ``points`` ``(N, C)``, the index of the first row equal to it:
+    rows hashed to one integer (``torch.unique`` of rows is slow), the hash checked, and rows
+    compared in full where two distinct rows share one."""
     bits = points.contiguous().view(torch.int32).to(torch.int64) if points.dtype == torch.float32 else \
         points.double().contiguous().view(torch.int64)
     key = torch.zeros(len(points), dtype=torch.int64, device=points.device)
     for column in bits.unbind(1):
         key = key * 1000003 + column  # wraps around: a hash, checked below
-    _, ids = torch.unique(key, return_inverse=True)
-    first = torch.full((int(ids.max()) + 1 if len(ids) else 0,), len(points), dtype=torch.int64,
-                       device=points.device).scatter_reduce(0, ids, torch.arange(len(points), device=points.device), "amin")
-    if bool((points == points[first[ids]]).all()):
-        return ids
-    return torch.unique(points, dim=0, return_inverse=True)[1]  # a hash collision: compare rows
+    first = _first_of_each(torch.unique(key, return_inverse=True)[1])
+    if bool((points == points[first]).all()):
+        return first
+    return _first_of_each(torch.unique(points, dim=0, return_inverse=True)[1])  # a hash collision
+
+
+def _first_of_each(ids: Tensor) -> Tensor:
+    """``(N,)`` for each of ``ids`` ``(N,)``, the first position holding the same id."""
+    positions = torch.arange(len(ids), device=ids.device)
+    size = int(ids.max()) + 1 if len(ids) else 0
+    first = torch.full((size,), len(ids), dtype=torch.int64, device=ids.device)
+    return first.scatter_reduce(0, ids, positions, "amin")[ids]
 
 
 def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
@@ -77,17 +86,21 @@ def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
     it, corners welded by clip position so that split vertices still meet; -1 for a
     boundary edge, or one that more than two faces share.
 
-    It depends on the mesh's connectivity only, so it is worked out once for a ``faces``
-    tensor (the last one seen): a fitting loop that moves the vertices reuses it.
+    It is worked out once for the last ``faces`` seen (compared by value, so a scene
+    rendered again reuses it) and kept while the vertices it welded still coincide: a
+    fitting loop that moves the vertices reuses it.
     """
+    points = clip.detach()
     cached = _NEIGHBOURS.get("faces")
-    if cached is faces and faces._version == _NEIGHBOURS["version"] and len(clip) == _NEIGHBOURS["vertices"]:
+    if cached is not None and cached.shape == faces.shape and cached.device == faces.device \
+            and len(points) == len(_NEIGHBOURS["welded"]) and torch.equal(cached, faces) \
+            and bool((points == points[_NEIGHBOURS["welded"]]).all()):
         return _NEIGHBOURS["neighbour"]
-    welded = weld(clip.detach())
+    welded = weld(points)
     corner = welded[faces]  # (F, 3)
     a = torch.stack([corner[:, i] for i, _ in _EDGES], dim=1)
     b = torch.stack([corner[:, j] for _, j in _EDGES], dim=1)
-    keys = (torch.minimum(a, b) * (int(welded.max()) + 1) + torch.maximum(a, b)).reshape(-1)
+    keys = (torch.minimum(a, b) * len(points) + torch.maximum(a, b)).reshape(-1)
     _, group, count = torch.unique(keys, return_inverse=True, return_counts=True)
     # The two occurrences of an edge that two faces share sit side by side once sorted by group.
     order = torch.argsort(group, stable=True)
@@ -97,12 +110,12 @@ def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
     neighbour = torch.full_like(keys, -1)
     neighbour[first], neighbour[second] = second // 3, first // 3
     neighbour = neighbour.view(-1, 3)
-    _NEIGHBOURS.update(faces=faces, version=faces._version, vertices=len(clip), neighbour=neighbour)
+    _NEIGHBOURS.update(faces=faces.clone(), welded=welded, neighbour=neighbour)
     return neighbour
 
 
-#: :func:`edge_neighbours`' last answer, and the ``faces`` tensor it is for (held, so that
-#: no other tensor can take its place in memory meanwhile).
+#: :func:`edge_neighbours`' last answer: a copy of the ``faces`` it is for, each vertex's
+#: welded representative (``weld``) and the neighbours.
 _NEIGHBOURS: dict = {}
 
 
@@ -120,30 +133,51 @@ def edge_planes(x: Tensor, y: Tensor, winding: Tensor) -> Tensor:
     return torch.stack([torch.stack(plane, dim=1) for plane in planes], dim=1)
 
 
-def _exit(planes: Tensor, ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, after: Tensor) -> tuple[Tensor, Tensor]:
-    """Where the segment from ``a`` to ``b`` leaves each triangle (edge ``planes`` ``(K, 3, 3)``),
-    beyond ``after``: ``(t, edge)``, ``t`` 2 where it does not leave within the segment."""
-    a, b, c = planes.unbind(2)  # (K, 3) each
-    at_a = a * ax[:, None] + b * ay[:, None] + c
-    at_b = a * bx[:, None] + b * by[:, None] + c
-    falling = at_a - at_b
-    leaves = (falling > 0) & (at_b < 0)
-    t = at_a / torch.where(leaves, falling, torch.ones((), dtype=falling.dtype, device=falling.device))
-    t = torch.where(leaves & (t >= after[:, None]), t, torch.full((), 2.0, dtype=t.dtype, device=t.device))
-    return t.min(dim=1)
+def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
+    """The silhouette edge each segment meets, without gradient: ``(K,)`` ``3 * face + edge``,
+    or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
+
+    Args:
+        planes: ``(F, 3, 3)`` edge planes (:func:`edge_planes`).
+        onward: ``(F * 3,)`` the face across each edge ``3 * face + edge`` that the walk goes on
+            to; -1 for a silhouette edge, -2 where the walk stops (a face behind the eye).
+        triangle: ``(K,)`` the face each segment starts in.
+        ends: ``(K, 3, 2)`` the segments' two ends, columns ``(x, y, 1)``.
+    """
+    crossed = torch.full_like(triangle, -1)
+    active = torch.arange(len(triangle), device=triangle.device)
+    here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
+    never = torch.full((), 2.0, dtype=planes.dtype, device=planes.device)
+    for _ in range(MAX_STEPS):
+        if len(active) == 0:
+            break
+        at = torch.bmm(planes[here], ends[active])  # (k, 3, 2): the edges' planes at both ends
+        at_a, at_b = at.unbind(2)
+        falling = at_a - at_b
+        t = at_a / falling  # where the segment crosses each edge's line
+        leaving = (falling > 0) & (at_b < 0) & (t >= after[:, None])
+        step, edge = torch.where(leaving, t, never).min(dim=1)
+        edge_id = 3 * here + edge
+        across = torch.where(step <= 1.0, onward[edge_id], -2)
+        met = torch.nonzero(across == -1).squeeze(1)
+        crossed[active[met]] = edge_id[met]
+        going = torch.nonzero(across >= 0).squeeze(1)
+        active, here, after = active[going], across[going], step[going]
+    return crossed
 
 
 def _pairs(face_id: Tensor, depth: Tensor, axis: int) -> tuple[Tensor, Tensor]:
     """Flat pixel indices ``(front, other)`` of the neighbour pairs along ``axis`` (3: x,
     2: y) that show different triangles, the nearer (or the only) triangle's pixel first."""
     batch, _, height, width = face_id.shape
-    index = torch.arange(batch * height * width, device=face_id.device).view(batch, 1, height, width)
-    first, second = (index[..., :-1], index[..., 1:]) if axis == 3 else (index[:, :, :-1], index[:, :, 1:])
-    face = face_id.reshape(-1)
-    near = depth.reshape(-1)
-    first, second = first.reshape(-1), second.reshape(-1)
-    differ = face[first] != face[second]
-    first, second = first[differ], second[differ]
+    if axis == 3:
+        differ, step = face_id[..., :-1] != face_id[..., 1:], 1
+    else:
+        differ, step = face_id[:, :, :-1] != face_id[:, :, 1:], width
+    b, _, row, column = torch.nonzero(differ).unbind(1)
+    first = (b * height + row) * width + column
+    second = first + step
+    face, near = face_id.reshape(-1), depth.reshape(-1)
     fa, fb = face[first], face[second]
     second_in_front = (fa < 0) | ((fb >= 0) & (near[second] < near[first]))
     return torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
@@ -179,7 +213,6 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     winding = facing(x, y)
     silhouette = silhouettes(neighbour, winding)
     planes = edge_planes(x, y, winding)
-    colours = image.permute(0, 2, 3, 1).reshape(-1, channels)
     (front_x, other_x), (front_y, other_y) = (_pairs(fragments.face_id, fragments.depth, axis) for axis in (3, 2))
     front, other = torch.cat([front_x, front_y]), torch.cat([other_x, other_y])
     horizontal = torch.arange(len(front), device=front.device) < len(front_x)
@@ -193,36 +226,29 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     ax, ay = _centre(front, height, width, image.dtype)
     bx, by = _centre(other, height, width, image.dtype)
     # Follow each segment through the triangles it crosses to a silhouette edge.
-    t = torch.zeros_like(ax)
-    found = torch.zeros_like(front, dtype=torch.bool)
-    crossed = torch.zeros_like(front)  # the silhouette edge found: 3 * face + edge
-    active = torch.arange(len(front), device=front.device)
-    for _ in range(MAX_STEPS):
-        if len(active) == 0:
-            break
-        here = triangle[active]
-        step, edge = _exit(planes[here], ax[active], ay[active], bx[active], by[active], t[active].detach())
-        leaves = step <= 1.0
-        active, here, step, edge = active[leaves], here[leaves], step[leaves], edge[leaves]
-        t = t.index_copy(0, active, step)
-        at_silhouette = silhouette[here, edge]
-        done = active[at_silhouette]
-        found[done] = True
-        crossed[done] = 3 * here[at_silhouette] + edge[at_silhouette]
-        across = neighbour[here, edge]
-        onward = ~at_silhouette & (across >= 0)
-        active, across = active[onward], across[onward]
-        triangle = triangle.index_copy(0, active, across)
-        active = active[in_front[across]]
+    onward = torch.where(silhouette, -1, torch.where(in_front[neighbour.clamp(min=0)], neighbour, -2)).reshape(-1)
+    ones = torch.ones_like(ax)
+    ends = torch.stack([torch.stack([ax, bx], 1), torch.stack([ay, by], 1), torch.stack([ones, ones], 1)], 1)
+    crossed = _walk(planes.detach(), onward, triangle, ends)
+    met = crossed >= 0
+    front, other, horizontal, crossed, ends = front[met], other[met], horizontal[met], crossed[met], ends[met]
     # Each edge is antialiased across the axis it is closer to perpendicular to (as in
     # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
     face, start, end = crossed // 3, (crossed + 1) % 3, (crossed + 2) % 3  # edge i: corners i+1 -> i+2
     steep = (y[face, end] - y[face, start]).detach().abs() >= (x[face, end] - x[face, start]).detach().abs()
-    found = found & (steep == horizontal)
-    front, other, t = front[found], other[found], t[found]
+    across = steep == horizontal
+    front, other, crossed, ends = front[across], other[across], crossed[across], ends[across]
+    # Where the segment crosses that edge, as a function of the corners (the gradient's path).
+    at_a, at_b = (planes.view(-1, 1, 3)[crossed] @ ends).squeeze(1).unbind(1)
+    t = at_a / (at_a - at_b)
     share = (t - 0.5).unsqueeze(1)  # > 0: the edge lies in the other pixel's half
-    difference = colours[front] - colours[other]
+    pixels = height * width
+    flat = image.flatten(2)  # (B, C, H * W)
+    difference = flat[front // pixels, :, front % pixels] - flat[other // pixels, :, other % pixels]  # (K, C)
     into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
     into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
-    delta = torch.zeros_like(colours).index_add(0, other, into_other).index_add(0, front, into_front)
-    return (colours + delta).view(batch, height, width, channels).permute(0, 3, 1, 2).contiguous()
+    target = torch.cat([other, front])[:, None]
+    channel = torch.arange(channels, device=image.device)[None, :]
+    blended = flat.index_put((target // pixels, channel, target % pixels), torch.cat([into_other, into_front]),
+                             accumulate=True)
+    return blended.view_as(image)
