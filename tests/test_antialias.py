@@ -101,6 +101,24 @@ def test_camera_gradients_match_finite_differences(meshes):
                     [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1], [0.5, 0.5, 0, 0.3, 0, 0.2]])
 
 
+def test_view_matrix_gradients_match_finite_differences():
+    """A camera of the user's own ``view_from_world`` ``(1, 4, 4)``: gradients reach its entries."""
+    loaded, w = scene(OCCLUDED), weights()
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
+    base = loaded.camera
+
+    def seen(matrix):
+        camera = dataclasses.replace(base, view_from_world=matrix.reshape(1, 4, 4))
+        return (image_of(loaded, vertices, camera) * w).sum()
+
+    directions = []
+    for row, column in ((0, 3), (1, 3), (0, 1), (1, 0), (2, 2)):  # shifts, a shear and a z scale
+        direction = torch.zeros(4, 4)
+        direction[row, column] = 1
+        directions.append(direction.reshape(-1).tolist())
+    check_gradient(seen, base.view_from_world.reshape(-1).clone(), directions)
+
+
 def test_edge_error_falls_well_below_the_hard_images():
     """Coverage against 16 x 16 samples per pixel of the same scene: mean error over the
     pixels the outlines cross. The dense sphere puts dozens of foreshortened slivers

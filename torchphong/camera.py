@@ -133,8 +133,10 @@ class Camera:
         """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md);
         ``aspect`` is width / height (1, a square image, by default, as in PyTorch3D).
 
-        Differentiable with respect to ``eye``, ``target`` and ``up`` given as tensors, and
-        a tensor ``fov_y``: an antialiased render's gradients reach them.
+        Differentiable with respect to ``eye``, ``target`` and ``up`` given as ``(3,)``
+        tensors, and ``fov_y`` given as a 0-d tensor (degrees): an antialiased render's
+        gradients reach them, as they reach the fields of a ``Camera`` built from tensors of
+        one's own (``view_from_world`` ``(B, 4, 4)``, say).
         """
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")

@@ -58,8 +58,9 @@ RUNS: dict[str, Run] = {
         ["--sizes", "16", "--batches", "1", "--faces", "1280", "--repeats", "1"]),
     "benchmark_antialias": Run(
         "Antialiasing", "Edge error of hard and antialiased images against 16 x 16 samples per pixel, and the "
-        "antialiasing pass's time forward and backward against a Phong frame, and peak memory against image "
-        "size.", ["--repeats", "7"], ["--size", "16", "--repeats", "1", "--memory-sizes", "16"]),
+        "antialiasing pass's time forward and backward against a Phong frame, peak memory against image "
+        "size, and a silhouette-fitting step against PyTorch3D's soft rasterizer (where it is installed).",
+        ["--repeats", "7"], ["--size", "16", "--repeats", "1", "--memory-sizes", "16", "--step-sizes", "16"]),
     "benchmark_compile": Run(
         "Compilation", "First compilations of the shading stage and of a training step with an empty and with a "
         "warm inductor cache, and the training step eager against compiled.", ["--steps", "20"],

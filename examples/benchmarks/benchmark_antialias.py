@@ -2,6 +2,7 @@
 antialiasing pass's time, forward and backward, against a Phong frame; its memory.
 
     python examples/benchmarks/benchmark_antialias.py [--size 256] [--repeats 7] [--memory-sizes 256 512 1024]
+        [--step-sizes 128 256]
 
 Edge error: scenes of constant colours (ambient light only, so a pixel's value is its
 coverage) at 64x64, against 16 x 16 samples per pixel of the same scene by the same
@@ -9,6 +10,13 @@ rasterizer; the mean absolute error over the pixels the outlines cross, hard and
 antialiased. Cost: an icosphere of 5,120 faces and a box in front of it, Phong shading,
 one point light, float32, at ``--size`` squared, eager; medians of ``--repeats``, the mesh's
 connectivity worked out once (as in a fitting loop, which keeps its ``faces``).
+
+Fitting step: one step of ``examples/fit_shape.py`` (an icosphere of 1,280 faces towards
+an ellipsoid's silhouettes from four views, mean squared error and the Laplacian, forward
+and backward) at each of
+``--step-sizes``, torchphong's antialiased silhouettes against PyTorch3D's soft rasterizer
+(``SoftSilhouetteShader``, sigma 1e-4, 50 faces a pixel, as in its mesh-fitting tutorial)
+in the same run, where PyTorch3D is installed; each fits silhouettes it rendered itself.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -24,11 +33,13 @@ import torch
 
 import torchphong as tp
 from torchphong.antialias import antialias
-from torchphong.mesh import MeshBatch
+from torchphong.mesh import Mesh, MeshBatch
 from torchphong.renderer import Renderer
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _timing
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the benchmarks folder, for _timing
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the examples folder, for fit_shape
 from _timing import median_seconds  # noqa: E402
+from fit_shape import cameras, laplacian, silhouettes  # noqa: E402
 
 SPHERE = {"primitive": "icosphere", "subdivisions": 4, "radius": 0.7, "material": {"ka": 0.9, "kd": 0.8, "ks": 0.3}}
 BOX = {"primitive": "box", "extents": [0.8, 0.8, 0.8], "transform": [[0.87, -0.5, 0, 0.45], [0.5, 0.87, 0, 0.35],
@@ -95,7 +106,7 @@ def costs(size: int, repeats: int) -> None:
 #: Peak resident memory of one render with backward, hard or antialiased, in a fresh process.
 PEAK = """
 import dataclasses, json, sys, torch, torchphong as tp
-from torchphong.mesh import MeshBatch
+from torchphong.mesh import Mesh, MeshBatch
 from torchphong.renderer import Renderer
 size, antialiased = int(sys.argv[1]), sys.argv[2] == "1"
 scene = tp.load_scene(json.loads(sys.argv[3]))
@@ -121,16 +132,84 @@ def memory(sizes: list[int]) -> None:
         print(f"| {size} | {hard:.0f} | {smooth:.0f} | {smooth - hard:.0f} | {(smooth - hard) * 2**20 / size**2:.0f} |")
 
 
+#: PyTorch3D's soft silhouettes as its mesh-fitting tutorial sets them.
+SOFT_SIGMA, SOFT_FACES_PER_PIXEL = 1e-4, 50
+
+
+def soft_silhouettes(size: int, views: int):
+    """PyTorch3D's soft silhouette renderer for the cameras of :func:`fit_shape.cameras`, as a
+    function of the vertices ``(V, 3)`` and faces ``(F, 3)`` to ``(views, H, W)``; None
+    where PyTorch3D is not installed."""
+    try:
+        from pytorch3d import renderer as p3d
+        from pytorch3d.structures import Meshes
+    except ImportError:
+        return None
+    eyes = cameras(views).eye  # the same eyes, looking at the origin with +y up
+    rotation, translation = p3d.look_at_view_transform(eye=eyes.float(), at=((0.0, 0.0, 0.0),), up=((0.0, 1.0, 0.0),))
+    settings = p3d.RasterizationSettings(image_size=size, blur_radius=math.log(1 / 1e-4 - 1) * SOFT_SIGMA,
+                                         faces_per_pixel=SOFT_FACES_PER_PIXEL, bin_size=0)
+    soft = p3d.MeshRenderer(
+        rasterizer=p3d.MeshRasterizer(cameras=p3d.FoVPerspectiveCameras(R=rotation, T=translation, fov=40.0),
+                                      raster_settings=settings),
+        shader=p3d.SoftSilhouetteShader(blend_params=p3d.BlendParams(sigma=SOFT_SIGMA, gamma=1e-4)))
+    return lambda vertices, faces: soft(Meshes(verts=vertices[None].expand(views, -1, -1),
+                                               faces=faces[None].expand(views, -1, -1)))[..., 3]
+
+
+def fitting_steps(sizes: list[int], repeats: int, views: int = 4) -> None:
+    """The time of one silhouette-fitting step (module docstring), torchphong and PyTorch3D."""
+    import trimesh
+
+    camera = cameras(views)
+    renderer = Renderer(tp.load_lights([{"type": "ambient", "color": 1}]), antialias=True)
+    sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=3, radius=0.6))
+    target_vertices = sphere.vertices * torch.tensor([1.3, 0.8, 1.0])
+    ours = lambda vertices, size: silhouettes(renderer, sphere, vertices, camera, size)  # noqa: E731
+
+    def step(render) -> float:
+        with torch.no_grad():
+            target = render(target_vertices)
+        offsets = torch.zeros_like(sphere.vertices, requires_grad=True)
+
+        def once():
+            vertices = sphere.vertices + offsets
+            loss = torch.nn.functional.mse_loss(render(vertices), target)
+            loss = loss + 0.02 * laplacian(vertices, sphere.faces).square().sum(dim=1).mean()
+            loss.backward()
+        return median_seconds(once, repeats)
+
+    print(f"\nOne silhouette-fitting step ({len(sphere.faces)} faces, {views} views, forward and backward), "
+          f"medians of {repeats}:\n")
+    print("| size | torchphong antialiased ms | PyTorch3D soft rasterizer ms | PyTorch3D / torchphong |")
+    print("|---|---|---|---|")
+    absent = False
+    for size in sizes:
+        mine = step(lambda vertices: ours(vertices, size))
+        soft = soft_silhouettes(size, views)
+        if soft is None:
+            absent = True
+            print(f"| {size} | {1e3 * mine:.1f} | not installed | |")
+            continue
+        theirs = step(lambda vertices: soft(vertices, sphere.faces))
+        print(f"| {size} | {1e3 * mine:.1f} | {1e3 * theirs:.1f} | {theirs / mine:.2f} |")
+    if absent:
+        print("\nPyTorch3D is not installed in this run (pip finds no distribution of it for this Python and "
+              "torch here); install it and rerun for its column.")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--memory-sizes", type=int, nargs="*", default=[256, 512, 1024])
+    parser.add_argument("--step-sizes", type=int, nargs="*", default=[128, 256])
     args = parser.parse_args(argv)
     print("$ python examples/benchmarks/benchmark_antialias.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     edge_errors()
     costs(args.size, args.repeats)
     memory(args.memory_sizes)
+    fitting_steps(args.step_sizes, args.repeats)
 
 
 if __name__ == "__main__":
