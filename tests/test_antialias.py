@@ -135,6 +135,35 @@ def test_edge_error_falls_well_below_the_hard_images():
         assert errors[name][1] < 0.35 * errors[name][0], (name, errors[name])
 
 
+@pytest.mark.parametrize("degrees", [0, 7, 20, 33])
+def test_an_edge_crossing_pixel_centres_moves_the_image_continuously(degrees):
+    """A box's edge swept across a column of pixel centres in steps of 1/5000 pixel: where
+    the rasterizer's coverage flips (on the centre, or within its snapping of it) no value
+    jumps; each step changes a pixel by about the step, as a straight edge's coverage does."""
+    loaded = tp.load_scene({"image": {"width": 16, "height": 16},
+                            "camera": {"eye": [0, 0, 3], "projection": "orthographic", "ortho_height": 2},
+                            "meshes": [dict(BOX, extents=[1.0, 1.0, 0.5], transform=rotation_z(degrees))],
+                            "lights": AMBIENT})
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
+    pixel, step = 2 / 16, 2e-4
+    images = [image_of(loaded, vertices + torch.tensor([pixel * (0.5 + k * step), 0, 0], dtype=torch.float64))
+              for k in range(-25, 26)]
+    changes = torch.stack([(b - a).abs().amax() for a, b in zip(images, images[1:])])
+    assert changes.max() < 2 * 0.9 * step / math.cos(math.radians(degrees)), changes.max()
+
+
+def test_no_pixel_flickers_as_an_outline_moves():
+    """A sphere moved in small steps (1/170 pixel): no pixel jumps and comes back at the next
+    step, as one did when its centre lay on an edge within the rasterizer's snapping."""
+    loaded = scene([SPHERE])
+    vertices = MeshBatch.pack([loaded.meshes]).vertices.double()
+    images = [image_of(loaded, vertices + torch.tensor([1.0, 0.37, 0.0], dtype=torch.float64) * (0.1 * k / 170))
+              for k in range(170)]
+    for before, now, after in zip(images, images[1:], images[2:]):
+        flicker = ((now - before).abs() > 0.05) & ((after - before).abs() < 0.02)
+        assert not flicker.any()
+
+
 def test_interior_pixels_keep_their_values_and_gradients():
     """Where no neighbour shows another triangle, the image and its gradients (to a
     material and to the vertices) are the hard image's, bit for bit."""

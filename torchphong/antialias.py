@@ -5,11 +5,12 @@ gradients to vertex positions and the camera (the analytic approach of nvdiffras
 Hard rasterization gives every pixel one triangle, so coverage has no gradient. Here,
 at every pair of neighbouring pixels (horizontal and vertical) that show different
 triangles, the segment between their centres is followed from the nearer one's triangle
-(the other may be background) through the triangles it crosses, up to
-:data:`MAX_STEPS` of them, to the first *silhouette* edge (an edge with no neighbour
-across it in the same mesh, or a neighbour facing the other way on screen); a pair whose
-segment crosses none is left alone (two triangles of one surface, say). At the crossing,
-``t`` in ``[0, 1)`` of the way from one centre to the other, the pixel on the far side of
+(the other may be background) through the triangles it crosses (at most
+:data:`MAX_STEPS`) to the first *silhouette* edge (an edge with no neighbour across it
+in the same mesh, or a neighbour facing the other way on screen); a pair whose segment
+crosses none is left alone (two triangles of one surface, say). At the crossing, ``t``
+of the way from one centre to the other (in ``[0, 1]`` up to the rasterizer's snapping:
+:data:`END_SLACK`), the pixel on the far side of
 the midpoint takes a share ``|t - 1/2|`` of the other's colour. Each edge is antialiased
 across the axis it is closer to perpendicular to: a steep edge by horizontal pairs, a
 flat one by vertical pairs. The edge's position, a function of its corners' screen
@@ -56,6 +57,12 @@ def facing(x: Tensor, y: Tensor) -> Tensor:
 #: as soon as every segment has met its edge or its far end, and this only bounds walks
 #: that stop advancing (a segment through a vertex).
 MAX_STEPS = 256
+
+
+#: How far past its end (a fraction of the centres' distance) a segment may meet its edge:
+#: the rasterizer decides coverage on corners snapped to 1/256 pixel, which moves an edge
+#: by up to 0.003 pixel, so a far centre it puts outside may be just inside the exact edge.
+END_SLACK = 1.0 / 128
 
 
 def weld(points: Tensor) -> Tensor:
@@ -154,11 +161,12 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
         at = torch.bmm(planes[here], ends[active])  # (k, 3, 2): the edges' planes at both ends
         at_a, at_b = at.unbind(2)
         falling = at_a - at_b
-        t = at_a / falling  # where the segment crosses each edge's line
-        leaving = (falling > 0) & (at_b < 0) & (t >= after[:, None])
-        step, edge = torch.where(leaving, t, never).min(dim=1)
+        # Where the segment crosses each edge's line outward; at once where it is out already
+        # (a centre that the rasterizer's snapped edges put inside, just outside the exact ones).
+        t = torch.maximum(at_a / falling, after[:, None])
+        step, edge = torch.where(falling > 0, t, never).min(dim=1)
         edge_id = 3 * here + edge
-        across = torch.where(step <= 1.0, onward[edge_id], -2)
+        across = torch.where(step <= 1.0 + END_SLACK, onward[edge_id], -2)
         met = torch.nonzero(across == -1).squeeze(1)
         crossed[active[met]] = edge_id[met]
         going = torch.nonzero(across >= 0).squeeze(1)
