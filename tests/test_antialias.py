@@ -164,6 +164,17 @@ def test_no_pixel_flickers_as_an_outline_moves():
         assert not flicker.any()
 
 
+def test_a_float16_image_is_antialiased_on_float32_geometry():
+    """Pixel positions in float16 would be off by up to 1/8 pixel at 256 wide; the edges'
+    geometry is worked in float32, so a float16 render antialiases as float64 does (to the
+    rounding of float16 vertices and colours)."""
+    loaded = scene([SPHERE], size=256)
+    exact, hard = tp.render(loaded, dtype=torch.float64, antialias=True), tp.render(loaded, dtype=torch.float64)
+    half = tp.render(loaded, dtype=torch.float16, antialias=True)
+    assert half.dtype == torch.float16
+    assert (half.double() - exact).abs().max() < 0.1 < (hard - exact).abs().max()
+
+
 def test_interior_pixels_keep_their_values_and_gradients():
     """Where no neighbour shows another triangle, the image and its gradients (to a
     material and to the vertices) are the hard image's, bit for bit."""

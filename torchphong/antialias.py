@@ -216,7 +216,9 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     batch, channels, height, width = image.shape
     if len(faces) == 0:
         return image
-    x, y, in_front = screen_corners(clip.to(image.dtype), faces, height, width)
+    # Positions in pixels need float32 at least (float16 holds 1/2 pixel at 1024).
+    geometry = torch.promote_types(image.dtype, torch.float32)
+    x, y, in_front = screen_corners(clip.to(geometry), faces, height, width)
     neighbour = edge_neighbours(clip, faces)
     winding = facing(x, y)
     silhouette = silhouettes(neighbour, winding)
@@ -231,8 +233,8 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     joined = ((neighbour[triangle] == beyond[:, None]) & ~silhouette[triangle]).any(dim=1)
     keep = in_front[triangle] & ~joined
     front, other, horizontal, triangle = front[keep], other[keep], horizontal[keep], triangle[keep]
-    ax, ay = _centre(front, height, width, image.dtype)
-    bx, by = _centre(other, height, width, image.dtype)
+    ax, ay = _centre(front, height, width, geometry)
+    bx, by = _centre(other, height, width, geometry)
     # Follow each segment through the triangles it crosses to a silhouette edge.
     onward = torch.where(silhouette, -1, torch.where(in_front[neighbour.clamp(min=0)], neighbour, -2)).reshape(-1)
     ones = torch.ones_like(ax)
@@ -249,7 +251,7 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     # Where the segment crosses that edge, as a function of the corners (the gradient's path).
     at_a, at_b = (planes.view(-1, 1, 3)[crossed] @ ends).squeeze(1).unbind(1)
     t = at_a / (at_a - at_b)
-    share = (t - 0.5).unsqueeze(1)  # > 0: the edge lies in the other pixel's half
+    share = (t - 0.5).unsqueeze(1).to(image.dtype)  # > 0: the edge lies in the other pixel's half
     pixels = height * width
     flat = image.flatten(2)  # (B, C, H * W)
     difference = flat[front // pixels, :, front % pixels] - flat[other // pixels, :, other % pixels]  # (K, C)
