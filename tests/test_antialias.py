@@ -175,6 +175,25 @@ def test_a_float16_image_is_antialiased_on_float32_geometry():
     assert (half.double() - exact).abs().max() < 0.1 < (hard - exact).abs().max()
 
 
+def test_a_compiled_loss_equals_the_eager_one():
+    """Under ``torch.compile`` the pass runs with graph breaks (its walk is data-dependent):
+    values and gradients equal eager's."""
+    loaded = scene(OCCLUDED, size=16)
+    base = MeshBatch.pack([loaded.meshes])
+    renderer = Renderer(loaded.lights, antialias=True)
+
+    def loss(vertices):
+        return (renderer(dataclasses.replace(base, vertices=vertices), loaded.camera, 16, 16) * weights(16)).sum()
+
+    results = []
+    for run in (loss, torch.compile(loss, backend="aot_eager")):
+        vertices = base.vertices.clone().requires_grad_()
+        value = run(vertices)
+        value.backward()
+        results.append((value.detach(), vertices.grad))
+    torch.testing.assert_close(results[1], results[0])
+
+
 def test_interior_pixels_keep_their_values_and_gradients():
     """Where no neighbour shows another triangle, the image and its gradients (to a
     material and to the vertices) are the hard image's, bit for bit."""
