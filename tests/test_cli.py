@@ -173,14 +173,19 @@ def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
     root, frames, lights = dataset
     many = root / "many"
     many.mkdir()
-    big = random_gbuffer_arrays(np.random.default_rng(8), 300, 300)  # slow enough to be stopped mid-run
-    for i in range(40):
+    # Frames of 192 lights each (about 0.5 s a frame, eager): the nine left after the third
+    # take seconds, time enough to stop the run between them on a busy machine.
+    big = {name: array.astype(np.float32) for name, array in random_gbuffer_arrays(np.random.default_rng(8), 200,
+                                                                                       200).items()}
+    for i in range(12):
         np.savez(many / f"f{i:02d}.npz", **big)
+    many_lights = root / "many_lights.json"
+    many_lights.write_text(json.dumps(random_lights_json(np.random.default_rng(9), kinds=("point", "spot"), count=96)))
     out = root / "out"
     out.mkdir()
     (out / ".f00.99999.partial.npy").write_bytes(b"left by a killed run")
     command = [sys.executable, "-m", "torchphong", "relight", *sorted(str(p) for p in many.iterdir()), "--lights",
-               str(root / "lights.json"), "-o", str(out), "--format", "npy", "--batch-size", "1", "--quiet"]
+               str(many_lights), "-o", str(out), "--format", "npy", "--batch-size", "1", "--quiet"]
     eager = dict(os.environ, TORCHPHONG_COMPILE="0")  # eager frames are slow enough to stop mid-run
     process = subprocess.Popen(command, stderr=subprocess.PIPE, env=eager)
     while process.poll() is None and len(list(out.glob("f*.npy"))) < 3:  # the event: three whole outputs
@@ -189,8 +194,8 @@ def test_stopped_run_leaves_no_partial_files_and_resumes(dataset):
     assert process.wait() == 128 + signal.SIGTERM  # stopped mid-run, by the signal
     assert not list(out.glob(".*partial*"))
     done = list(out.glob("f*.npy"))
-    assert 3 <= len(done) < 40
+    assert 3 <= len(done) < 12
     for written in done:
-        assert np.load(written).shape == (300, 300, 3)  # whole files only
+        assert np.load(written).shape == (200, 200, 3)  # whole files only
     assert subprocess.run(command, capture_output=True, env=eager).returncode == 0
-    assert len(list(out.glob("f*.npy"))) == 40 and not list(out.glob(".*"))
+    assert len(list(out.glob("f*.npy"))) == 12 and not list(out.glob(".*"))
