@@ -64,9 +64,13 @@ PRINTS = {
 
 
 @pytest.mark.parametrize("name", sorted(PRINTS))
-def test_script_prints_its_tables_at_a_tiny_size(name, capsys):
+def test_script_prints_its_tables_at_a_tiny_size(name, capsys, monkeypatch):
     """The script runs at its tiny size and prints every table (no timing is asserted; the node
-    counts and the float16 model of the onnxruntime benchmark are the export tests' subject)."""
+    counts and the float16 model of the onnxruntime benchmark are the export tests' subject).
+    The rendering benchmark's frames run eagerly here: its timed processes would otherwise
+    compile their kernels, for numbers a tiny run does not keep."""
+    if name == "benchmark_render":
+        monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     script(name)["main"](QUICK[name])
     out = capsys.readouterr().out
     for expected in PRINTS[name]:
