@@ -1,6 +1,7 @@
-"""Antialiased silhouette and occlusion edges: an image continuous in the geometry, with
-gradients to vertex positions and the camera (the analytic approach of nvdiffrast's
-``antialias``).
+"""Antialiased silhouette and occlusion edges: an image that moves continuously with the
+geometry (but where a pair's segment passes an outline's corner, or an outline turns
+through the diagonal and changes axis), with gradients to vertex positions and the
+camera (the analytic approach of nvdiffrast's ``antialias``).
 
 Hard rasterization gives every pixel one triangle, so coverage has no gradient. Here,
 at every pair of neighbouring pixels (horizontal and vertical) that show different
