@@ -153,8 +153,8 @@ def soft_silhouettes(size: int, views: int):
         rasterizer=p3d.MeshRasterizer(cameras=p3d.FoVPerspectiveCameras(R=rotation, T=translation, fov=40.0),
                                       raster_settings=settings),
         shader=p3d.SoftSilhouetteShader(blend_params=p3d.BlendParams(sigma=SOFT_SIGMA, gamma=1e-4)))
-    return lambda vertices, faces: soft(Meshes(verts=vertices[None].expand(views, -1, -1),
-                                               faces=faces[None].expand(views, -1, -1)))[..., 3]
+    return lambda vertices, faces: soft(Meshes(verts=vertices.float().repeat(views, 1, 1),
+                                               faces=faces.repeat(views, 1, 1)))[..., 3]
 
 
 def fitting_steps(sizes: list[int], repeats: int, views: int = 4) -> None:
