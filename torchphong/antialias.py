@@ -56,7 +56,7 @@ def facing(x: Tensor, y: Tensor) -> Tensor:
 #: Near an outline the last triangles are foreshortened slivers that cover no pixel centre,
 #: and a dense mesh at a small size puts dozens of them between two centres; the walk ends
 #: as soon as every segment has met its edge or its far end, and this only bounds walks
-#: that stop advancing (a segment through a vertex).
+#: that stop advancing (a segment through a vertex, passed back and forth).
 MAX_STEPS = 256
 
 
@@ -251,7 +251,7 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     front, other, crossed, ends = front[across], other[across], crossed[across], ends[across]
     # Where the segment crosses that edge, as a function of the corners (the gradient's path).
     at_a, at_b = (planes.view(-1, 1, 3)[crossed] @ ends).squeeze(1).unbind(1)
-    t = at_a / (at_a - at_b)
+    t = (at_a / (at_a - at_b)).clamp(-END_SLACK, 1 + END_SLACK)  # the walk's bounds, up to rounding
     share = (t - 0.5).unsqueeze(1).to(image.dtype)  # > 0: the edge lies in the other pixel's half
     pixels = height * width
     flat = image.flatten(2)  # (B, C, H * W)
