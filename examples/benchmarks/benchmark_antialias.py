@@ -13,10 +13,10 @@ connectivity worked out once (as in a fitting loop, which keeps its ``faces``).
 
 Fitting step: one step of ``examples/fit_shape.py`` (an icosphere of 1,280 faces towards
 an ellipsoid's silhouettes from four views, mean squared error and the Laplacian, forward
-and backward) at each of
-``--step-sizes``, torchphong's antialiased silhouettes against PyTorch3D's soft rasterizer
-(``SoftSilhouetteShader``, sigma 1e-4, 50 faces a pixel, as in its mesh-fitting tutorial)
-in the same run, where PyTorch3D is installed; each fits silhouettes it rendered itself.
+and backward) at each of ``--step-sizes``, torchphong's antialiased silhouettes against
+PyTorch3D's soft rasterizer (``SoftSilhouetteShader``, sigma 1e-4, 50 faces a pixel, as in
+its mesh-fitting tutorial) in the same run, where PyTorch3D is installed; each fits
+silhouettes it rendered itself.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def costs(size: int, repeats: int) -> None:
 #: Peak resident memory of one render with backward, hard or antialiased, in a fresh process.
 PEAK = """
 import dataclasses, json, sys, torch, torchphong as tp
-from torchphong.mesh import Mesh, MeshBatch
+from torchphong.mesh import MeshBatch
 from torchphong.renderer import Renderer
 size, antialiased = int(sys.argv[1]), sys.argv[2] == "1"
 scene = tp.load_scene(json.loads(sys.argv[3]))
