@@ -176,7 +176,7 @@ def test_a_float16_image_is_antialiased_on_float32_geometry():
 
 
 def test_a_compiled_loss_equals_the_eager_one():
-    """Under ``torch.compile`` the pass breaks the graph at its walk (run eagerly):
+    """Under ``torch.compile`` the pass breaks the graph at its walk (data-dependent sizes):
     values and gradients equal eager's."""
     loaded = scene(OCCLUDED, size=16)
     base = MeshBatch.pack([loaded.meshes])

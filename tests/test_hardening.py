@@ -249,6 +249,30 @@ def test_fuzzed_scenes_render_or_fail_in_one_line(key, value, tmp_path_factory, 
         assert files(folder) == {"s.json"}
 
 
+#: A child's address-space limit: a regression that sizes work by garbage fails in it, not
+#: by taking the machine's memory.
+CHILD_MEMORY = 4 * 2**30
+
+
+@pytest.mark.parametrize("camera", [{"fov_y": 1e-300}, {"near": 5e-324}, {"fov_y": 1e-300, "near": 5e-324}],
+                         ids=["fov_y 1e-300", "near 5e-324", "both"])
+@pytest.mark.parametrize("antialias", [False, True])
+def test_screen_coordinates_that_overflow_render_in_bounded_memory(tmp_path, camera, antialias):
+    """Cameras that put corners at 1e300 pixels and beyond (their edge functions overflow):
+    those triangles are not drawn; nothing sizes work by a NaN turned into an integer (such
+    a frame once asked for tens of gigabytes)."""
+    import resource
+
+    document = scene_with(image={"width": 6, "height": 4}, antialias=antialias)
+    document["camera"].update(camera)
+    (tmp_path / "s.json").write_text(json.dumps(document))
+    done = subprocess.run([sys.executable, "-m", "torchphong", "render", "s.json", "-o", "o.npy"], cwd=tmp_path,
+                          capture_output=True, text=True,
+                          preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (CHILD_MEMORY, CHILD_MEMORY)))
+    assert done.returncode == 0, done.stderr
+    assert np.isfinite(np.load(tmp_path / "o.npy")).all()
+
+
 @settings(max_examples=300, deadline=None)
 @given(value=JSON_VALUES)
 def test_fuzzed_lights_files_load_or_raise_input_errors(value):

@@ -89,7 +89,6 @@ def _first_of_each(ids: Tensor) -> Tensor:
     return first.scatter_reduce(0, ids, positions, "amin")[ids]
 
 
-@torch.compiler.disable  # a cache of Python values, and no gradient: eager
 def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
     """``(F, 3)``: the face across edge ``e`` of each face where exactly one other face shares
     it, corners welded by clip position so that split vertices still meet; -1 for a
@@ -142,7 +141,6 @@ def edge_planes(x: Tensor, y: Tensor, winding: Tensor) -> Tensor:
     return torch.stack([torch.stack(plane, dim=1) for plane in planes], dim=1)
 
 
-@torch.compiler.disable  # data-dependent sizes at every step, and no gradient: eager
 def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
     """The silhouette edge each segment meets, without gradient: ``(K,)`` ``3 * face + edge``,
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.

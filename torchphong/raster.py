@@ -238,7 +238,8 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
         holds.append((a != 0) | (on_row > 0))
     lo = torch.maximum(torch.maximum(below[0], below[1]), below[2])
     hi = torch.minimum(torch.minimum(above[0], above[1]), above[2])
-    open_row = holds[0] & holds[1] & holds[2]
+    open_row = holds[0] & holds[1] & holds[2] & ~torch.isnan(lo) & ~torch.isnan(hi)
+    lo, hi = torch.nan_to_num(lo, nan=0.0), torch.nan_to_num(hi, nan=0.0)  # no NaN into int64
     first = torch.ceil(lo - 0.5 - 1e-6).clamp(0, width).to(torch.int64)
     last = torch.floor(hi - 0.5 + 1e-6).clamp(-1, width - 1).to(torch.int64)
     return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)
@@ -420,7 +421,8 @@ def _screen_corners(clip: Tensor, height: int, width: int,
         ``(N, 3)`` each and twice their signed area ``(N,)``, the same of the exact corners,
         the first and last columns and rows of pixel centres in the snapped corners' box
         ``(N, 4)`` (float64), and ``(N,)`` bool: the triangles that face the right way (any,
-        without culling), are not degenerate, and whose box holds a pixel centre of the image.
+        without culling), are not degenerate, whose area is finite, and whose box holds a
+        pixel centre of the image.
     """
     exact_x, exact_y = zip(*(pixel_coordinates(c[:, 0], c[:, 1], c[:, 3], height, width) for c in clip.unbind(1)))
     x = [torch.round(t * SUBPIXEL) / SUBPIXEL for t in exact_x]
@@ -432,7 +434,10 @@ def _screen_corners(clip: Tensor, height: int, width: int,
     # box holds no centre of the image covers none (small or off-screen ones): no planes.
     columns, rows = _centre_range(x, width), _centre_range(y, height)
     holds_centre = (columns[0] <= columns[1]) & (rows[0] <= rows[1])
-    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre
+    # A triangle whose corners lie so far out that its area overflows float64 (a field of
+    # view of 1e-300 degrees, say) has no usable edge functions: it is not drawn.
+    finite = torch.isfinite(area) & torch.isfinite(exact_area)
+    drawn = ((area < 0) if cull_backfaces else (area != 0)) & (exact_area != 0) & holds_centre & finite
     return (torch.stack(x, 1), torch.stack(y, 1), area, torch.stack(exact_x, 1), torch.stack(exact_y, 1), exact_area,
             torch.stack([*columns, *rows], 1), drawn)
 
