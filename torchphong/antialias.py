@@ -241,13 +241,12 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     ones = torch.ones_like(ax)
     ends = torch.stack([torch.stack([ax, bx], 1), torch.stack([ay, by], 1), torch.stack([ones, ones], 1)], 1)
     crossed = _walk(planes.detach(), onward, triangle, ends)
-    met = crossed >= 0
-    front, other, horizontal, crossed, ends = front[met], other[met], horizontal[met], crossed[met], ends[met]
     # Each edge is antialiased across the axis it is closer to perpendicular to (as in
     # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
-    face, start, end = crossed // 3, (crossed + 1) % 3, (crossed + 2) % 3  # edge i: corners i+1 -> i+2
+    edge_id = crossed.clamp(min=0)
+    face, start, end = edge_id // 3, (edge_id + 1) % 3, (edge_id + 2) % 3  # edge i: corners i+1 -> i+2
     steep = (y[face, end] - y[face, start]).detach().abs() >= (x[face, end] - x[face, start]).detach().abs()
-    across = steep == horizontal
+    across = (crossed >= 0) & (steep == horizontal)
     front, other, crossed, ends = front[across], other[across], crossed[across], ends[across]
     # Where the segment crosses that edge, as a function of the corners (the gradient's path).
     at_a, at_b = (planes.view(-1, 1, 3)[crossed] @ ends).squeeze(1).unbind(1)

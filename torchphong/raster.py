@@ -238,8 +238,7 @@ def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int)
         holds.append((a != 0) | (on_row > 0))
     lo = torch.maximum(torch.maximum(below[0], below[1]), below[2])
     hi = torch.minimum(torch.minimum(above[0], above[1]), above[2])
-    open_row = holds[0] & holds[1] & holds[2] & ~torch.isnan(lo) & ~torch.isnan(hi)
-    lo, hi = torch.nan_to_num(lo, nan=0.0), torch.nan_to_num(hi, nan=0.0)  # no NaN into int64
+    open_row = holds[0] & holds[1] & holds[2]
     first = torch.ceil(lo - 0.5 - 1e-6).clamp(0, width).to(torch.int64)
     last = torch.floor(hi - 0.5 + 1e-6).clamp(-1, width - 1).to(torch.int64)
     return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)

@@ -165,7 +165,6 @@ def fitting_steps(sizes: list[int], repeats: int, views: int = 4) -> None:
     renderer = Renderer(tp.load_lights([{"type": "ambient", "color": 1}]), antialias=True)
     sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=3, radius=0.6))
     target_vertices = sphere.vertices * torch.tensor([1.3, 0.8, 1.0])
-    ours = lambda vertices, size: silhouettes(renderer, sphere, vertices, camera, size)  # noqa: E731
 
     def step(render) -> float:
         with torch.no_grad():
@@ -185,7 +184,7 @@ def fitting_steps(sizes: list[int], repeats: int, views: int = 4) -> None:
     print("|---|---|---|---|")
     absent = False
     for size in sizes:
-        mine = step(lambda vertices: ours(vertices, size))
+        mine = step(lambda vertices: silhouettes(renderer, sphere, vertices, camera, size))
         soft = soft_silhouettes(size, views)
         if soft is None:
             absent = True
