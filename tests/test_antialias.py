@@ -119,6 +119,12 @@ def test_view_matrix_gradients_match_finite_differences():
     check_gradient(seen, base.view_from_world.reshape(-1).clone(), directions)
 
 
+def renders(loaded: tp.Scene) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(reference, hard, smooth)``: 16 x 16 samples per pixel, the hard image, antialiased."""
+    return (tp.render(loaded, dtype=torch.float64, samples_per_pixel=256), tp.render(loaded, dtype=torch.float64),
+            tp.render(loaded, dtype=torch.float64, antialias=True))
+
+
 def test_edge_error_falls_well_below_the_hard_images():
     """Coverage against 16 x 16 samples per pixel of the same scene: mean error over the
     pixels the outlines cross. The dense sphere puts dozens of foreshortened slivers
@@ -126,13 +132,24 @@ def test_edge_error_falls_well_below_the_hard_images():
     errors = {}
     for name, meshes in {"sphere": [SPHERE], "dense sphere": [dict(SPHERE, subdivisions=6)],
                          "rotated box": [dict(BOX, transform=rotation_z(20))], "occlusion": OCCLUDED}.items():
-        loaded = scene(meshes, size=32)
-        reference = tp.render(loaded, dtype=torch.float64, samples_per_pixel=256)
-        hard = tp.render(loaded, dtype=torch.float64)
-        smooth = tp.render(loaded, dtype=torch.float64, antialias=True)
+        reference, hard, smooth = renders(scene(meshes, size=32))
         edge = ((reference - hard).abs().sum(1) > 1e-9)[0]
         errors[name] = [float((image - reference).abs()[0][:, edge].mean()) for image in (hard, smooth)]
         assert errors[name][1] < 0.35 * errors[name][0], (name, errors[name])
+
+
+def test_occlusion_edges_on_their_own_fall_well_below_the_hard_images():
+    """The pixels of one mesh's outline before another, which the background has no share of
+    (their reference is the same over another background): bounded apart from the
+    silhouettes, in whose error theirs would drown. Walked from the farther triangle, they
+    stay hard (1.0x)."""
+    reference, hard, smooth = renders(scene(OCCLUDED, size=32))
+    over_white = tp.render(scene(OCCLUDED, size=32, image={"width": 32, "height": 32, "background": 5}),
+                           dtype=torch.float64, samples_per_pixel=256)
+    occlusion = (((reference - hard).abs().sum(1) > 1e-9) & ((over_white - reference).abs().sum(1) < 1e-9))[0]
+    assert occlusion.sum() >= 10
+    hard_error, smooth_error = (float((image - reference).abs()[0][:, occlusion].mean()) for image in (hard, smooth))
+    assert smooth_error < 0.25 * hard_error, (hard_error, smooth_error)  # 0.1x
 
 
 @pytest.mark.parametrize("degrees", [0, 7, 20, 33])
@@ -275,11 +292,33 @@ def test_connectivity_is_reused_while_it_holds():
     split = square.clone()
     split[3, 0] += 0.1  # one copy of a shared corner moves: the diagonal is an outline on both sides
     assert (module.edge_neighbours(split, faces) == -1).all()
+    # Other faces of the same shape: worked out anew (the cache compares values, not shapes).
+    module.edge_neighbours(square, faces)
+    other = torch.tensor([[0, 1, 4], [1, 2, 4]])  # sharing the edge 1-4, at other edge slots
+    again = module.edge_neighbours(square, other)
+    module._NEIGHBOURS.clear()
+    assert torch.equal(again, module.edge_neighbours(square, other)) and not torch.equal(again, joined)
     loaded = scene([SPHERE], antialias=True)
     tp.render(loaded)
     cached = module._NEIGHBOURS["neighbour"]
     tp.render(loaded)
     assert module._NEIGHBOURS["neighbour"] is cached
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_points_mirrored_through_the_view_axis_weld_apart_by_their_hash(dtype):
+    """Rows that differ only in signs get distinct hashes (so the full comparison, the slow
+    path, is not needed), and welding finds each row's first equal."""
+    from torchphong.antialias import row_keys, weld
+
+    corners = torch.tensor([[-1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1], [1, -1, 0, 1], [-0.5, -2, 0, 1],
+                            [0.5, 2, 0, 1], [-1, -1, 0, -1], [1, 1, 0, -1]], dtype=dtype)
+    assert len(set(row_keys(corners).tolist())) == len(corners)
+    points = torch.cat([corners, corners.flip(0), torch.rand(200, 4, dtype=dtype, generator=torch.Generator().manual_seed(1))])
+    assert len(set(row_keys(points).tolist())) == len(corners) + 200
+    welded = weld(points)
+    expected = [next(j for j in range(len(points)) if torch.equal(points[j], points[i])) for i in range(len(points))]
+    assert welded.tolist() == expected
 
 
 def test_the_scene_key_the_keyword_and_the_command_line(tmp_path, capsys):
@@ -298,15 +337,35 @@ def test_the_scene_key_the_keyword_and_the_command_line(tmp_path, capsys):
 
 
 def test_the_standalone_function_takes_any_shading():
+    """A user's own colouring (each mesh a colour channel) is antialiased as the renderer's
+    shading is: against 8 x 8 samples per pixel of that colouring, its outline error falls
+    well below the hard image's; given the renderer's hard image, it is the renderer's
+    antialiased image."""
     loaded = scene(OCCLUDED)
     base = MeshBatch.pack([loaded.meshes]).to(dtype=torch.float64)
+    sphere_faces = len(loaded.meshes[0][0].faces)
+
+    def mine(fragments):  # channel 0: the sphere, channel 1: the box, 0 on the background
+        face = fragments.face_id
+        return torch.cat([(face >= 0) & (face < sphere_faces), face >= sphere_faces], dim=1).double()
+
     fragments = rasterize_meshes(base, loaded.camera, SIZE, SIZE)
-    mine = fragments.face_id.double().clamp(min=0) % 7 / 7  # a user's own per-face colouring
     clip, _ = loaded.camera.project(base.vertices, base.vertex_batch)
-    smooth = antialias(mine.expand(-1, 2, -1, -1), fragments, clip, base.faces)
-    assert smooth.shape == (1, 2, SIZE, SIZE) and not torch.equal(smooth, mine.expand(-1, 2, -1, -1))
+    hard = mine(fragments)
+    smooth = antialias(hard, fragments, clip, base.faces)
+    fine = torch.nn.functional.avg_pool2d(mine(rasterize_meshes(base, loaded.camera, 8 * SIZE, 8 * SIZE)), 8)
+    edge = ((fine - hard).abs().sum(1) > 1e-9)[0]
+    assert edge.sum() > 20
+    hard_error, smooth_error = (float((image - fine).abs()[0][:, edge].mean()) for image in (hard, smooth))
+    assert smooth_error < 0.35 * hard_error, (hard_error, smooth_error)
+    inside = ~torch.nn.functional.max_pool2d(edge[None, None].double(), 3, 1, 1)[0, 0].bool()
+    assert torch.equal(smooth[0][:, inside], hard[0][:, inside])  # away from outlines: untouched
+    renderer = Renderer(loaded.lights, shading="phong", background=loaded.background)
+    shaded = renderer(base, loaded.camera, SIZE, SIZE)
+    torch.testing.assert_close(antialias(shaded, fragments, clip, base.faces),
+                               tp.render(loaded, dtype=torch.float64, antialias=True), rtol=0, atol=1e-12)
     with pytest.raises(tp.InputError, match="does not match fragments"):
-        antialias(mine[..., :5], fragments, clip, base.faces)
+        antialias(hard[..., :5], fragments, clip, base.faces)
 
 
 def test_pose_example_converges_quick():

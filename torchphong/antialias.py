@@ -66,16 +66,30 @@ MAX_STEPS = 256
 END_SLACK = 1.0 / 128
 
 
-def weld(points: Tensor) -> Tensor:
-    """``(N,)`` for each row of ``points`` ``(N, C)``, the index of the first row equal to it:
-    rows hashed to one integer (``torch.unique`` of rows is slow), the hash checked, and rows
-    compared in full where two distinct rows share one."""
+#: An odd 64-bit multiplier (the golden ratio's, as a signed int64) for :func:`row_keys`.
+_MIX = -7046029254386353131
+
+
+def row_keys(points: Tensor) -> Tensor:
+    """``(N,)`` int64 hashes of the rows of ``points`` ``(N, C)``, equal for equal rows: each
+    column's bits mixed in by a multiply and a shift (wrapping around), so that rows which
+    differ only in their signs (points mirrored through the view axis) differ in hash, as a
+    linear combination of the columns would not (a sign flips the top bit, which a product
+    by an even number cancels)."""
     bits = points.contiguous().view(torch.int32).to(torch.int64) if points.dtype == torch.float32 else \
         points.double().contiguous().view(torch.int64)
     key = torch.zeros(len(points), dtype=torch.int64, device=points.device)
     for column in bits.unbind(1):
-        key = key * 1000003 + column  # wraps around: a hash, checked below
-    first = _first_of_each(torch.unique(key, return_inverse=True)[1])
+        key = (key ^ column) * _MIX
+        key = key ^ (key >> 29)
+    return key
+
+
+def weld(points: Tensor) -> Tensor:
+    """``(N,)`` for each row of ``points`` ``(N, C)``, the index of the first row equal to it:
+    rows hashed to one integer (:func:`row_keys`; ``torch.unique`` of rows is slow), the hash
+    checked, and rows compared in full where two distinct rows share one."""
+    first = _first_of_each(torch.unique(row_keys(points), return_inverse=True)[1])
     if bool((points == points[first]).all()):
         return first
     return _first_of_each(torch.unique(points, dim=0, return_inverse=True)[1])  # a hash collision
