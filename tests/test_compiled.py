@@ -99,6 +99,31 @@ def test_gradients_and_the_environment_decide(calls, monkeypatch):
         tp.relight(gbuffer, lights)
 
 
+@pytest.mark.parametrize("learned", ["gbuffer field", "light parameter", "light buffer"])
+def test_a_call_that_wants_gradients_never_compiles_by_default(calls, monkeypatch, learned):
+    """Not with TORCHPHONG_COMPILE=1, not when its configuration was compiled before, not when
+    the gradient is wanted by the stage's learned lights rather than the G-buffer."""
+    gbuffer = _gbuffer(16)
+    lights = tp.load_lights(LIGHTS)
+    if learned == "gbuffer field":
+        gbuffer = gbuffer.replace(kd=gbuffer.kd.clone().requires_grad_())
+    elif learned == "light parameter":
+        lights.point.learn("position")  # an nn.Parameter of the lights module
+    else:
+        lights.point.diffuse.requires_grad_()  # a buffer that wants its gradient
+    assert tp.relight(gbuffer, lights).requires_grad
+    tp.relight(gbuffer.detach(), tp.load_lights(LIGHTS), compile=True)  # this configuration, compiled
+    assert len(calls) == 1
+    for setting in ("", "1"):
+        monkeypatch.setenv("TORCHPHONG_COMPILE", setting)
+        image = tp.relight(gbuffer, lights)
+        image.sum().backward()
+        assert len(calls) == 1, setting  # eager, and its gradient flows
+    with torch.no_grad():  # no gradient wanted: the compiled configuration again
+        tp.relight(gbuffer, lights)
+    assert len(calls) == 2
+
+
 def test_a_failing_compiler_falls_back_once_with_a_warning(calls, monkeypatch):
     def broken(stage, gbuffer):
         raise RuntimeError("no C++ compiler found\nmore detail")
