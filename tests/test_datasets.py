@@ -15,6 +15,7 @@ import pytest
 import torch
 
 import torchphong as tp
+from torchphong._checks import DamagedFile
 from torchphong.cli import main
 from torchphong.exr_gbuffer import ChannelMapping, parse_mapping, resolve_channels
 from torchphong.random_lights import RandomLights
@@ -202,10 +203,47 @@ def test_random_variants_are_seeded_per_frame_and_resume(dataset):
     assert other_seed.draw("f00", 0) != spec.draw("f00", 0)
 
 
+def damage_array(path, array: str, where: str = "end") -> None:
+    """Overwrite 16 bytes of ``array``'s data in the ``.npz`` at ``path``: at the ``"start"`` (its
+    header does not read), in the ``"middle"`` or at the ``"end"`` of its data (its header,
+    and the archive's directory, still read; its data does not)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo(f"{array}.npy")
+    data = bytearray(path.read_bytes())
+    # The local header: 30 bytes, then the name and the extra field, whose lengths it holds.
+    offset = info.header_offset
+    start = offset + 30 + int.from_bytes(data[offset + 26:offset + 28], "little") \
+        + int.from_bytes(data[offset + 28:offset + 30], "little")
+    at = {"start": start + 2, "middle": start + info.compress_size // 2, "end": start + info.compress_size - 16}[where]
+    data[at:at + 16] = b"\xff" * 16  # in a deflate stream's middle, codes that do not decode
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("where", ["start", "middle", "end"])
+@pytest.mark.parametrize("save", [np.savez, np.savez_compressed], ids=["stored", "deflated"])
+def test_a_frame_whose_data_is_damaged_is_a_damaged_file(tmp_path, save, where):
+    """Damaged past its headers (found when the data is read) or in them (found when they
+    are): a DamagedFile naming the file, never an error from the zip or zlib reader."""
+    arrays = random_gbuffer_arrays(np.random.default_rng(2), 64, 48)  # more than the zip reader's 4 kB reads
+    save(tmp_path / "f.npz", **arrays)
+    tp.load_gbuffer(tmp_path / "f.npz")
+    damage_array(tmp_path / "f.npz", "position", where)
+    if where != "start":
+        assert tp.gbuffer.inspect_gbuffer(tmp_path / "f.npz") == (64, 48)  # the headers read
+        named = r"f.npz: G-buffer data cannot be read \((BadZipFile|error): "
+    else:
+        named = r"f.npz: not a readable G-buffer .npz"
+    with pytest.raises(DamagedFile, match=named):
+        tp.load_gbuffer(tmp_path / "f.npz")
+
+
 def test_damaged_frames_are_skipped_and_listed(dataset, capsys):
     root, files = dataset
     (root / "frames" / "f03.npz").write_bytes(b"not a zip at all")
-    (root / "frames" / "f07.npz").write_bytes(files[7].read_bytes()[:200])  # truncated past the headers?
+    np.savez(root / "frames" / "f07.npz", **random_gbuffer_arrays(np.random.default_rng(7), 64, 48))
+    damage_array(root / "frames" / "f07.npz", "position")  # its headers read, its data does not
     (root / "frames" / "zz.exr").write_bytes(b"\x76\x2f\x31\x01garbage")
     (root / "lights.json").write_text(json.dumps([{"type": "point", "position": [1, 2, 3], "color": 1}]))
     inputs = [str(p) for p in sorted((root / "frames").iterdir())]
@@ -217,6 +255,7 @@ def test_damaged_frames_are_skipped_and_listed(dataset, capsys):
     written = sorted(p.name for p in (root / "out").iterdir())
     assert written == [f"f{i:02d}.npy" for i in range(12) if i not in (3, 7)]
     assert "3 damaged input(s)" in err and all(name in err for name in ("f03.npz", "f07.npz", "zz.exr"))
+    assert "f07.npz: G-buffer data cannot be read" in err  # its headers read: the data's check caught it
     assert _outputs(root / "frames") == before  # inputs only read
     assert sorted(p.name for p in root.iterdir()) == ["frames", "lights.json", "out", "spec.json"]  # nothing else
     # Nothing but damaged frames: an error, nothing written.

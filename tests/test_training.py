@@ -185,9 +185,21 @@ def test_dataset_over_a_folder_with_random_variants(tmp_path):
     random = tp.RandomLights(spec, count=2, seed=7)
     dataset = tp.GBufferDataset(tmp_path, lights=random)
     assert len(dataset) == 6
-    gbuffer, lights = dataset[3]  # frame 1, variant 1: what the relight job draws for it
-    assert lights.point.position.tolist() == random.lights("f1", 1).point.position.tolist()
-    torch.testing.assert_close(gbuffer.kd, tp.load_gbuffer(tmp_path / "f1.npz").kd)
+    # Item k is frame k // 2 under its variant k % 2, what the relight job draws for that
+    # frame; negative indices count back. Frames and variants all differ, so a swap shows.
+    frames = [tp.load_gbuffer(tmp_path / f"f{i}.npz") for i in range(3)]
+    drawn = {(i, k): random.lights(f"f{i}", k).point.position for i in range(3) for k in range(2)}
+    assert len({tuple(p.flatten().tolist()) for p in drawn.values()}) == 6
+    assert len({tuple(f.kd[0, :, 6, 6].tolist()) for f in frames}) == 3
+    for index in range(-6, 6):
+        gbuffer, lights = dataset[index]
+        frame_index, variant = divmod(index % 6, 2)
+        assert torch.equal(lights.point.position, drawn[frame_index, variant]), index
+        for name, value in frames[frame_index].fields().items():
+            assert torch.equal(getattr(gbuffer, name), value), (index, name)
+    for index in (6, -7):
+        with pytest.raises(IndexError, match=f"index {index} out of range for 6 items"):
+            dataset[index]
     loader = DataLoader(dataset, batch_size=4, num_workers=2)
     batches = list(loader)
     assert [b[0].batch_size for b in batches] == [4, 2] and batches[0][1].point.position.shape == (4, 1, 3)
@@ -197,6 +209,21 @@ def test_dataset_over_a_folder_with_random_variants(tmp_path):
         tp.GBufferDataset(tmp_path / "empty")
     with pytest.raises(tp.InputError, match="no such file or folder"):
         tp.GBufferDataset(tmp_path / "missing")
+
+
+def test_dataset_items_in_the_dtype_asked_for_and_fixed_lights(tmp_path):
+    for i in range(2):
+        frame(i).save(tmp_path / f"f{i}.npz")
+    lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
+    stored = tp.load_gbuffer(tmp_path / "f1.npz")
+    for dtype in (None, torch.float64, torch.float16):
+        gbuffer, given = tp.GBufferDataset(tmp_path, lights=lights, dtype=dtype)[1]
+        assert given is lights
+        for name, value in gbuffer.fields().items():
+            expected = torch.int64 if name == "face_id" else dtype or torch.float32
+            assert value.dtype == expected, (dtype, name)
+            torch.testing.assert_close(value, getattr(stored, name).to(expected), rtol=1e-3, atol=1e-3)
+    assert isinstance(tp.GBufferDataset(tmp_path)[0], tp.GBuffer)  # no lights: the G-buffer alone
 
 
 def test_lights_are_checked_when_made():

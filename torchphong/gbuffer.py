@@ -209,7 +209,7 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
         return inspect_exr(path, mapping)
     try:
         headers = _array_headers(path)
-    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as error:
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:
         raise DamagedFile(f"{path}: not a readable G-buffer .npz ({error})") from None
     for name in REQUIRED:
         if name not in headers:
