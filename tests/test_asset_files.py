@@ -40,6 +40,18 @@ def render_cli(tmp_path, scene: str, capsys) -> tuple[int, str]:
     ('map_Kd "quoted name.png"', "quoted name.png"),
     ("map_Kd -s 2 2.png", "2.png"),  # the last word is always the file's
     ("map_Ks 12.png", "12.png"),
+    # Options of up to three numbers, with and without signs, fewer than three, exponents.
+    ("map_Kd -o 0.5 0.5 1 name.png", "name.png"),
+    ("map_Kd -o 0.5 -0.25 +1 name.png", "name.png"),
+    ("map_Kd -s 1 2 3 -t 0.1 0.2 0.3 a b.png", "a b.png"),
+    ("map_Kd -t .5 2. 1e-2 name.png", "name.png"),
+    ("map_Kd -s 2E+0 1 name.png", "name.png"),
+    ("map_Kd -o 1 2 3 4.png", "4.png"),
+    ("map_Kd -o 1 2 3 4 5.png", "4 5.png"),  # a fourth number starts the name
+    ("map_Kd -t 7 -o 0.5 name.png", "name.png"),
+    ("map_Kd -mm 0.1 0.9 -bm 2 name.png", "name.png"),
+    ("map_Kd -S 1 1 1 -O 0 0 0 name.png", "name.png"),  # options in any case
+    ("map_Ks -clamp on -texres 512 spec 2.png", "spec 2.png"),
 ])
 def test_a_map_names_the_rest_of_its_line_after_the_options(line, name):
     assert map_file_name(line) == name
@@ -216,6 +228,26 @@ def test_texture_kinds_read_as_their_linear_values(tmp_path, kind):
     np.testing.assert_allclose(image[0].numpy(), np.broadcast_to(expected[:, None, None], (3, 4, 4)), atol=1e-9)
 
 
+#: A 3 x 5 image whose texels all differ (grey: one channel): rows and columns cannot swap
+#: unseen.
+NON_SQUARE = (np.arange(3 * 5 * 4).reshape(3, 5, 4) * 997 % 65536).astype(np.uint16)
+
+
+@pytest.mark.parametrize("kind", ["gray16", "rgb16", "rgba16", "gray8", "rgb8", "rgba8"])
+def test_a_non_square_texture_keeps_its_rows_and_columns(tmp_path, kind):
+    channels = {"gray": 1, "rgb": 3, "rgba": 4}[kind.rstrip("0123456789")]
+    texels = NON_SQUARE[..., :channels]
+    if kind.endswith("16"):
+        _png16(tmp_path / "t.png", texels)
+    else:
+        texels = (texels % 256).astype(np.uint8)
+        Image.fromarray(texels[..., 0] if channels == 1 else texels).save(tmp_path / "t.png")
+    read = TextureCache().file(tmp_path / "t.png", "t")
+    expected = np.repeat(texels, 3, axis=2) if channels == 1 else texels[..., :3]
+    assert read.shape == (3, 3, 5)
+    np.testing.assert_array_equal(read.permute(1, 2, 0).numpy(), expected.astype(np.int64))
+
+
 def test_an_embedded_16_bit_png_keeps_its_16_bits(tmp_path):
     """What trimesh gives for a glTF image: a PIL image opened on the buffer's bytes."""
     _png16(tmp_path / "t.png", np.full((2, 2, 3), [1000, 30000, 65535], np.uint16))
@@ -230,6 +262,51 @@ def test_texels_stay_integers_and_decode_where_sampled():
     np.testing.assert_allclose(linear_texels(texels[:, 0, 0], torch.float64).numpy(),
                                srgb_to_linear([0, 128, 255]), atol=1e-12)
     assert linear_texels(texels[:, 0, 0], torch.float32).dtype == torch.float32
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_a_specular_texture_lights_with_its_material_s_shininess(tmp_path, shading):
+    """A ``map_Ks`` triangle beside a mesh of another shininess (so no shininess is shared by
+    the scene), against the float64 reference: flat at the centroid, Gouraud at the corners
+    interpolated, Phong per pixel; ``ks`` times the texture, the triangle's own shininess."""
+    from . import reference
+
+    colour = np.array([180, 60, 240], np.uint8)
+    Image.fromarray(np.full((2, 3, 3), colour, np.uint8)).save(tmp_path / "spec.png")
+    corners = np.array([[-1.2, -1.0, 0.0], [1.3, -0.9, 0.4], [-0.1, 1.1, -0.2]])
+    (tmp_path / "tri.obj").write_text("mtllib tri.mtl\nusemtl m\n" + "".join(
+        f"v {x} {y} {z}\n" for x, y, z in corners) + "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    material = {"ka": [0.2, 0.1, 0.3], "kd": [0.5, 0.6, 0.4], "ks": [0.7, 0.5, 0.9], "shininess": 6}
+    (tmp_path / "tri.mtl").write_text("newmtl m\nmap_Ks spec.png\n")
+    lights = [{"type": "ambient", "color": 0.2}, {"type": "point", "position": [0.3, 0.6, 1.5], "color": 2.0},
+              {"type": "directional", "direction": [-0.2, -0.3, -1], "specular": 0.8}]
+    other = {"primitive": "box", "extents": [0.3, 0.3, 0.3], "transform": [[1, 0, 0, 1.1], [0, 1, 0, 0.9],
+                                                                           [0, 0, 1, 0], [0, 0, 0, 1]],
+             "material": {"ks": 0.4, "shininess": 50}}
+    scene = tp.load_scene({"image": {"width": 32, "height": 28}, "camera": {"eye": [0.1, 0.2, 3.0]},
+                           "meshes": [{"path": str(tmp_path / "tri.obj"), "material": material}, other],
+                           "lights": lights})
+    image, gbuffer = tp.render_with_gbuffer(scene, shading=shading, dtype=torch.float64)
+    hit = (gbuffer.face_id[0, 0] == 0).numpy()
+    assert hit.sum() > 100
+    eye = np.array([0.1, 0.2, 3.0])
+    normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+    normal /= np.linalg.norm(normal)
+
+    def lit(points):
+        count = len(points)
+        return reference.shade(points, np.broadcast_to(normal, (count, 3)), eye,
+                               *(np.broadcast_to(np.array(material[k], np.float64) * (srgb_to_linear(colour)
+                                                 if k == "ks" else 1.0), (count, 3)) for k in ("ka", "kd", "ks")),
+                               np.full(count, 6.0), lights)
+
+    if shading == "flat":
+        expected = np.broadcast_to(lit(corners.mean(axis=0)[None]), (int(hit.sum()), 3))
+    elif shading == "gouraud":
+        expected = gbuffer.bary[0].permute(1, 2, 0).numpy()[hit] @ lit(corners)
+    else:
+        expected = lit(gbuffer.position[0].permute(1, 2, 0).numpy()[hit])
+    np.testing.assert_allclose(image[0].permute(1, 2, 0).numpy()[hit], expected, rtol=1e-9, atol=1e-12)
 
 
 # 6. Vertex normals: the file's by default, so authored hard edges stay hard.

@@ -4,6 +4,7 @@ output destinations checked before work; jobs that leave each other's files alon
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -14,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import torchphong as tp
 from torchphong import cli
 from torchphong._atomic import PARTIAL, remove_stale_partials
+from torchphong._checks import DamagedFile
 from torchphong.limits import LIMITS
 
 SCENE = {"image": {"width": 12, "height": 9}, "camera": {"eye": [0, 0, 3], "fov_y": 45, "near": 0.1},
@@ -144,6 +146,137 @@ def test_too_many_random_variants_are_refused(folder, capsys):
     assert not (folder / "out").exists()
 
 
+def _scene_of(folder: Path, **changes) -> str:
+    (folder / "s.json").write_text(json.dumps(scene_with(**changes)))
+    return str(folder / "s.json")
+
+
+def _obj_with_texture(folder: Path, width: int, height: int) -> str:
+    from PIL import Image
+
+    Image.fromarray(np.full((height, width, 3), 90, np.uint8)).save(folder / "t.png")
+    (folder / "m.mtl").write_text("newmtl m\nmap_Kd t.png\n")
+    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl m\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\n"
+                                  "vt 0 1\nf 1/1 2/2 3/3\nf 2/2 4/1 3/3\n")
+    return _scene_of(folder, meshes=[{"path": "m.obj"}])
+
+
+def _glb_with_texture(folder: Path, width: int, height: int) -> str:
+    import trimesh
+    from PIL import Image
+
+    quad = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]], process=False)
+    quad.visual = trimesh.visual.TextureVisuals(uv=[[0, 0], [1, 0], [0, 1], [1, 1]],
+                                                image=Image.fromarray(np.full((height, width, 3), 90, np.uint8)))
+    quad.export(folder / "m.glb")
+    return _scene_of(folder, meshes=[{"path": "m.glb"}])
+
+
+def _npz_frame(folder: Path) -> Path:
+    tp.sphere_gbuffer(height=4, width=5, dtype=torch.float32).save(folder / "f.npz")
+    return folder / "f.npz"
+
+
+def _exr_frame(folder: Path) -> Path:
+    OpenEXR = pytest.importorskip("OpenEXR")
+    plane = np.zeros((4, 5), np.float32)
+    channels = {name: plane for name in ("P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "A")}
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, channels).write(
+        str(folder / "f.exr"))
+    return folder / "f.exr"
+
+
+#: name: (the limit, the size of the input that ``load(folder)`` makes and reads).
+AT_THE_LIMIT = {
+    "image pixels": ("pixels", 12 * 9, lambda f: tp.load_scene(_scene_of(f))),
+    "samples per pixel": ("pixels", 6 * 4 * 4,
+                          lambda f: tp.render(tp.load_scene(_scene_of(f, image={"width": 6, "height": 4})),
+                                              samples_per_pixel=4)),
+    "npz header pixels": ("pixels", 20, lambda f: tp.load_gbuffer(_npz_frame(f))),
+    "npz header pixels, inspected": ("pixels", 20, lambda f: tp.gbuffer.inspect_gbuffer(_npz_frame(f))),
+    "exr header pixels": ("pixels", 20, lambda f: tp.load_gbuffer(
+        _exr_frame(f), tp.exr_gbuffer.ChannelMapping(eye=(0.0, 0.0, 3.0)))),
+    "icosphere faces": ("faces", 80, lambda f: tp.load_scene(_scene_of(f))),
+    "primitive faces": ("faces", 12, lambda f: tp.load_scene(_scene_of(f, meshes=[{"primitive": "box"}]))),
+    "mesh file faces": ("faces", 2, lambda f: tp.load_scene(_obj_with_texture(f, 2, 2))),
+    "texture pixels (even)": ("texture_pixels", 16, lambda f: tp.load_scene(_obj_with_texture(f, 4, 4))),
+    "texture pixels (odd)": ("texture_pixels", 15, lambda f: tp.load_scene(_obj_with_texture(f, 5, 3))),
+    "glb texture pixels (even)": ("texture_pixels", 16, lambda f: tp.load_scene(_glb_with_texture(f, 4, 4))),
+    "glb texture pixels (odd)": ("texture_pixels", 15, lambda f: tp.load_scene(_glb_with_texture(f, 5, 3))),
+    "json bytes": ("json_bytes", len(json.dumps(SCENE)), lambda f: tp.load_scene(_scene_of(f))),
+    "variants": ("variants", 7, lambda f: tp.RandomLights(LIGHTS, count=7)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(AT_THE_LIMIT))
+def test_a_size_at_its_limit_is_accepted_and_one_past_it_refused(case, tmp_path, monkeypatch):
+    limit, size, load = AT_THE_LIMIT[case]
+    variable = LIMITS[limit].variable
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(variable, str(size))
+    load(tmp_path)
+    monkeypatch.setenv(variable, str(size - 1))
+    with pytest.raises(tp.InputError, match=f"{size:,} is more than the limit of {size - 1:,} .*set {variable}"):
+        load(tmp_path)
+
+
+def bomb_png(width: int, height: int) -> bytes:
+    """A PNG of a few hundred bytes that declares ``width x height`` grey pixels: its rows are
+    one zlib stream of zeros (a decompression bomb)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    rows = zlib.compressobj(9)
+    data = rows.compress(b"\0" * (width + 1) * 64) + rows.flush()  # the first rows; the rest never come
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+
+
+def replace_glb_image(path: Path, data: bytes) -> None:
+    """Put ``data`` in place of the first image embedded in the ``.glb`` at ``path``."""
+    import struct
+
+    glb = path.read_bytes()
+    json_length = struct.unpack_from("<I", glb, 12)[0]
+    document = json.loads(glb[20:20 + json_length])
+    binary = glb[20 + json_length + 8:]
+    image_view = document["images"][0]["bufferView"]
+    pieces, offset = [], 0
+    for index, view in enumerate(document["bufferViews"]):
+        piece = data if index == image_view else binary[view.get("byteOffset", 0):][:view["byteLength"]]
+        piece += b"\0" * (-len(piece) % 4)
+        view.update(byteOffset=offset, byteLength=len(data) if index == image_view else view["byteLength"])
+        pieces.append(piece)
+        offset += len(piece)
+    document["buffers"][0]["byteLength"] = offset
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", offset, b"BIN\0") + b"".join(pieces)
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks)
+
+
+@pytest.mark.parametrize("container", ["obj", "glb"])
+def test_a_decompression_bomb_texture_is_the_one_line_limit_error(container, tmp_path, capsys, monkeypatch):
+    """30000 x 30000 pixels declared in a small PNG: refused from its header, before decoding,
+    by the texture limit (not by Pillow's own check, an error from deep inside trimesh)."""
+    from PIL import Image
+
+    monkeypatch.chdir(tmp_path)
+    scene = (_obj_with_texture if container == "obj" else _glb_with_texture)(tmp_path, 2, 2)
+    bomb = bomb_png(30000, 30000)
+    if container == "obj":
+        (tmp_path / "t.png").write_bytes(bomb)
+    else:
+        replace_glb_image(tmp_path / "m.glb", bomb)
+    before = Image.MAX_IMAGE_PIXELS
+    assert cli.main(["render", scene, "-o", "o.png"]) == 2
+    assert "900,000,000 is more than the limit" in one_line_error(capsys, "render")
+    assert not (tmp_path / "o.png").exists() and Image.MAX_IMAGE_PIXELS == before
+
+
 def test_the_limits_table_in_the_docs_is_the_library_s():
     page = (Path(__file__).resolve().parents[1] / "docs" / "limits.md").read_text()
     rows = {m.group(1): (int(m.group(2).replace(",", "")), m.group(3))
@@ -164,6 +297,8 @@ def damage(path: Path, **changes) -> None:
     (dict(normal=np.inf), "non-finite 'normal'"),
     (dict(shininess=-1.0), "negative 'shininess'"),
     (dict(kd=-0.5), "negative 'kd'"),
+    (dict(ka=-0.5), "negative 'ka'"),
+    (dict(ks=np.nan), "non-finite 'ks'"),
     (dict(eye=np.array([np.nan, 0, 3], np.float32)), "'eye' is not finite"),
 ])
 def test_a_frame_with_bad_values_is_damaged_named_and_skipped(changes, named, folder, capsys):
@@ -175,6 +310,31 @@ def test_a_frame_with_bad_values_is_damaged_named_and_skipped(changes, named, fo
     err = capsys.readouterr().err
     assert named in err and "a_bad.npz" in err
     assert sorted(os.listdir(folder / "out")) == ["good.png"]
+
+
+#: What damages a frame where a surface was hit, per field: the values that are not finite,
+#: and for the material maps the negative ones too (positions and normals may be negative).
+FRAME_FIELDS = {"position": False, "normal": False, "ka": True, "kd": True, "ks": True, "shininess": True}
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf, -0.5], ids=["nan", "inf", "-inf", "negative"])
+@pytest.mark.parametrize("field", sorted(FRAME_FIELDS))
+def test_one_bad_value_on_one_hit_pixel_damages_the_frame_and_none_off_it(field, value, folder):
+    """One channel of one covered pixel (the last one, in the last channel) is enough; the
+    same value on a background pixel is never read, so the frame is sound."""
+    arrays = dict(np.load(folder / "good.npz"))
+    hit_rows, hit_columns = np.nonzero(arrays["mask"][..., 0] > 0.5)
+    miss_rows, miss_columns = np.nonzero(arrays["mask"][..., 0] <= 0.5)
+    harmless = value < 0 and not np.isinf(value) and not FRAME_FIELDS[field]  # a negative coordinate
+    for row, column, on_a_hit in ((hit_rows[-1], hit_columns[-1], True), (miss_rows[0], miss_columns[0], False)):
+        changed = {k: v.copy() for k, v in arrays.items()}
+        changed[field][row, column, -1] = value
+        np.savez(folder / "f.npz", **changed)
+        if on_a_hit and not harmless:
+            with pytest.raises(DamagedFile, match=rf"f.npz: (non-finite|negative) '{field}' values on covered pixels"):
+                tp.load_gbuffer(folder / "f.npz")
+        else:
+            assert tp.load_gbuffer(folder / "f.npz").mask.sum() == arrays["mask"].sum()
 
 
 def test_big_endian_arrays_read_as_their_values(folder):
@@ -273,13 +433,107 @@ def test_screen_coordinates_that_overflow_render_in_bounded_memory(tmp_path, cam
     assert np.isfinite(np.load(tmp_path / "o.npy")).all()
 
 
+NUMBERS = st.one_of(st.integers(-2, 3), st.floats(-5, 5), st.floats(allow_nan=True, allow_infinity=True))
+VECTORS = st.one_of(NUMBERS, st.lists(NUMBERS, min_size=2, max_size=4))
+#: The keys each light type takes, and valid values for them.
+LIGHT_KEYS = {"ambient": ("color",), "directional": ("direction", "color", "diffuse", "specular", "attenuation"),
+              "point": ("position", "attenuation", "color", "ambient", "diffuse", "specular"),
+              "spot": ("position", "direction", "cutoff", "exponent", "color", "specular", "attenuation")}
+INTENSITIES = st.one_of(st.floats(0, 5), st.lists(st.floats(0, 5), min_size=3, max_size=3))
+VALID = {"position": st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+         "direction": st.tuples(st.floats(0.1, 5) | st.floats(-5, -0.1), st.floats(-5, 5), st.floats(-5, 5)).flatmap(
+             lambda xyz: st.permutations(list(xyz))),  # never zero
+         "cutoff": st.floats(0, 90), "exponent": st.floats(0, 50),
+         "attenuation": st.lists(st.floats(0.1, 2), min_size=3, max_size=3),
+         **{key: INTENSITIES for key in ("color", "ambient", "diffuse", "specular")}}
+
+
+@st.composite
+def light_entries(draw, *, valid: bool = False):
+    """A light of some type with the keys it takes, each valid; unless ``valid``, perhaps an
+    unknown type or one thing wrong (a bad value, a missing key or an unknown one)."""
+    kind = draw(st.sampled_from([*LIGHT_KEYS, "distant"] if valid else [*LIGHT_KEYS] * 3 + ["distant", "area"]))
+    keys = LIGHT_KEYS.get({"distant": "directional"}.get(kind, kind), ("position",))
+    entry = {"type": kind, **{key: draw(VALID[key]) for key in keys}}
+    if not valid and draw(st.integers(0, 9)) == 0:
+        wrong = draw(st.sampled_from([*keys, "range"]))
+        if draw(st.booleans()):
+            entry[wrong] = draw(VECTORS)
+        else:
+            entry.pop(wrong, None)
+    return entry
+
+
+def lights_files(entries: st.SearchStrategy, conventions: st.SearchStrategy) -> st.SearchStrategy:
+    """The three forms of a lights file of ``entries``: a list, a list of variants, an object."""
+    return st.one_of(
+        st.lists(entries, max_size=7),
+        st.lists(st.lists(entries, max_size=4), min_size=1, max_size=3),
+        st.fixed_dictionaries({"lights": st.lists(entries, max_size=7)}, optional={"convention": conventions}))
+
+
+LIGHTS_FILES = st.one_of(lights_files(light_entries(), st.sampled_from(["lecture", "opengl", "directx"])),
+                         JSON_VALUES)
+#: Lights files that are valid, so must load: under the opengl convention a spot's cutoff
+#: may also be 180 (it is then a point light).
+VALID_LIGHTS_FILES = st.one_of(
+    lights_files(light_entries(valid=True), st.just("lecture")),
+    st.fixed_dictionaries({"convention": st.just("opengl"), "lights": st.lists(light_entries(valid=True).map(
+        lambda e: dict(e, cutoff=180) if e["type"] == "spot" else e), max_size=7)}))
+
+
+def expected_light_counts(value) -> list[dict[str, int]]:
+    """Per variant, the lights of each kind that a valid lights file ``value`` makes: ambient
+    lights only where one has a non-zero colour, an OpenGL spot of cutoff 180 a point."""
+    opengl = isinstance(value, dict) and value.get("convention") == "opengl"
+    lists = value["lights"] if isinstance(value, dict) else value
+    variants = lists if lists and all(isinstance(v, list) for v in lists) else [lists]
+    counts = []
+    for entries in variants:
+        kinds = [{"distant": "directional"}.get(e["type"], e["type"]) for e in entries]
+        kinds = ["point" if k == "spot" and opengl and e["cutoff"] == 180 else k for k, e in zip(kinds, entries)]
+        count = {k: kinds.count(k) for k in ("directional", "point", "spot") if k in kinds}
+        colours = [np.broadcast_to(e.get("color", 0), 3) for e in entries if e["type"] == "ambient"]
+        if any(np.any(np.asarray(c) != 0) for c in colours):
+            count["ambient"] = len(colours)
+        counts.append(count)
+    return counts
+
+
+def light_counts(variants: list) -> list[dict[str, int]]:
+    return [{kind: getattr(v, kind).count for kind in ("ambient", "directional", "point", "spot")
+             if getattr(v, kind) is not None} for v in variants]
+
+
 @settings(max_examples=300, deadline=None)
-@given(value=JSON_VALUES)
-def test_fuzzed_lights_files_load_or_raise_input_errors(value):
-    try:
-        tp.load_light_variants(value)
-    except tp.InputError:
-        pass
+@given(value=LIGHTS_FILES)
+def test_fuzzed_lights_files_load_as_written_or_raise_one_line(value):
+    """Any lights file: its variants, each with as many lights of each kind as it lists and
+    every value finite; or an InputError of one line."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tp.lights.NoIntensityWarning)
+        try:
+            variants = tp.load_light_variants(value)
+        except tp.InputError as error:
+            assert str(error) and "\n" not in str(error), str(error)
+            event("refused")
+            return
+    event("loaded")
+    assert light_counts(variants) == expected_light_counts(value)
+    for lights in variants:
+        assert all(bool(torch.isfinite(t).all()) for t in lights.buffers())
+
+
+@settings(max_examples=100, deadline=None)
+@given(value=VALID_LIGHTS_FILES)
+def test_valid_lights_files_load_as_written(value):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tp.lights.NoIntensityWarning)
+        assert light_counts(tp.load_light_variants(value)) == expected_light_counts(value)
 
 
 ARRAYS = st.sampled_from(["position", "normal", "mask", "eye", "kd", "ks", "shininess", "face_id"])
@@ -310,27 +564,64 @@ def test_fuzzed_gbuffers_relight_or_fail_cleanly(name, array, tmp_path_factory, 
         assert (folder / "out" / "f.png").exists() == (status == 0)
 
 
-@pytest.mark.parametrize("mtl_line, obj_line, named", [
-    ("newmtl m\nKd 1 1 1\n", "mtllib ../outside/lib.mtl", "material library"),
-    ("newmtl m\nmap_Kd ../outside/tex.png\n", "mtllib lib.mtl", "texture"),
-])
-def test_mesh_files_name_only_files_in_their_folder_tree(mtl_line, obj_line, named, tmp_path, monkeypatch):
-    """A mesh's material library and textures must lie beside it (or below), unless allowed."""
+def _asset_naming_outside(root: Path, kind: str) -> Path:
+    """A mesh file in ``root/asset`` that names a file of ``kind`` in ``root/outside``."""
+    import trimesh
     from PIL import Image
 
+    for folder in ("outside", "asset"):
+        (root / folder).mkdir(parents=True)
+        (root / folder / "lib.mtl").write_text("newmtl m\nKd 1 1 1\n" if kind == "material library" else
+                                               "newmtl m\nmap_Kd ../outside/tex.png\n")
+        Image.fromarray(np.full((2, 2, 3), 200, np.uint8)).save(root / folder / "tex.png")
+    if kind in ("material library", "texture"):
+        library = "../outside/lib.mtl" if kind == "material library" else "lib.mtl"
+        obj = root / "asset" / "quad.obj"
+        obj.write_text(f"mtllib {library}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\n"
+                       "f 1/1 2/2 3/3\n")
+        return obj
+    triangle = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False)
+    files = triangle.export(file_type="gltf")
+    document = json.loads(files.pop("model.gltf"))
+    for name, data in files.items():
+        (root / ("outside" if kind == "buffer" else "asset") / name).write_bytes(data)
+    if kind == "buffer":
+        for buffer in document["buffers"]:
+            buffer["uri"] = "../outside/" + buffer["uri"]
+    else:
+        document["images"] = [{"uri": "../outside/tex.png"}]
+    (root / "asset" / "tri.gltf").write_text(json.dumps(document))
+    return root / "asset" / "tri.gltf"
+
+
+OUTSIDE_KINDS = ["material library", "texture", "buffer", "image"]
+#: Spellings of TORCHPHONG_ASSETS_ANYWHERE that do not say 1, each of which keeps assets confined.
+NOT_ONE = ["", "0", "false", "False", "no", "off", "true", "yes", "on", "TRUE", " 1", "1 ", "01", "1.0", "2", "-1"]
+
+
+@pytest.mark.parametrize("kind", OUTSIDE_KINDS)
+def test_mesh_files_name_only_files_in_their_folder_tree(kind, tmp_path, monkeypatch):
+    """A mesh's material library, textures, buffers and images must lie beside it (or below);
+    ``TORCHPHONG_ASSETS_ANYWHERE=1`` allows them anywhere."""
     from torchphong.mesh import load_mesh_file
 
-    (tmp_path / "outside").mkdir()
-    (tmp_path / "asset").mkdir()
-    for folder in ("outside", "asset"):
-        (tmp_path / folder / "lib.mtl").write_text(mtl_line)
-        Image.fromarray(np.full((2, 2, 3), 200, np.uint8)).save(tmp_path / folder / "tex.png")
-    obj = tmp_path / "asset" / "quad.obj"
-    obj.write_text(f"{obj_line}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
-    with pytest.raises(tp.InputError, match=f"names {named} .*outside its folder.*TORCHPHONG_ASSETS_ANYWHERE"):
-        load_mesh_file(obj)
+    mesh = _asset_naming_outside(tmp_path, kind)
+    monkeypatch.delenv("TORCHPHONG_ASSETS_ANYWHERE", raising=False)
+    with pytest.raises(tp.InputError, match=f"names {kind} .*outside its folder.*TORCHPHONG_ASSETS_ANYWHERE=1"):
+        load_mesh_file(mesh)
     monkeypatch.setenv("TORCHPHONG_ASSETS_ANYWHERE", "1")
-    assert len(load_mesh_file(obj)) == 1
+    assert len(load_mesh_file(mesh)) == 1
+
+
+@pytest.mark.parametrize("setting", NOT_ONE, ids=repr)
+def test_only_the_spelling_1_lets_assets_out_of_their_folder(setting, tmp_path, monkeypatch):
+    """A security promise: any other value (0, empty, words, numbers like 1) keeps them in."""
+    from torchphong.mesh import load_mesh_file
+
+    monkeypatch.setenv("TORCHPHONG_ASSETS_ANYWHERE", setting)
+    for kind in OUTSIDE_KINDS:
+        with pytest.raises(tp.InputError, match=f"names {kind} .*outside its folder"):
+            load_mesh_file(_asset_naming_outside(tmp_path / kind.replace(" ", "_"), kind))
 
 
 def test_an_mtl_line_that_does_not_parse_is_not_echoed(tmp_path):

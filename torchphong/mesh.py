@@ -22,8 +22,8 @@ from ._checks import InputError
 from ._numerics import unit_field
 from .raster import face_corners
 from .limits import check_limit
-from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials
-from .textures import TextureCache, file_material, texture_pixel_limit
+from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials, resolver
+from .textures import TextureCache, file_material, sized_by_torchphong
 
 if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
     import trimesh
@@ -172,11 +172,11 @@ def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
     import trimesh
 
     absolute = absolute_obj_indices(path.read_text(errors="replace")) if path.suffix.lower() == ".obj" else None
-    with texture_pixel_limit(), decoded_geometry(path, name):
+    with sized_by_torchphong(), decoded_geometry(path, name):
         if absolute is None:
-            return trimesh.load(path, process=False)
+            return trimesh.load(path, process=False, resolver=resolver(path))
         return trimesh.load(trimesh.util.wrap_as_stream(absolute.encode()), file_type="obj", process=False,
-                            resolver=trimesh.resolvers.FilePathResolver(path))
+                            resolver=resolver(path))
 
 
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,

@@ -38,10 +38,28 @@ _NO_HIGHLIGHT = (0, 1)
 _DECODERS = {"KHR_draco_mesh_compression": ("DracoPy", "pip install 'torchphong[draco]'")}
 
 
+def assets_anywhere() -> bool:
+    """Whether ``TORCHPHONG_ASSETS_ANYWHERE`` is ``1``, and only that spelling (a security
+    switch: ``0``, ``true``, `` 1`` and the rest keep a mesh's files in its folder tree)."""
+    return os.environ.get(ANYWHERE) == "1"
+
+
+def resolver(mesh: Path) -> Any:
+    """The trimesh resolver of the files ``mesh`` names: confined to its folder tree by trimesh
+    itself (from trimesh 5), and allowed anywhere when :func:`assets_anywhere`."""
+    import inspect
+
+    from trimesh.resolvers import FilePathResolver
+
+    if assets_anywhere() and "allow_anywhere" in inspect.signature(FilePathResolver).parameters:
+        return FilePathResolver(mesh, allow_anywhere=True)
+    return FilePathResolver(mesh)
+
+
 def beside(named: Path, mesh: Path, where: str, what: str) -> Path:
     """``named``, a file that the mesh file ``mesh`` names, if it lies in ``mesh``'s folder tree
     (a scene's assets stay where the scene is) or ``TORCHPHONG_ASSETS_ANYWHERE=1`` allows it."""
-    if os.environ.get(ANYWHERE) != "1" and not named.resolve().is_relative_to(mesh.parent.resolve()):
+    if not assets_anywhere() and not named.resolve().is_relative_to(mesh.parent.resolve()):
         raise InputError(f"{where}.path: {mesh} names {what} {named}, outside its folder "
                          f"(set {ANYWHERE}=1 to allow that)")
     return named

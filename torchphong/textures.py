@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
-import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
-from .limits import check_limit, maximum
+from .limits import check_limit
 from .mesh_files import MTL_MAPS
 from .raster import Fragments, covered, interpolate_at, scatter_hits
 
@@ -102,24 +101,24 @@ def _read_texture(path: Path, where: str) -> Tensor:
 
     try:
         data = path.read_bytes()
-        with Image.open(io.BytesIO(data)) as image:  # the header only, so far
+        with sized_by_torchphong(), Image.open(io.BytesIO(data)) as image:  # the header only, so far
             return image_texels(image, f"{where}: {path}", data)
     except OSError as error:
         raise InputError(f"{where}: cannot read texture {path} ({error})") from None
 
 
 @contextlib.contextmanager
-def texture_pixel_limit() -> Iterator[None]:
-    """Within: Pillow refuses images of more than the ``texture_pixels`` limit (it raises
-    ``DecompressionBombError`` from twice its ``MAX_IMAGE_PIXELS``) before decoding them."""
+def sized_by_torchphong() -> Iterator[None]:
+    """Within: Pillow opens an image of any declared size (reading its header only), and the
+    ``texture_pixels`` limit is checked by :func:`image_texels` before any decoding. Pillow
+    would refuse some (``DecompressionBombError``), and trimesh drops, without a word, a
+    texture that Pillow refuses to open."""
     from PIL import Image
 
     before = Image.MAX_IMAGE_PIXELS
-    Image.MAX_IMAGE_PIXELS = maximum("texture_pixels") // 2
+    Image.MAX_IMAGE_PIXELS = None
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            yield
+        yield
     finally:
         Image.MAX_IMAGE_PIXELS = before
 
