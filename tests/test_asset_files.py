@@ -264,11 +264,13 @@ def test_texels_stay_integers_and_decode_where_sampled():
     assert linear_texels(texels[:, 0, 0], torch.float32).dtype == torch.float32
 
 
+@pytest.mark.parametrize("term", ["kd", "ks"])
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
-def test_a_specular_texture_lights_with_its_material_s_shininess(tmp_path, shading):
-    """A ``map_Ks`` triangle beside a mesh of another shininess (so no shininess is shared by
-    the scene), against the float64 reference: flat at the centroid, Gouraud at the corners
-    interpolated, Phong per pixel; ``ks`` times the texture, the triangle's own shininess."""
+def test_a_texture_multiplies_its_term_against_the_reference(tmp_path, shading, term):
+    """A ``map_Kd`` or ``map_Ks`` triangle beside a mesh of another shininess (so no shininess
+    is shared by the scene), against the float64 reference: flat at the centroid, Gouraud at
+    the corners interpolated, Phong per pixel; the term times the texture, lit with the
+    triangle's own shininess."""
     from . import reference
 
     colour = np.array([180, 60, 240], np.uint8)
@@ -277,7 +279,7 @@ def test_a_specular_texture_lights_with_its_material_s_shininess(tmp_path, shadi
     (tmp_path / "tri.obj").write_text("mtllib tri.mtl\nusemtl m\n" + "".join(
         f"v {x} {y} {z}\n" for x, y, z in corners) + "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
     material = {"ka": [0.2, 0.1, 0.3], "kd": [0.5, 0.6, 0.4], "ks": [0.7, 0.5, 0.9], "shininess": 6}
-    (tmp_path / "tri.mtl").write_text("newmtl m\nmap_Ks spec.png\n")
+    (tmp_path / "tri.mtl").write_text(f"newmtl m\nmap_K{term[1]} spec.png\n")
     lights = [{"type": "ambient", "color": 0.2}, {"type": "point", "position": [0.3, 0.6, 1.5], "color": 2.0},
               {"type": "directional", "direction": [-0.2, -0.3, -1], "specular": 0.8}]
     other = {"primitive": "box", "extents": [0.3, 0.3, 0.3], "transform": [[1, 0, 0, 1.1], [0, 1, 0, 0.9],
@@ -297,7 +299,7 @@ def test_a_specular_texture_lights_with_its_material_s_shininess(tmp_path, shadi
         count = len(points)
         return reference.shade(points, np.broadcast_to(normal, (count, 3)), eye,
                                *(np.broadcast_to(np.array(material[k], np.float64) * (srgb_to_linear(colour)
-                                                 if k == "ks" else 1.0), (count, 3)) for k in ("ka", "kd", "ks")),
+                                                 if k == term else 1.0), (count, 3)) for k in ("ka", "kd", "ks")),
                                np.full(count, 6.0), lights)
 
     if shading == "flat":

@@ -9,6 +9,7 @@ formula and bilinear weights written out here.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -19,7 +20,7 @@ from PIL import Image
 
 import torchphong as tp
 from torchphong.cli import main
-from torchphong.mesh import average_vertex_normals, load_mesh_file
+from torchphong.mesh import MeshBatch, average_vertex_normals, load_mesh_file
 from torchphong.textures import sample
 
 #: Texel rows top to bottom (v = 1 at the top), 8-bit sRGB.
@@ -91,6 +92,22 @@ def test_sample_is_bilinear_and_repeats():
     texture.requires_grad_()
     sample(texture, uv).sum().backward()
     assert torch.isfinite(texture.grad).all() and texture.grad.sum().item() == pytest.approx(150.0)
+
+
+def test_sampling_is_differentiable_in_the_uvs_and_a_float_texture(tmp_path):
+    """Against central finite differences (away from texel centres, where bilinear sampling
+    has its kinks), and through a render to a mesh's UVs."""
+    texture = torch.rand(3, 4, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    uv = torch.rand(20, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    assert torch.autograd.gradcheck(sample, (texture.requires_grad_(), uv.requires_grad_()))
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nmap_Kd tex.png\n")
+    scene = tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}], size=8))
+    mesh, material = scene.meshes[0]
+    learned = mesh.uv.clone().requires_grad_()
+    batch = MeshBatch.pack([[(dataclasses.replace(mesh, uv=learned), material)]])
+    image = tp.renderer.Renderer(scene.lights)(batch, scene.camera, 8, 8)
+    (image * torch.rand_like(image)).sum().backward()
+    assert torch.isfinite(learned.grad).all() and learned.grad.abs().sum() > 0
 
 
 def test_mtl_values_are_defaults_the_scene_overrides(tmp_path):

@@ -180,6 +180,42 @@ def test_workers_give_the_same_outputs(dataset):
     assert _outputs(root / "w0") == _outputs(root / "w2")
 
 
+@pytest.mark.parametrize("workers, batch_size", [(0, 1), (1, 1), (2, 1), (2, 3)])
+def test_a_job_holds_at_most_2n_plus_1_batches_of_frames(dataset, monkeypatch, workers, batch_size):
+    """Frames read (in the reader processes) but not yet written never exceed
+    ``(2 N + 1) x batch_size``, with writing slowed so the readers get as far ahead as the
+    loader lets them."""
+    import time
+
+    from torchphong import relight_job
+
+    root, files = dataset
+    log = root / f"log_{workers}_{batch_size}"
+    read_one, write_one = relight_job.FrameFiles.__getitem__, relight_job.write_image
+
+    def logged_read(self, index):
+        with open(log, "a") as f:
+            f.write("r\n")
+        return read_one(self, index)
+
+    def slow_write(target, image):
+        time.sleep(0.02)
+        with open(log, "a") as f:
+            f.write("w\n")
+        write_one(target, image)
+
+    monkeypatch.setattr(relight_job.FrameFiles, "__getitem__", logged_read)
+    monkeypatch.setattr(relight_job, "write_image", slow_write)
+    equal_sizes = [f for f in files if np.load(f)["mask"].shape == (4, 5, 1)]  # one size: full batches
+    variant = [tp.load_lights(random_lights_json(np.random.default_rng(0)))]
+    run_relight(equal_sizes, variant, root / "out", fmt="npy", workers=workers, batch_size=batch_size,
+                progress=False, compile=False)
+    events = log.read_text().split()
+    assert events.count("r") == events.count("w") == len(equal_sizes)
+    held = np.cumsum([1 if e == "r" else -1 for e in events])
+    assert held.max() <= (2 * workers + 1) * batch_size, held.max()
+
+
 def test_random_variants_are_seeded_per_frame_and_resume(dataset):
     root, files = dataset
     spec = RandomLights.load(root / "spec.json", count=2, seed=5)

@@ -277,6 +277,57 @@ def test_a_decompression_bomb_texture_is_the_one_line_limit_error(container, tmp
     assert not (tmp_path / "o.png").exists() and Image.MAX_IMAGE_PIXELS == before
 
 
+#: Bounds without a variable: coordinates at most 1e18 in magnitude, intensities and
+#: attenuation coefficients at most 1e30. Each key at its bound (accepted) and just past it.
+BOUNDED_KEYS = [
+    (lambda v: scene_with(lights=[{"type": "point", "position": [v, 0, 0], "color": 1}]), 1e18,
+     "lights[0].position[0]"),
+    (lambda v: scene_with(lights=[{"type": "directional", "direction": [0, -v, 0], "color": 1}]), 1e18,
+     "lights[0].direction[1]"),
+    (lambda v: scene_with(camera={"eye": [0, 0, v], "far": 1e19}), 1e18, "camera.eye[2]"),
+    (lambda v: scene_with(meshes=[{"primitive": "box", "transform": [[1, 0, 0, v], [0, 1, 0, 0], [0, 0, 1, 0],
+                                                                      [0, 0, 0, 1]]}]), 1e18,
+     "meshes[0].transform[0][3]"),
+    (lambda v: scene_with(lights=[{"type": "point", "position": [1, 1, 1], "color": v}]), 1e30, "lights[0].color"),
+    (lambda v: scene_with(lights=[{"type": "ambient", "color": [0, v, 0]}]), 1e30, "lights[0].color"),
+    (lambda v: scene_with(lights=[{"type": "point", "position": [1, 1, 1], "color": 1, "attenuation": [v, 0, 0]}]),
+     1e30, "lights[0].attenuation"),
+]
+
+
+@pytest.mark.parametrize("document, bound, key", BOUNDED_KEYS, ids=[k for _, _, k in BOUNDED_KEYS])
+def test_coordinates_and_intensities_at_their_bound_and_past_it(document, bound, key):
+    tp.load_scene(document(bound))
+    with pytest.raises(tp.InputError, match=re.escape(key)):
+        tp.load_scene(document(bound * (1 + 1e-9)))
+
+
+@pytest.mark.parametrize("setting", ["0", "-3", "1.5", "", "lots", "1e6"])
+def test_a_limit_variable_must_be_a_positive_integer(setting, folder, monkeypatch):
+    monkeypatch.setenv("TORCHPHONG_MAX_PIXELS", setting)
+    with pytest.raises(tp.InputError, match=f"TORCHPHONG_MAX_PIXELS must be a positive integer, got {setting!r}"):
+        tp.load_scene(_scene_of(folder))
+
+
+def test_an_npz_header_declaring_a_billion_pixels_is_refused_unread(folder, capsys):
+    """Only the header says 40000 x 40000: the data is not there, and is never asked for."""
+    import zipfile
+
+    arrays = dict(np.load(folder / "good.npz"))
+    with zipfile.ZipFile(folder / "huge.npz", "w") as archive:
+        for name, value in arrays.items():
+            with archive.open(f"{name}.npy", "w") as f:
+                if name == "eye":
+                    np.lib.format.write_array(f, value)
+                else:
+                    header = {"descr": np.lib.format.dtype_to_descr(value.dtype), "fortran_order": False,
+                              "shape": (40000, 40000, value.shape[2])}
+                    np.lib.format.write_array_header_1_0(f, header)
+    assert cli.main(["relight", "huge.npz", "--lights", "lights.json", "-o", "out"]) == 2
+    assert "1,600,000,000 is more than the limit" in one_line_error(capsys, "relight")
+    assert not (folder / "out").exists()
+
+
 def test_the_limits_table_in_the_docs_is_the_library_s():
     page = (Path(__file__).resolve().parents[1] / "docs" / "limits.md").read_text()
     rows = {m.group(1): (int(m.group(2).replace(",", "")), m.group(3))
@@ -356,6 +407,46 @@ def test_stale_temporaries_are_removed_only_when_their_writer_is_gone(tmp_path):
         path.write_bytes(b"partial")
     remove_stale_partials(target)
     assert not stale.exists() and alive.exists() and other.exists()
+
+
+@pytest.mark.parametrize("option, chosen", [([], None), (["--compile"], True), (["--no-compile"], False)])
+def test_compile_options_choose_the_job_s_path(option, chosen, folder, monkeypatch):
+    """--compile and --no-compile decide; without them the policy does (by the job's work)."""
+    from torchphong import relight_job
+
+    asked = []
+    real = relight_job.run_stage
+    monkeypatch.setattr(relight_job, "run_stage", lambda *a, compile, **k: asked.append(compile) or real(
+        *a, compile=False, **k))
+    assert cli.main(["relight", "good.npz", "--lights", "lights.json", "-o", "out", "--quiet", *option]) == 0
+    assert asked == [chosen]
+
+
+def test_an_interrupt_while_writing_leaves_whole_files_only(folder, capsys, monkeypatch):
+    """Ctrl-C half-way through the second output: the first stays whole, the second's
+    partial file is removed, one line, exit 130; a new run finishes the job."""
+    from torchphong import image_io
+
+    for name in ("a", "b", "c"):
+        (folder / f"{name}.npz").write_bytes((folder / "good.npz").read_bytes())
+    real = image_io.np.save
+    calls = []
+
+    def interrupted(f, array):
+        calls.append(1)
+        if len(calls) == 2:
+            f.write(b"half an image")
+            raise KeyboardInterrupt
+        real(f, array)
+
+    monkeypatch.setattr(image_io.np, "save", interrupted)
+    command = ["relight", "a.npz", "b.npz", "c.npz", "--lights", "lights.json", "-o", "out", "--format", "npy",
+               "--quiet"]
+    assert cli.main(command) == 130
+    assert capsys.readouterr().err.strip() == "torchphong relight: interrupted"
+    assert os.listdir(folder / "out") == ["a.npy"] and np.load(folder / "out" / "a.npy").shape == (8, 8, 3)
+    monkeypatch.setattr(image_io.np, "save", real)
+    assert cli.main(command) == 0 and sorted(os.listdir(folder / "out")) == ["a.npy", "b.npy", "c.npy"]
 
 
 def test_sigint_stops_without_a_traceback(folder):

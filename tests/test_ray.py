@@ -76,3 +76,37 @@ def test_cli_ray(local_ray, frames, capsys):
     assert sorted(p.name for p in (root / "out").iterdir()) == [f"f{i}.npy" for i in range(7)]
     assert main(["relight", str(folder), "--lights", str(root / "lights.json"), "-o", str(root / "x"), "--ray",
                  "--workers", "2"]) == 2
+
+
+def test_a_failed_check_on_the_driver_writes_nothing(local_ray, frames):
+    root, folder = frames
+    arrays = dict(np.load(folder / "f0.npz"))
+    del arrays["normal"]
+    np.savez(folder / "no_normal.npz", **arrays)
+    lights = [tp.load_lights([{"type": "ambient", "color": 0.1}])]
+    with pytest.raises(tp.InputError, match="no_normal.npz: G-buffer has no 'normal' array"):
+        run_relight_on_ray([folder], lights, root / "out", fmt="npy")
+    assert not (root / "out").exists()
+
+
+def test_each_task_shades_on_one_thread(frames, monkeypatch):
+    """Ray runs one task per CPU, so a task's shading uses one thread (called here directly)."""
+    import torch
+
+    from torchphong.ray_relight import _Read, _ShadeAndWrite
+    from torchphong.relight_job import FrameFiles, RelightJob, Shader
+
+    root, folder = frames
+    shader = Shader([tp.load_lights([{"type": "ambient", "color": 0.1}])], {}, "cpu", torch.float32, False, 1 << 16)
+    job = RelightJob.plan([folder / "f0.npz"], shader, root / "out", fmt="npy", batch_size=1, overwrite=False,
+                          mapping=None)
+    threads = []
+    monkeypatch.setattr(shader, "write", lambda *args: threads.append(torch.get_num_threads()) or 1)
+    row = _Read(FrameFiles(job.pending))({"index": 0})
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        result = _ShadeAndWrite(job.pending, shader, job.wanted)({k: np.array([v], dtype=object) for k, v in row.items()})
+    finally:
+        torch.set_num_threads(before)
+    assert threads == [1] and result["written"].tolist() == [1]
