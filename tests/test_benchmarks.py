@@ -58,6 +58,7 @@ PRINTS = {
     "benchmark_specular": ["| exact, shared 32 (squaring) |", "| lyon16, map |"],
     "benchmark_startup": ["| `import torchphong` / `import torch` |", "imported by `import torchphong` among"],
     "benchmark_textures": ["| this tree |", "three 64x64 textures"],
+    "benchmark_throughput": ["| 16x16 | npy | no |", "Where a default job's time goes", "| reading and checking |"],
     "benchmark_antialias": ["| sphere (silhouette) |", "| antialiasing, forward |", "difference per pixel",
                             "| torchphong antialiased ms |"],
 }

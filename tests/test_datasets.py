@@ -9,6 +9,7 @@ Blender, Arnold and V-Ray; the float64 reference shades those arrays directly.
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -216,6 +217,39 @@ def test_a_job_holds_at_most_2n_plus_1_batches_of_frames(dataset, monkeypatch, w
     assert held.max() <= (2 * workers + 1) * batch_size, held.max()
 
 
+def test_threads_change_no_output_and_are_restored(dataset):
+    """One shading thread or two: the same bytes; torch's thread count afterwards as before."""
+    root, files = dataset
+    variants = [tp.load_lights(random_lights_json(np.random.default_rng(1)))]
+    before = torch.get_num_threads()
+    for threads in (1, 2):
+        run_relight(files, variants, root / f"t{threads}", fmt="npy", threads=threads, progress=False,
+                    compile=False)
+        assert torch.get_num_threads() == before
+    assert _outputs(root / "t1") == _outputs(root / "t2")
+    with pytest.raises(tp.InputError, match="threads must be 1 or more"):
+        run_relight(files, variants, root / "t0", fmt="npy", threads=0, progress=False)
+
+
+@pytest.mark.parametrize("idle, workers, expected", [(None, 0, "all"), (2.0, 0, 2), (1.1, 0, 1), (0.2, 0, 1),
+                                                     (2.0, 1, 1), (7.6, 2, "all-2"), (None, 1, "all-1")])
+def test_a_job_shades_with_the_idle_cores_less_its_readers(monkeypatch, idle, workers, expected):
+    from torchphong import _threads
+
+    monkeypatch.setattr(_threads, "usable_cores", lambda: 8)
+    monkeypatch.setattr(_threads, "idle_cores", lambda: idle)
+    want = {"all": 8, "all-1": 7, "all-2": 6}.get(expected, expected)
+    assert _threads.job_threads(workers) == want
+    assert _threads.job_threads(workers, threads=3) == 3  # given: taken as it is
+
+
+def test_idle_cores_are_read_from_the_machine():
+    from torchphong import _threads
+
+    idle = _threads.idle_cores(0.05)  # the machine's cores, of which this process may use some
+    assert idle is None or 0.0 <= idle <= (os.cpu_count() or 1)
+
+
 def test_random_variants_are_seeded_per_frame_and_resume(dataset):
     root, files = dataset
     spec = RandomLights.load(root / "spec.json", count=2, seed=5)
@@ -273,6 +307,32 @@ def test_a_frame_whose_data_is_damaged_is_a_damaged_file(tmp_path, save, where):
         named = r"f.npz: not a readable G-buffer .npz"
     with pytest.raises(DamagedFile, match=named):
         tp.load_gbuffer(tmp_path / "f.npz")
+
+
+def test_a_job_reads_only_the_fields_its_shading_reads(tmp_path):
+    """Under a diffuse directional light the stage reads normal, mask and kd: a frame whose
+    ka, ks, shininess and position are NaN, and whose bary, depth and face_id data are
+    damaged, relights as the sound frame does; under random lights every shading field
+    is read, never depth, face_id or bary."""
+    from torchphong.relight_job import Shader
+
+    arrays = random_gbuffer_arrays(np.random.default_rng(4), 64, 48)
+    arrays["bary"] = np.zeros((64, 48, 3), np.float32)
+    np.savez(tmp_path / "sound.npz", **arrays)
+    spoiled = dict(arrays, **{name: np.full_like(arrays[name], np.nan) for name in ("ka", "ks", "shininess", "position")})
+    np.savez(tmp_path / "spoiled.npz", **spoiled)
+    for name in ("bary", "depth", "face_id"):
+        damage_array(tmp_path / "spoiled.npz", name, "middle")
+    diffuse = [tp.load_lights([{"type": "directional", "direction": [0, 0, -1], "diffuse": 0.7}])]
+    assert Shader(diffuse, {}).fields() == ("kd", "mask", "normal")
+    for name in ("sound", "spoiled"):
+        summary = run_relight([tmp_path / f"{name}.npz"], diffuse, tmp_path / "out", fmt="npy", progress=False)
+        assert summary.written == 1 and not summary.failed
+    assert np.array_equal(np.load(tmp_path / "out" / "sound.npy"), np.load(tmp_path / "out" / "spoiled.npy"))
+    random = RandomLights([{"type": "point", "position": [0, 1, 3], "color": {"uniform": [0, 1]}}])
+    assert Shader(random, {}).fields() == ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "eye")
+    with pytest.raises(DamagedFile, match="non-finite 'position'"):
+        tp.load_gbuffer(tmp_path / "spoiled.npz", fields=("position", "normal"))
 
 
 def test_damaged_frames_are_skipped_and_listed(dataset, capsys):

@@ -353,11 +353,13 @@ def damage(path: Path, **changes) -> None:
     (dict(eye=np.array([np.nan, 0, 3], np.float32)), "'eye' is not finite"),
 ])
 def test_a_frame_with_bad_values_is_damaged_named_and_skipped(changes, named, folder, capsys):
-    """Checked when the frame is read, before it is shaded: the others are written, exit 1."""
+    """Checked when the frame is read, before it is shaded: the others are written, exit 1.
+    (An ambient light too, so that the shading reads every material map.)"""
     bad = folder / "a_bad.npz"
     bad.write_bytes((folder / "good.npz").read_bytes())
     damage(bad, **changes)
-    assert cli.main(["relight", str(bad), "good.npz", "--lights", "lights.json", "-o", "out", "--quiet"]) == 1
+    (folder / "all_terms.json").write_text(json.dumps(LIGHTS + [{"type": "ambient", "color": 0.1}]))
+    assert cli.main(["relight", str(bad), "good.npz", "--lights", "all_terms.json", "-o", "out", "--quiet"]) == 1
     err = capsys.readouterr().err
     assert named in err and "a_bad.npz" in err
     assert sorted(os.listdir(folder / "out")) == ["good.png"]

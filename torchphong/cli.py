@@ -123,6 +123,9 @@ def _parser() -> argparse.ArgumentParser:
                          "(default: common pass names, see torchphong.exr_gbuffer)")
     relight.add_argument("--workers", type=_count(0), default=0,
                          help="processes reading frames while the main one shades (default 0: the main one reads)")
+    relight.add_argument("--threads", type=_count(1), default=None, metavar="N",
+                         help="threads the main process shades with (default: the cores other processes leave "
+                         "idle, less --workers; at least 1)")
     relight.add_argument("--ray", action="store_true",
                          help="run the job on Ray Data (pip install 'torchphong[ray]'): a local Ray, or the "
                          "cluster at --ray-address; inputs and outputs on a file system every worker sees")
@@ -213,12 +216,14 @@ def _relight(args: argparse.Namespace) -> int:
                   specular_power=args.specular_power, tile_pixels=args.tile_pixels,
                   mapping=None if args.mapping is None else load_mapping(args.mapping))
     if args.ray or args.ray_address is not None:
-        if args.device != "cpu" or args.workers or args.compile:
-            raise InputError("--ray shades on the CPU of each Ray worker: leave out --device, --workers and --compile")
+        if args.device != "cpu" or args.workers or args.compile or args.threads:
+            raise InputError("--ray shades on the CPU of each Ray worker, one thread each: leave out --device, "
+                             "--workers, --threads and --compile")
         summary = run_relight_on_ray(args.gbuffers, variants, args.output, address=args.ray_address, **common)
     else:
         summary = run_relight(args.gbuffers, variants, args.output, device=_device(args.device),
-                              compile=args.compile, workers=args.workers, progress=not args.quiet, **common)
+                              compile=args.compile, workers=args.workers, threads=args.threads,
+                              progress=not args.quiet, **common)
     print(f"relight: wrote {summary.written} image(s), skipped {summary.skipped} existing"
           + (f", {len(summary.failed)} damaged input(s) not read:" if summary.failed else ""), file=sys.stderr)
     for source, why in summary.failed.items():

@@ -35,6 +35,7 @@ Needs the OpenEXR bindings (``pip install 'torchphong[exr]'``).
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -260,35 +261,44 @@ def inspect_exr(path: str | os.PathLike, mapping: ChannelMapping | None = None) 
     return _size(header, path)
 
 
-def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None):
+def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None, *,
+                     fields: Collection[str] | None = None):
     """Read an EXR G-buffer as a :class:`~torchphong.gbuffer.GBuffer` of ``(1, C, H, W)`` float32
-    fields (world space; material maps defaulting as for an ``.npz``)."""
+    fields (world space; material maps defaulting as for an ``.npz``), worked in float32.
+
+    Args:
+        fields: the fields to read, as :func:`~torchphong.gbuffer.load_gbuffer` takes them
+            (``mask`` and ``eye`` always); None reads every field.
+    """
     from .gbuffer import CHANNELS, MATERIAL_DEFAULTS, GBuffer, check_frame_values
 
     path, mapping = Path(path), mapping or ChannelMapping()
     exr = _read(path, header_only=False)
     header, names = _parts(exr, path)
     resolved = resolve_channels(names, mapping, str(path))
+    wanted = set(CHANNELS) if fields is None else {*fields, "mask"}
     height, width = _size(header, path)
     pixels = {}
     for part in exr.parts:
         pixels.update({name: channel.pixels for name, channel in part.channels.items()})
     arrays = {}
     for name, channels in resolved.items():
-        planes = [np.asarray(pixels[c], dtype=np.float64) for c in channels]
+        if name not in wanted and not (name == "normal" and "mask" not in resolved):  # normals may give the mask
+            continue
+        planes = [np.asarray(pixels[c], dtype=np.float32) for c in channels]
         if any(p.shape != (height, width) for p in planes):
             raise InputError(f"{path}: {name} channels are not {height} x {width} (subsampled channels are not read)")
         arrays[name] = np.stack(planes)  # (C, H, W)
-    if mapping.normal_encoding == "unsigned":
-        arrays["normal"] = arrays["normal"] * 2.0 - 1.0
+    if mapping.normal_encoding == "unsigned" and "normal" in arrays:
+        arrays["normal"] = arrays["normal"] * np.float32(2.0) - np.float32(1.0)
     for name, space in (("position", mapping.position_space), ("normal", mapping.normal_space)):
-        if space == "camera":
+        if space == "camera" and name in arrays:
             matrix = _camera_to_world(header, mapping, path, f"{name}_space 'camera'")
             flat = arrays[name].reshape(3, -1)
             if name == "position":
-                flat = matrix[:3, :3] @ flat + matrix[:3, 3:4]
+                flat = matrix[:3, :3].astype(np.float32) @ flat + matrix[:3, 3:4].astype(np.float32)
             else:  # normals by the inverse transpose, renormalised
-                flat = np.linalg.inv(matrix[:3, :3]).T @ flat
+                flat = np.linalg.inv(matrix[:3, :3]).T.astype(np.float32) @ flat
                 length = np.linalg.norm(flat, axis=0, keepdims=True)
                 flat = np.divide(flat, length, out=np.zeros_like(flat), where=length > 0)
             arrays[name] = flat.reshape(3, height, width)
@@ -298,10 +308,11 @@ def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = N
         mask = np.abs(arrays["normal"]).sum(axis=0, keepdims=True) > 0
     covered = torch.from_numpy(mask)[None]
     # Off the mask every field is 0 (docs/gbuffer-file.md), whatever the renderer left there.
-    fields = {name: torch.where(covered, torch.from_numpy(value).float()[None], 0.0) for name, value in arrays.items()
-              if name != "mask"}
-    fields["mask"] = covered.float()
+    gbuffer = {name: torch.where(covered, torch.from_numpy(value)[None], 0.0) for name, value in arrays.items()
+               if name != "mask" and name in wanted}
+    gbuffer["mask"] = covered.float()
     for name, value in MATERIAL_DEFAULTS.items():
-        fields.setdefault(name, torch.full((1, CHANNELS[name], height, width), value))
-    fields["eye"] = torch.from_numpy(_eye(header, mapping, path)).float()[None]
-    return check_frame_values(GBuffer(**fields), path)
+        if name in wanted:
+            gbuffer.setdefault(name, torch.full((1, CHANNELS[name], height, width), value))
+    gbuffer["eye"] = torch.from_numpy(_eye(header, mapping, path)).float()[None]
+    return check_frame_values(GBuffer(**gbuffer), path)

@@ -8,9 +8,11 @@ produced (or is not needed) is None.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import zipfile
 import zlib
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +41,9 @@ CHANNELS = {
 }
 #: Fields a file must hold to be shaded; material maps default as a scene's material does.
 REQUIRED = ("position", "normal", "mask", "eye")
+#: Every field shading may read (a stage's ``requires`` is among them): not ``depth``,
+#: ``face_id`` or ``bary``.
+SHADING_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "eye")
 MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
 
 
@@ -236,25 +241,37 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
 def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
     """``gbuffer``, one frame read from ``path``, if its values can be shaded: finite positions
     and normals where a surface was hit, a finite eye, finite material maps that are not
-    negative (shininess included) there.
+    negative (shininess included) there. Fields that are None are not checked.
+
+    Each field costs one pass: its smallest and largest values over every pixel, which
+    prove the usual frame sound (background included). Only a field that fails that is
+    looked at again on the covered pixels alone, where its values matter.
 
     Raises:
         DamagedFile: naming the file and the first field that is wrong.
     """
-    hit = gbuffer.mask > 0.5
     if not bool(torch.isfinite(gbuffer.eye).all()):
         raise DamagedFile(f"{path}: 'eye' is not finite")
+    hit = None
     for name in ("position", "normal", "ka", "kd", "ks", "shininess"):
         value = getattr(gbuffer, name)
-        on_hits = value.masked_select(hit)  # (C x hits) of the covered pixels
-        if not bool(torch.isfinite(on_hits).all()):
+        if value is None or value.numel() == 0:
+            continue
+        material = name not in ("position", "normal")
+        low, high = (float(x) for x in torch.aminmax(value))  # NaN if any value is NaN
+        if (low >= 0.0 if material else low > -math.inf) and high < math.inf:
+            continue
+        hit = gbuffer.mask > 0.5 if hit is None else hit
+        low, high = (float(x) for x in torch.aminmax(torch.where(hit, value, 0.0)))
+        if not (math.isfinite(low) and math.isfinite(high)):
             raise DamagedFile(f"{path}: non-finite {name!r} values on covered pixels")
-        if name not in ("position", "normal") and bool((on_hits < 0).any()):
+        if material and low < 0.0:
             raise DamagedFile(f"{path}: negative {name!r} values on covered pixels")
     return gbuffer
 
 
-def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> GBuffer:
+def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None, *,
+                 fields: Collection[str] | None = None) -> GBuffer:
     """Read a G-buffer ``.npz`` (docs/gbuffer-file.md) as ``(1, C, H, W)`` tensors.
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
@@ -262,25 +279,31 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None)
     ``mask`` and ``eye`` are required. A multi-channel ``.exr`` as other renderers write
     it is read through its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
 
+    Args:
+        fields: the fields to read (``mask`` and ``eye`` always are), for example a shading
+            stage's :attr:`~torchphong.shading.PhongShading.requires`; the others are None.
+            None reads every field.
+
     Raises:
         InputError: naming the file and the missing or malformed array.
     """
+    wanted = set(CHANNELS) if fields is None else {*fields, "mask"}
     if Path(path).suffix.lower() == ".exr":
-        return load_exr_gbuffer(path, mapping)
+        return load_exr_gbuffer(path, mapping, fields=wanted)
     height, width = inspect_gbuffer(path)
-    fields = {}
+    arrays_read = {}
     try:
         with np.load(path, allow_pickle=False) as arrays:
             for name, channels in CHANNELS.items():
-                if name in arrays.files:
+                if name in arrays.files and name in wanted:
                     array = arrays[name]  # in native byte order, which torch needs
                     array = torch.from_numpy(np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("=")))
                     dtype = torch.int64 if name == "face_id" else torch.float32
-                    fields[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
-            fields["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
+                    arrays_read[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
+            arrays_read["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
     except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:  # data past the headers
         raise DamagedFile(f"{path}: G-buffer data cannot be read ({type(error).__name__}: {error})") from None
     for name, value in MATERIAL_DEFAULTS.items():
-        if name not in fields:
-            fields[name] = torch.full((1, CHANNELS[name], height, width), value)
-    return check_frame_values(GBuffer(**fields), path)
+        if name not in arrays_read and name in wanted:
+            arrays_read[name] = torch.full((1, CHANNELS[name], height, width), value)
+    return check_frame_values(GBuffer(**arrays_read), path)

@@ -110,7 +110,7 @@ def run_relight_on_ray(
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     rows = (ray.data.from_items([{"index": i} for i in range(len(job.pending))])
-            .map(_Read(FrameFiles(job.pending, mapping)))
+            .map(_Read(FrameFiles(job.pending, mapping, shader.fields())))
             .map_batches(_ShadeAndWrite(job.pending, shader, job.wanted), batch_size=batch_size,
                          batch_format="numpy")
             .take_all())

@@ -32,10 +32,11 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from ._atomic import atomic_output, check_folder, check_name_fits, remove_stale_partials
+from ._threads import job_threads, torch_threads
 from ._checks import DamagedFile, InputError
 from .compiled import light_count, run_stage
 from .exr_gbuffer import ChannelMapping
-from .gbuffer import GBuffer, inspect_gbuffer, load_gbuffer
+from .gbuffer import SHADING_FIELDS, GBuffer, inspect_gbuffer, load_gbuffer
 from .image_io import check_format, write_image
 from .lights import Lights
 from .random_lights import RandomLights
@@ -121,17 +122,19 @@ def _batches(frames: list[Frame], batch_size: int) -> list[list[int]]:
 
 class FrameFiles(Dataset):
     """The G-buffer files of ``frames``: item ``i`` is ``(i, GBuffer)``, or ``(i, why)`` for a
-    damaged file, so that one bad frame does not stop a loader."""
+    damaged file, so that one bad frame does not stop a loader. Only ``fields`` are read
+    (None: every field; see :func:`~torchphong.gbuffer.load_gbuffer`)."""
 
-    def __init__(self, frames: Sequence[Frame], mapping: ChannelMapping | None = None) -> None:
-        self.frames, self.mapping = list(frames), mapping
+    def __init__(self, frames: Sequence[Frame], mapping: ChannelMapping | None = None,
+                 fields: Sequence[str] | None = None) -> None:
+        self.frames, self.mapping, self.fields = list(frames), mapping, fields
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def __getitem__(self, index: int) -> tuple[int, GBuffer | str]:
         try:
-            return index, load_gbuffer(self.frames[index].source, self.mapping)
+            return index, load_gbuffer(self.frames[index].source, self.mapping, fields=self.fields)
         except DamagedFile as error:
             return index, str(error)
 
@@ -186,10 +189,20 @@ class Shader:
     def light_count(self) -> int:
         return light_count(self.stage(self.random.lights("count", 0) if self.random else self.variants[0]))
 
+    def fields(self) -> tuple[str, ...]:
+        """The G-buffer fields this job's shading reads: what the stage of any fixed variant
+        :attr:`~torchphong.shading.PhongShading.requires`; under random lights, every field
+        shading may read (one draw may light a term another leaves dark). Never ``depth``,
+        ``face_id`` or ``bary``."""
+        if self.random is not None:
+            return SHADING_FIELDS
+        return tuple(sorted({name for lights in self.variants for name in self.stage(lights).requires}))
+
     def write(self, frames: Sequence[Frame], gbuffers: Sequence[GBuffer], wanted: set[Path]) -> int:
         """Shade ``frames`` (one image size) and write their ``wanted`` outputs; how many were written."""
         with torch.inference_mode():
-            gbuffer, shininess = fit_to_data(GBuffer.cat(list(gbuffers)).to(self.device, self.dtype))
+            batch = gbuffers[0] if len(gbuffers) == 1 else GBuffer.cat(list(gbuffers))  # cat copies even one
+            gbuffer, shininess = fit_to_data(batch.to(self.device, self.dtype))
             written = 0
             for k in range(self.count):
                 targets = [f.outputs[k] for f in frames]
@@ -269,24 +282,32 @@ def run_relight(
     tile_pixels: int = DEFAULT_TILE_PIXELS,
     mapping: ChannelMapping | None = None,
     workers: int = 0,
+    threads: int | None = None,
     progress: bool = True,
 ) -> Summary:
     """Relight every input under every variant in this process (``workers`` reading); return
     the :class:`Summary`.
+
+    Args:
+        threads: the threads this process shades with; None for the cores that other
+            processes leave idle, less ``workers``, at least 1 (:func:`~torchphong._threads.job_threads`).
 
     Raises:
         InputError: a bad input, format or option; raised before any file is written.
     """
     if workers < 0:
         raise InputError(f"workers must be 0 or more, got {workers}")
+    if threads is not None and threads < 1:
+        raise InputError(f"threads must be 1 or more, got {threads}")
     shader = Shader(variants, dict(convention=convention, two_sided=two_sided, background=background,
                                    specular_power=specular_power), device, dtype, compile, tile_pixels)
     job = RelightJob.plan(inputs, shader, outdir, fmt=fmt, batch_size=batch_size, overwrite=overwrite,
                           mapping=mapping)
     pending, summary = job.pending, job.summary
-    loader = DataLoader(FrameFiles(pending, mapping), batch_sampler=_batches(pending, batch_size),
+    loader = DataLoader(FrameFiles(pending, mapping, shader.fields()), batch_sampler=_batches(pending, batch_size),
                         num_workers=workers, collate_fn=_as_list, worker_init_fn=_end_with_parent)
-    with tqdm(total=len(job.wanted), unit="image", disable=not progress, desc="relight") as bar:
+    with torch_threads(job_threads(workers, threads) if pending else torch.get_num_threads()), \
+            tqdm(total=len(job.wanted), unit="image", disable=not progress, desc="relight") as bar:
         for items in loader:
             for index, failure in items:
                 if isinstance(failure, str):

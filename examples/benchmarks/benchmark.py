@@ -47,6 +47,13 @@ RUNS: dict[str, Run] = {
         "Shading (`relight`)", "The default path of `tp.relight`, its eager fallback and a hand-written fused C "
         "loop on one 512x512 G-buffer; what a scene that needs less costs; `torchphong relight` end to end.",
         ["--repeats", "7"], ["--size", "16", "--repeats", "1", "--no-compile"]),
+    "benchmark_throughput": Run(
+        "Relighting throughput", "`torchphong relight` end to end in fresh processes, 100 frames a job, against the "
+        "file work alone (reading every array, writing the image), at three sizes and in three formats, with and "
+        "without another process on a core; where a default job's time goes.",
+        ["--sizes", "256", "512", "1024", "--formats", "npy", "png", "exr", "--frames", "100", "--rounds", "2",
+         "--busy"],
+        ["--sizes", "16", "--formats", "npy", "--frames", "3", "--rounds", "1", "--configs", "default"]),
     "benchmark_specular": Run(
         "The specular power", "The exact fast paths and the approximations of `max(cos, 0)^shininess`: "
         "time per frame eager, compiled and in onnxruntime, and the image error against float64.",
