@@ -38,6 +38,15 @@ def _seed():
     np.random.seed(0)
 
 
+@pytest.fixture(autouse=True)
+def _no_work_seen(monkeypatch):
+    """Each test starts with no work counted towards a background compilation (so that the
+    suite's many small renders, added up, start none)."""
+    from torchphong import compiled
+
+    monkeypatch.setattr(compiled, "_seen", {})
+
+
 def random_lights_json(rng: np.random.Generator, *, kinds=("ambient", "point", "spot", "directional"), count=2):
     """A JSON list of ``count`` lights of each kind, positions around a unit-ish scene."""
     lights = []

@@ -3,6 +3,10 @@ shading equals eager shading."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import threading
+
 import pytest
 import torch
 
@@ -16,20 +20,33 @@ LIGHTS = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "direct
 
 @pytest.fixture
 def calls(monkeypatch):
-    """Record compiled calls (running the stage eagerly, without compiling) and start with
-    no compiled configurations, no failure and no environment setting."""
-    record = []
+    """Record compiled calls (running the stage eagerly, without compiling), and the thread
+    of each in ``.threads``; start with no compiled configurations, no work seen, no
+    background compilation, no failure and no environment setting."""
+    record = Calls()
 
     def fake_compiled(stage, gbuffer):
         record.append(compiled.configuration(stage, gbuffer))
+        record.threads.append(threading.current_thread().name)
         return stage(gbuffer)
 
     monkeypatch.setattr(compiled, "_compiled_shade", fake_compiled)
     monkeypatch.setattr(compiled, "_compiled_configurations", set())
     monkeypatch.setattr(compiled, "_announced", set())
     monkeypatch.setattr(compiled, "_compile_failure", None)
+    monkeypatch.setattr(compiled, "_seen", {})
+    monkeypatch.setattr(compiled, "_background", {})
     monkeypatch.delenv("TORCHPHONG_COMPILE", raising=False)
-    return record
+    yield record
+    compiled.wait_for_background()
+
+
+class Calls(list):
+    """Compiled calls' configurations, and in ``threads`` the thread each ran in."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.threads: list[str] = []
 
 
 def _gbuffer(size: int) -> tp.GBuffer:
@@ -37,16 +54,40 @@ def _gbuffer(size: int) -> tp.GBuffer:
                              dtype=torch.float32)
 
 
-def test_small_calls_run_eagerly_and_big_ones_compiled(calls, monkeypatch):
-    monkeypatch.setattr(compiled, "COMPILE_MIN_WORK", 1 << 14)
+def test_calls_that_keep_coming_compile_in_the_background(calls, monkeypatch):
+    """A loop of calls runs eagerly until its configuration has shaded BACKGROUND_MIN_WORK
+    pixel-lights; then it is compiled in the background (announced once, on a 2 x 2 copy),
+    and calls run compiled once it is ready. No call compiles in the caller's thread, however
+    big it is."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 3 * 32 * 32 * 2)
     lights = tp.load_lights(LIGHTS)  # 2 emitters
-    tp.relight(_gbuffer(32), lights)
+    for _ in range(2):
+        tp.relight(_gbuffer(32), lights)
+    compiled.wait_for_background()
     assert calls == []
-    side = int((compiled.COMPILE_MIN_WORK / 2) ** 0.5) + 1
-    tp.relight(_gbuffer(side), lights)
-    assert len(calls) == 1
-    tp.relight(_gbuffer(32), tp.load_lights(LIGHTS))  # the same configuration: compiled already
-    assert len(calls) == 2 and calls[0] == calls[1]
+    with pytest.warns(compiled.CompileNotice, match="compiling the shading stage"):
+        tp.relight(_gbuffer(32), lights)  # the third reaches the threshold: eager itself
+    compiled.wait_for_background()
+    assert calls.threads == ["torchphong compiler"]
+    image = tp.relight(_gbuffer(40), tp.load_lights(LIGHTS))  # other sizes, other light values: compiled
+    assert calls.threads == ["torchphong compiler", "MainThread"] and calls[0] == calls[1]
+    torch.testing.assert_close(image, tp.relight(_gbuffer(40), lights, compile=False))
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
+    tp.relight(_gbuffer(256), tp.load_lights(LIGHTS[:1]))  # a new configuration, a big call: eager
+    compiled.wait_for_background()
+    assert calls.threads.count("MainThread") == 1
+
+
+def test_a_job_that_says_its_work_decides_once_by_all_of_it(calls, monkeypatch):
+    """A declared job compiles (in the call) when its whole work pays back, else never: the
+    same path for every frame, whatever came before."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
+    lights = tp.load_lights(LIGHTS)
+    stage, gbuffer = specialize(tp.PhongShading(lights), _gbuffer(16))
+    for _ in range(3):
+        compiled.run_stage(stage, gbuffer, eager=lambda: stage(gbuffer), work=compiled.COMPILE_MIN_WORK - 1)
+    compiled.wait_for_background()
+    assert calls == []
 
 
 def test_a_configuration_that_comes_back_stays_eager(calls):
@@ -143,64 +184,127 @@ def test_a_failing_compiler_falls_back_once_with_a_warning(calls, monkeypatch):
     assert calls == []
 
 
+#: Lights of every kind.
+EVERY_KIND = [{"type": "ambient", "color": 0.1}, *LIGHTS,
+              {"type": "spot", "position": [0, 0, 3], "direction": [0, 0, -1], "cutoff": 30, "exponent": 2,
+               "color": 0.7}]
+
+
 def test_compiled_shading_equals_eager():
     """Really compiled (inductor): every light kind, both conventions' fields, a shared shininess."""
     gbuffer = _gbuffer(24)
-    lights = tp.load_lights([{"type": "ambient", "color": 0.1}, *LIGHTS,
-                             {"type": "spot", "position": [0, 0, 3], "direction": [0, 0, -1], "cutoff": 30,
-                              "exponent": 2, "color": 0.7}])
+    lights = tp.load_lights(EVERY_KIND)
     with torch.no_grad():
         eager = tp.relight(gbuffer, lights, compile=False)
         fast = tp.relight(gbuffer, lights, compile=True)
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
 
 
-def test_kernels_compile_only_on_request(calls, monkeypatch):
-    """run_kernel: eager however often it is called; compiled with TORCHPHONG_COMPILE=1
-    (announced once for all kernels), never with gradients; a failing compiler warns once."""
+def test_kernels_compile_in_the_background_or_on_request(calls, monkeypatch):
+    """run_kernel: eager until its inputs have held BACKGROUND_MIN_ELEMENTS, then compiled in the
+    background (one notice for all kernels) and run compiled once ready; with
+    TORCHPHONG_COMPILE=1 compiled from the first call; never with gradients (which do not
+    count either) nor with TORCHPHONG_COMPILE=0; a failing compiler warns once."""
     ran = []
-    eager = lambda x: ran.append("eager") or x  # noqa: E731
-    fake = lambda x: ran.append("compiled") or x  # noqa: E731
+    eager = lambda x: ran.append(("eager", threading.current_thread().name)) or x  # noqa: E731
+    fake = lambda x: ran.append(("compiled", threading.current_thread().name)) or x  # noqa: E731
     x = torch.zeros(3)
-    for _ in range(3):
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 9)  # three calls of x
+    for _ in range(2):
         compiled.run_kernel("k", eager, fake, x)
-    assert ran == ["eager"] * 3
-    ran.clear()
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    compiled.run_kernel("k", eager, fake, x.clone().requires_grad_())  # not counted
+    assert [kind for kind, _ in ran] == ["eager"] * 3
     with pytest.warns(compiled.CompileNotice, match="the renderer's kernels"):
-        compiled.run_kernel("k", eager, fake, x)
-    compiled.run_kernel("other", eager, fake, x)
-    compiled.run_kernel("k", eager, fake, x.clone().requires_grad_())
-    assert ran == ["compiled", "compiled", "eager"]
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+        compiled.run_kernel("k", eager, fake, x)  # the third counted call: eager, and compiling starts
+    compiled.wait_for_background()
+    assert ran[-2:] == [("eager", "MainThread"), ("compiled", "torchphong compiler")]
     compiled.run_kernel("k", eager, fake, x)
-    assert ran[-1] == "eager"
+    assert ran[-1] == ("compiled", "MainThread")
+    compiled.run_kernel("k", eager, fake, x.clone().requires_grad_())
+    assert ran[-1] == ("eager", "MainThread")
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    for _ in range(5):
+        compiled.run_kernel("zero", eager, fake, x)
+    compiled.run_kernel("k", eager, fake, x)
+    compiled.wait_for_background()
+    assert [kind for kind, _ in ran[-6:]] == ["eager"] * 6
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    compiled.run_kernel("other", eager, fake, x)
+    assert ran[-1] == ("compiled", "MainThread")
 
     def broken(x):
         raise RuntimeError("no compiler")
 
     with pytest.warns(RuntimeWarning, match="no compiler"):
         assert compiled.run_kernel("third", eager, broken, x) is x
-    assert compiled.run_kernel("other", eager, fake, x) is x and ran[-1] == "eager"  # not tried again
+    assert compiled.run_kernel("other", eager, fake, x) is x and ran[-1][0] == "eager"  # not tried again
 
 
 def test_one_frame_in_many_chunks_runs_the_row_kernel_as_one_decision(calls, monkeypatch):
     """A frame whose candidates take many chunks runs the row kernel eagerly throughout by
-    default, however many frames come; with TORCHPHONG_COMPILE=1, compiled in every chunk."""
+    default (its chunks count towards compiling it in the background, which never runs in
+    the frame's thread); with TORCHPHONG_COMPILE=1, compiled in every chunk."""
     from torchphong import raster
 
     ran = []
-    monkeypatch.setattr(raster, "_compiled_row_keys", lambda *args: ran.append("compiled") or raster._row_keys(*args))
+    monkeypatch.setattr(raster, "_compiled_row_keys", lambda *args: ran.append(threading.current_thread().name)
+                        or raster._row_keys(*args))
     monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1 << 30)  # rows only
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 1)  # the first chunk starts it
+    only_rows = compiled.in_background  # the frame's other kernels are not this test's: not compiled
+    monkeypatch.setattr(compiled, "in_background", lambda key, *rest: key == ("kernel", "raster.rows")
+                        and only_rows(key, *rest))
     clip = torch.tensor([[-1.0, -1.0, 0.0, 1.0], [3.0, -1.0, 0.0, 1.0], [-1.0, 3.0, 0.0, 1.0]], dtype=torch.float64)
     size = 264  # the triangle covers the whole image
     options = dict(batch_size=1, height=size, width=size, near=torch.tensor([0.1]), far=torch.tensor([10.0]),
                    chunk_pixels=4 * size)
-    frames = [raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
-              for _ in range(2)]
-    assert ran == [] and bool(frames[0].mask.all())
+    chunks = -(-size // 4)
+    first = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    compiled.wait_for_background()
+    assert "MainThread" not in ran and bool(first.mask.all()) and ran == ["torchphong compiler"]
+    second = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    assert ran.count("MainThread") == chunks  # ready before it began: compiled in every chunk
+    ran.clear()
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
-    with pytest.warns(compiled.CompileNotice):
-        again = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
-    assert len(ran) == -(-size // 4) and torch.equal(frames[0].face_id, again.face_id)
+    monkeypatch.setattr(compiled, "_compiled_configurations", set())
+    again = raster.rasterize(clip, torch.ones(3), torch.tensor([[0, 1, 2]]), torch.tensor([0]), **options)
+    assert ran == ["MainThread"] * chunks
+    assert torch.equal(first.face_id, again.face_id) and torch.equal(first.face_id, second.face_id)
+
+
+def test_a_background_compilation_really_compiles_and_serves_every_size(monkeypatch):
+    """Inductor, in the compiler thread, on a 2 x 2 copy: calls of other sizes and lights then
+    run compiled, within compiled-vs-eager rounding of eager shading; a call in another grad
+    mode is another configuration, eager until it has its own compiled code."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
+    monkeypatch.setattr(compiled, "_compiled_configurations", set())
+    monkeypatch.setattr(compiled, "_announced", set())
+    monkeypatch.setattr(compiled, "_seen", {})
+    monkeypatch.setattr(compiled, "_background", {})
+    monkeypatch.setattr(compiled, "_compile_failure", None)
+    monkeypatch.delenv("TORCHPHONG_COMPILE", raising=False)
+    lights = tp.load_lights(EVERY_KIND)  # what test_compiled_shading_equals_eager compiles: inductor's cache serves it
+    with torch.no_grad():
+        with pytest.warns(compiled.CompileNotice):
+            tp.relight(_gbuffer(8), lights)
+        compiled.wait_for_background()
+        assert len(compiled._compiled_configurations) == 1
+        other = tp.load_lights([{**light, "color": 0.5} for light in EVERY_KIND])  # other values, same kinds
+        for size in (24, 37):
+            torch.testing.assert_close(tp.relight(_gbuffer(size), other), tp.relight(_gbuffer(size), other,
+                                                                                     compile=False),
+                                       rtol=1e-5, atol=1e-6)
+    with torch.inference_mode():
+        key = compiled.configuration(specialize(tp.PhongShading(lights), _gbuffer(8))[0], _gbuffer(8))
+        assert key not in compiled._compiled_configurations
+
+
+def test_a_process_that_exits_while_compiling_ends_cleanly(tmp_path):
+    """Exit during a background compilation: status 0 and nothing on stderr but the notice (a
+    compiler stopped by the interpreter's exit would abort the process)."""
+    script = ("import torchphong as tp\nfrom torchphong import compiled\ncompiled.BACKGROUND_MIN_WORK = 1\n"
+              "tp.relight(tp.sphere_gbuffer(height=16, width=16), tp.load_lights([{'type': 'point', "
+              "'position': [1, 2, 3], 'color': 1}]))\nprint('exiting')\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == "exiting"
+    assert "failed" not in done.stderr and "terminate" not in done.stderr, done.stderr

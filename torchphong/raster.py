@@ -33,7 +33,7 @@ differentiable: gradients reach vertex attributes through :func:`interpolate`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 
@@ -42,7 +42,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
-from .compiled import compile_lazily, kernel_compiles, run_compiled, run_kernel
+from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -270,6 +270,12 @@ def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: 
     depth = numerator / denominator
     bits = depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as their bits
     return torch.where(inside & (depth >= near) & (depth <= far), (bits << 32) | tri, NEVER)
+
+
+def _counted(name: str, eager: Callable, compiled: Callable, *args):
+    """``eager(*args)``, one call of kernel ``name`` towards compiling it in the background."""
+    count_kernel_call(name, compiled, args)
+    return eager(*args)
 
 
 def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_start: Tensor,
@@ -528,9 +534,11 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     item_chunk = before // chunk_pixels
     boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
                                                                 device=device)).tolist()
-    # Compiled or not for the whole call: a frame's chunks are not a loop over frames.
+    # Compiled or not for the whole call (the same keys either way); eager calls count
+    # towards compiling the kernel in the background.
     compiled = kernel_compiles("raster.rows")
-    row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else _row_keys
+    row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else \
+        partial(_counted, "raster.rows", _row_keys, _compiled_row_keys)
     for lo, hi in zip(boundaries[:-1], boundaries[1:]):
         if lo == hi:
             continue
