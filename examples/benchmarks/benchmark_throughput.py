@@ -6,8 +6,9 @@
 Frames are copies of the G-buffer that ``torchphong render --gbuffer`` writes for
 ``examples/scene.json`` at each size, lit by ``examples/demo_lights.json`` (four lights).
 Each job runs as a user runs it, ``python -m torchphong relight FOLDER ... --quiet`` in a
-fresh process; its start-up (the same command on one frame, timed in the same round) is
-taken off, so a job's frames/s is its streaming rate. The floor is the job's file work alone,
+fresh process; its frames/s is its streaming rate, from its outputs' times (written by an
+atomic rename as each is done): ``N - 1`` frames from the first output to the last, so
+neither the start-up nor a compilation before the first frame counts. The floor is the job's file work alone,
 in a plain loop: ``np.load`` of every array of a frame, then the write of an ``H x W x 3``
 image by the job's own encoder (``np.save``; kornia's PNG of 8-bit sRGB; OpenEXR half with
 ZIP compression). Within a round every configuration and the floor run one after another,
@@ -86,14 +87,15 @@ def floor_seconds(frames: Path, fmt: str, out: Path) -> float:
     return time.perf_counter() - start
 
 
-def job_seconds(frames: Path, fmt: str, options: list[str], out: Path) -> float:
-    """Wall time of ``torchphong relight`` on ``frames`` in a fresh process."""
+def job_rate(frames: Path, fmt: str, options: list[str], out: Path) -> float:
+    """Frames per second of ``torchphong relight`` on ``frames`` in a fresh process, between its
+    first output and its last."""
     shutil.rmtree(out, ignore_errors=True)
     command = [sys.executable, "-m", "torchphong", "relight", str(frames), "--lights", str(LIGHTS), "-o", str(out),
                "--format", fmt, "--quiet", *options]
-    start = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)
-    return time.perf_counter() - start
+    done = sorted(path.stat().st_mtime_ns for path in out.iterdir())
+    return (len(done) - 1) / ((done[-1] - done[0]) / 1e9)
 
 
 @contextlib.contextmanager
@@ -152,16 +154,14 @@ def main(argv: list[str] | None = None) -> None:
     print(f"$ python examples/benchmarks/benchmark_throughput.py {' '.join(argv if argv is not None else sys.argv[1:])}"
           .rstrip())
     print(f"torch {torch.__version__}; {args.frames} frames a job, lit by examples/demo_lights.json; frames/s, "
-          f"medians of {args.rounds} rounds, start-up taken off; ratios to the floor of the same round")
+          f"medians of {args.rounds} rounds, from each job's first output to its last; ratios to the floor of "
+          "the same round")
     loads = [False, True] if args.busy else [False]
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         for size in args.sizes:
             frames = make_frames(scratch / f"in{size}", size, args.frames)
-            one = scratch / f"one{size}"
-            one.mkdir()
-            shutil.copyfile(frames / "f0000.npz", one / "f0000.npz")
             for fmt in args.formats:
                 for busy in loads:
                     rates: dict[str, list[float]] = defaultdict(list)
@@ -169,9 +169,7 @@ def main(argv: list[str] | None = None) -> None:
                         with busy_core(busy):
                             rates["floor"].append(args.frames / floor_seconds(frames, fmt, scratch / "floor"))
                             for name in args.configs:
-                                whole = job_seconds(frames, fmt, CONFIGS[name], scratch / "out")
-                                start_up = job_seconds(one, fmt, CONFIGS[name], scratch / "out1")
-                                rates[name].append((args.frames - 1) / max(whole - start_up, 1e-9))
+                                rates[name].append(job_rate(frames, fmt, CONFIGS[name], scratch / "out"))
                     rows.append((size, fmt, busy, {name: statistics.median(r) for name, r in rates.items()}))
                     shutil.rmtree(scratch / "floor", ignore_errors=True)
             shutil.rmtree(frames)
