@@ -39,12 +39,15 @@ def _seed():
 
 
 @pytest.fixture(autouse=True)
-def _no_work_seen(monkeypatch):
-    """Each test starts with no work counted towards a background compilation (so that the
-    suite's many small renders, added up, start none)."""
+def _no_background_compilation(monkeypatch):
+    """No test starts a background compilation by the way (a loop of renders in an example
+    would, and the compiler would go on beside the tests that follow): each starts with no
+    work counted and thresholds out of reach; the tests of that rule set their own."""
     from torchphong import compiled
 
     monkeypatch.setattr(compiled, "_seen", {})
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1 << 62)
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 1 << 62)
 
 
 def random_lights_json(rng: np.random.Generator, *, kinds=("ambient", "point", "spot", "directional"), count=2):

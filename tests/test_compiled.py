@@ -90,8 +90,10 @@ def test_a_job_that_says_its_work_decides_once_by_all_of_it(calls, monkeypatch):
     assert calls == []
 
 
-def test_a_configuration_that_comes_back_stays_eager(calls):
-    """No surprise: a loop of calls too small to pay for a compilation never compiles."""
+def test_a_configuration_that_comes_back_stays_eager(calls, monkeypatch):
+    """No surprise: a loop of calls too small to pay for a compilation never compiles (at the
+    default threshold, which the suite otherwise puts out of reach)."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1 << 25)
     other = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "point", "position": [3, 2, 1],
                                                                      "color": 1}]
     for lights in (other, other[::-1], other):
