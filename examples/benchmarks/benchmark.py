@@ -79,7 +79,7 @@ RUNS: dict[str, Run] = {
         ["--quick", "--backend", "aot_eager", "--workers", "0"], ["training.png"]),
     "benchmark_textures": Run(
         "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
-        "same frame without textures, and peak memory; the same measured on revision ad85e6d, whose textures "
+        "same frame without textures, and peak memory; the same measured on an earlier revision, whose textures "
         "were float64 linear RGB copied and padded on every frame.",
         ["--repeats", "9", "--compare-with", "ad85e6d"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
     "benchmark_onnx": Run(
