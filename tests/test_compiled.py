@@ -254,7 +254,7 @@ def test_one_frame_in_many_chunks_runs_the_row_kernel_as_one_decision(calls, mon
     monkeypatch.setattr(raster, "TILED_MIN_PIXELS", 1 << 30)  # rows only
     monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 1)  # the first chunk starts it
     only_rows = compiled.in_background  # the frame's other kernels are not this test's: not compiled
-    monkeypatch.setattr(compiled, "in_background", lambda key, *rest: key == ("kernel", "raster.rows")
+    monkeypatch.setattr(compiled, "in_background", lambda key, *rest: key[:2] == ("kernel", "raster.rows")
                         and only_rows(key, *rest))
     clip = torch.tensor([[-1.0, -1.0, 0.0, 1.0], [3.0, -1.0, 0.0, 1.0], [-1.0, 3.0, 0.0, 1.0]], dtype=torch.float64)
     size = 264  # the triangle covers the whole image
@@ -310,3 +310,109 @@ def test_a_process_that_exits_while_compiling_ends_cleanly(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
     assert done.returncode == 0 and done.stdout.strip() == "exiting"
     assert "failed" not in done.stderr and "terminate" not in done.stderr, done.stderr
+
+
+def test_a_process_does_not_wait_at_exit_for_the_compilation_under_way(tmp_path):
+    """A program that ends while a background compilation runs ends without it: the
+    compilation is given up (one that never ends here), the compiler thread is gone before
+    the interpreter finalises, and the exit status is the program's."""
+    script = """
+import atexit, threading, time
+from torchphong import compiled
+atexit.register(lambda: print("compiler alive at the end:", compiled._compiler.is_alive()))  # runs last
+started = threading.Event()
+def forever():
+    started.set()
+    while True:
+        time.sleep(0.001)
+compiled.in_background(("test", "forever"), "a compilation that never ends", forever)
+started.wait()
+print("exiting")
+"""
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", script], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=600)  # a hang guard only: the verdict is below
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[:2] == ["exiting", "compiler alive at the end: False"]
+    assert "Traceback" not in done.stderr and "Exception" not in done.stderr, done.stderr
+
+
+def test_a_background_compilation_leaves_other_threads_calls_eager(calls):
+    """torch's compiling flag is one for the process: while torchphong compiles in its
+    background thread, a call in another thread still checks its data and takes the eager
+    path (here: bad face indices are the input error, a shared shininess is a number)."""
+    from torchphong._tracing import tracing
+    from torchphong.shading import known_shininess
+
+    compiling, release = threading.Event(), threading.Event()
+    seen_by_the_compiler = []
+
+    def hold_a_compile_session():
+        with torch.compiler._compile_session_context():  # what torch.compile sets while it compiles
+            seen_by_the_compiler.append(tracing())
+            compiling.set()
+            release.wait()
+
+    compiled.in_background(("test", "session"), "a held compile session", hold_a_compile_session)
+    compiling.wait()
+    try:
+        assert torch.compiler.is_compiling()  # the flag, as every thread reads it
+        assert not tracing()
+        assert known_shininess({"shininess": torch.full((4, 1), 20.0)}) == 20.0
+        with pytest.raises(tp.InputError, match="indices must be in"):
+            tp.mesh.Mesh(torch.zeros(3, 3), torch.tensor([[0, 1, 3]]))
+    finally:
+        release.set()
+        compiled.wait_for_background()
+    assert seen_by_the_compiler == [True]
+    assert not torch.compiler.is_compiling()
+
+
+def test_a_background_compilation_is_for_the_callers_threads(calls, monkeypatch):
+    """Compiled code is built for a number of torch threads (and recompiled, in the calling
+    thread, for another): a background compilation runs with the caller's count, and a
+    kernel compiled for one count runs eagerly, and is compiled again, for another."""
+    ran = []
+    before = torch.get_num_threads()
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 1)
+    x = torch.zeros(3)
+    try:
+        torch.set_num_threads(1)
+        compiled.run_kernel("k", lambda x: x, lambda x: ran.append(torch.get_num_threads()) or x, x)
+        compiled.wait_for_background()
+        assert ran == [1]  # not the new thread's own default
+        assert compiled.kernel_compiles("k")
+        torch.set_num_threads(2)
+        assert not compiled.kernel_compiles("k")
+        compiled.run_kernel("k", lambda x: x, lambda x: ran.append(torch.get_num_threads()) or x, x)
+        compiled.wait_for_background()
+        assert ran == [1, 2] and compiled.kernel_compiles("k")
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("layout", ["channels last", "broadcast along a row"])
+def test_a_background_compilation_serves_frames_laid_out_as_its_own_without_recompiling(calls, monkeypatch, layout):
+    """Compiled code is specialised to its inputs' layout: the 2 x 2 example a stage is
+    compiled on, and every compiled call, get dense fields, so calls on a frame laid out
+    otherwise (as the renderer may hand one over) run compiled without a compilation of
+    their own."""
+    frame = _gbuffer(16)
+    if layout == "channels last":
+        frame = frame.replace(**{name: getattr(frame, name).permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+                                 for name in ("position", "normal")})
+    else:
+        frame = frame.replace(kd=frame.kd[:, :, :, :1].expand_as(frame.kd))
+    lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
+    monkeypatch.setattr(compiled, "_compiled_shade", compiled.compile_lazily(compiled._shade, fullgraph=True,
+                                                                             dynamic=True))  # really compiled
+    with torch.inference_mode():
+        stage = tp.PhongShading(lights)
+        eager = stage(frame)
+        with pytest.warns(compiled.CompileNotice):
+            compiled.run_stage(stage, frame, eager=lambda: stage(frame))
+        compiled.wait_for_background()
+        with torch._dynamo.config.patch(error_on_recompile=True):
+            fast = compiled.run_stage(stage, frame, eager=lambda: pytest.fail("ran eagerly"))
+        assert compiled._compiled_configurations == {compiled.configuration(stage, frame)}
+    torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)

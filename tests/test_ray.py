@@ -89,24 +89,38 @@ def test_a_failed_check_on_the_driver_writes_nothing(local_ray, frames):
     assert not (root / "out").exists()
 
 
-def test_each_task_shades_on_one_thread(frames, monkeypatch):
-    """Ray runs one task per CPU, so a task's shading uses one thread (called here directly)."""
+def test_each_task_shades_on_one_thread_and_writes_its_own_frames(frames, monkeypatch):
+    """Ray runs one task per CPU, so a task's shading uses one thread (called here directly);
+    a task reads its block's frames itself and hands back one small row per frame."""
     import torch
 
-    from torchphong.ray_relight import _Read, _ShadeAndWrite
+    from torchphong.ray_relight import _RelightBlock
     from torchphong.relight_job import FrameFiles, RelightJob, Shader
 
     root, folder = frames
     shader = Shader([tp.load_lights([{"type": "ambient", "color": 0.1}])], {}, "cpu", torch.float32, False, 1 << 16)
-    job = RelightJob.plan([folder / "f0.npz"], shader, root / "out", fmt="npy", batch_size=1, overwrite=False,
-                          mapping=None)
+    job = RelightJob.plan([folder / "f0.npz", folder / "f2.npz", folder / "broken.npz"], shader, root / "out",
+                          fmt="npy", batch_size=1, overwrite=False, mapping=None)
     threads = []
-    monkeypatch.setattr(shader, "write", lambda *args: threads.append(torch.get_num_threads()) or 1)
-    row = _Read(FrameFiles(job.pending))({"index": 0})
+    monkeypatch.setattr(shader, "write", lambda frames, *args: threads.append(torch.get_num_threads()) or len(frames))
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        result = _ShadeAndWrite(job.pending, shader, job.wanted)({k: np.array([v], dtype=object) for k, v in row.items()})
+        result = _RelightBlock(FrameFiles(job.pending), shader, job.wanted, 2)({"id": np.arange(len(job.pending))})
     finally:
         torch.set_num_threads(before)
-    assert threads == [1] and result["written"].tolist() == [1]
+    assert threads == [1]  # f0 and f2 (one size) in one batch of 2, on one thread
+    assert result["written"].tolist() == [2, 0] and result["index"].tolist() == [0, 1]
+    assert result["error"].tolist() == ["", ""]
+    assert len(job.summary.failed) == 1  # broken.npz: found by the plan on the driver, never sent to a task
+
+
+@pytest.mark.parametrize("cpus", [1, 2, 16])
+@pytest.mark.parametrize("frames", [1, 3, 31, 32, 33, 1000, 100_000])
+def test_blocks_keep_every_cpu_busy_and_each_task_short(frames, cpus):
+    from torchphong.ray_relight import MAX_FRAMES_PER_TASK, TASKS_PER_CPU, task_count
+
+    tasks = task_count(frames, cpus)
+    assert 1 <= tasks <= frames
+    assert tasks >= min(frames, TASKS_PER_CPU * cpus)  # a CPU that ends early takes another task
+    assert -(-frames // tasks) <= MAX_FRAMES_PER_TASK  # the largest block

@@ -14,9 +14,9 @@ compiles unless
   outputs are the same bytes however it is split or resumed; or
 - calls keep coming: in a loop of calls that say nothing of what is coming (``tp.relight``,
   ``tp.render``), a configuration of the shading stage that has shaded
-  :data:`BACKGROUND_MIN_WORK` pixel-lights, or a rasterizer kernel whose inputs have held
-  :data:`BACKGROUND_MIN_ELEMENTS`, is compiled in a background thread while the calls
-  go on eagerly, and calls run compiled once it is ready: no call waits for a compiler;
+  :data:`BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
+  have held :data:`BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
+  while the calls go on eagerly, and calls run compiled once it is ready: no call waits for a compiler;
 
 and never when gradients are wanted (a training pipeline compiles its own graph, through
 which torchphong traces: see the training page of the docs), nor with
@@ -24,7 +24,8 @@ which torchphong traces: see the training page of the docs), nor with
 Each first compilation says so, once, with a :class:`CompileNotice` warning, before it
 starts. A compiler that fails (no C++ compiler, say) warns once and everything runs
 eagerly from then on. Compiled code is shared by every stage of the same configuration
-(light kinds and counts, convention, fields read, dtype, device): light *values* are
+(light kinds and counts, convention, fields read, dtype, device, and the calling thread's
+grad mode and torch thread count, which compiled code is built for): light *values* are
 inputs, so new lights or variants recompile nothing, and shapes are dynamic. Compiled and
 eager shading agree to rounding (docs/numerics.md); the rasterizer's kernels agree bitwise.
 """
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import ctypes
 import functools
 import os
 import queue
@@ -44,6 +46,7 @@ from collections.abc import Callable, Iterator
 import torch
 from torch import Tensor
 
+from . import _tracing
 from ._checks import InputError
 from ._numerics import gradients_needed
 from .gbuffer import GBuffer
@@ -56,9 +59,10 @@ COMPILE_MIN_WORK = 1 << 28
 #: nothing of what is coming, before it is compiled in the background: about 32 calls of
 #: 512x512 with 4 lights, a second or two of eager work.
 BACKGROUND_MIN_WORK = 1 << 25
-#: Elements that one rasterizer kernel's inputs have held, over its calls, before it is
-#: compiled in the background: about 80 frames of a 20k-face mesh at 512x512.
-BACKGROUND_MIN_ELEMENTS = 1 << 24
+#: Elements that the rasterizer's kernels' inputs have held, over their calls, before they
+#: are compiled in the background (and the shading stages called from then on): about 22
+#: frames of a 20k-face mesh at 512x512, a few seconds of eager work.
+BACKGROUND_MIN_ELEMENTS = 1 << 26
 #: Distinct configurations compiled per process (dynamo's cache entries for the stage).
 MAX_CONFIGURATIONS = 64
 
@@ -107,19 +111,20 @@ _compiled_shade = compile_lazily(_shade, fullgraph=True, dynamic=True)
 
 def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
     """What compiled code depends on (not the values): the stage's settings and light
-    structure, the G-buffer's fields, dtypes and device, and the grad mode of the call
-    (compiled code is specialised to it)."""
+    structure, the G-buffer's fields, dtypes and devices, and the calling thread's state
+    (compiled code is specialised to them; every compiled call's fields are :func:`dense`)."""
     lights = tuple((name, tuple(buffer is None for buffer in group._buffers.values()), group.count)
                    for name, group in stage.lights.named_children())
     fields = tuple((name, value.dtype, value.device.type) for name, value in vars(gbuffer).items()
                    if isinstance(value, Tensor))
     settings = tuple(value for value in vars(stage).values() if isinstance(value, (str, bool, float, tuple)))
-    return type(stage).__name__, settings, lights, fields, _grad_mode()
+    return type(stage).__name__, settings, lights, fields, _thread_state()
 
 
-def _grad_mode() -> tuple[bool, bool]:
-    """``(inference mode, grad mode)`` of this thread, as compiled code is specialised to them."""
-    return torch.is_inference_mode_enabled(), torch.is_grad_enabled()
+def _thread_state() -> tuple[bool, bool, int]:
+    """``(inference mode, grad mode, torch's threads)`` of this thread, as compiled code is
+    specialised to them (inductor's loops are built for a number of threads)."""
+    return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), torch.get_num_threads()
 
 
 def light_count(stage: torch.nn.Module) -> int:
@@ -148,22 +153,44 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
     if work is not None:  # a job that says how much is coming decides once, by all of it
         return work >= COMPILE_MIN_WORK
     _seen[key] = _seen.get(key, 0) + gbuffer.mask.numel() * max(1, light_count(stage))
-    if _seen[key] >= BACKGROUND_MIN_WORK:
+    if _seen[key] >= BACKGROUND_MIN_WORK or _seen.get(_KERNELS, 0) >= BACKGROUND_MIN_ELEMENTS:  # a render's: with its kernels
         example = small_example(gbuffer)
         in_background(key, "the shading stage for this configuration", lambda: _shade_compiled(stage, example))
     return False
 
 
 def small_example(gbuffer: GBuffer) -> GBuffer:
-    """A copy of at most 2 x 2 pixels of ``gbuffer`` (each field's top-left corner), to compile
-    on without holding its pixels: compiled shapes are dynamic, and 2 is the smallest size
-    that torch.compile does not specialise. Each copy is an inference tensor where its field
-    is one (compiled code is specialised to that too)."""
-    def corner(name: str, value: Tensor) -> Tensor:
-        with torch.inference_mode(value.is_inference()):
-            return value.clone() if name == "eye" else value[:, :, :2, :2].clone()
+    """A copy of at most 2 x 2 pixels of ``gbuffer`` (each field's top-left corner, laid out
+    as every compiled call's fields are: :func:`dense`), to compile on without holding its
+    pixels: compiled shapes are dynamic, and 2 is the smallest size that torch.compile does
+    not specialise."""
+    return gbuffer.replace(**{name: _dense_copy(value if name == "eye" else value[:, :, :2, :2])
+                              for name, value in gbuffer.fields().items()})
 
-    return gbuffer.replace(**{name: corner(name, value) for name, value in gbuffer.fields().items()})
+
+def dense(gbuffer: GBuffer) -> GBuffer:
+    """``gbuffer`` with every field laid out densely, in order: a copy of each field whose
+    strides are not those of a new contiguous tensor (a broadcast or permuted view, or a
+    slice, even along an axis of size 1). Compiled code is specialised to its inputs'
+    strides, so every compiled call gets these, and no layout recompiles it in the caller's
+    thread."""
+    return gbuffer.replace(**{name: _dense_copy(value) for name, value in gbuffer.fields().items()
+                              if value.stride() != _contiguous_strides(value.shape)})
+
+
+def _contiguous_strides(shape: torch.Size) -> tuple[int, ...]:
+    strides, step = [], 1
+    for size in reversed(shape):
+        strides.append(step)
+        step *= size
+    return tuple(reversed(strides))
+
+
+def _dense_copy(value: Tensor) -> Tensor:
+    """A contiguous copy of ``value``, an inference tensor where ``value`` is one (compiled
+    code is specialised to that too)."""
+    with torch.inference_mode(value.is_inference()):
+        return value.clone(memory_format=torch.contiguous_format)
 
 
 def in_background(key: tuple, what: str, compile_once: Callable[[], object]) -> None:
@@ -174,41 +201,54 @@ def in_background(key: tuple, what: str, compile_once: Callable[[], object]) -> 
     global _compiler
     if key in _background or _compile_failure is not None:
         return
-    _notice(what, ("kernels",) if key[0] == "kernel" else key)
+    _notice(what, _KERNELS if key[0] == "kernel" else key)
     _background[key] = what
-    _queue.put((key, what, compile_once, _grad_mode()))  # a thread starts in neither mode: the caller's
+    _queue.put((key, what, compile_once, _thread_state()))  # a new thread has neither the modes nor the threads
     if _compiler is None:
         _compiler = threading.Thread(target=_compile_queued, name="torchphong compiler", daemon=True)
         _compiler.start()
         atexit.register(_finish_at_exit)
 
 
+class _Abandoned(BaseException):
+    """Raised in the compiler thread at exit: the compilation under way is given up."""
+
+
 def _finish_at_exit() -> None:
-    """At exit: the queued compilations are dropped, and the one under way is let finish (a
-    compiler stopped half-way by the interpreter's exit aborts the process)."""
+    """At exit: the queued compilations are dropped, and the one under way is given up where
+    it next runs Python (a compiler left running as the interpreter ends aborts the process,
+    and a program should not wait for a compilation it will never use): :class:`_Abandoned`
+    is raised in the compiler thread until it ends."""
     global _closing
     _closing = True
     _queue.put(None)
-    if _compiler is not None:
-        _compiler.join()
+    while _compiler is not None and _compiler.is_alive():
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(_compiler.ident), ctypes.py_object(_Abandoned))
+        _compiler.join(0.05)
 
 
 def _compile_queued() -> None:
-    while True:
-        job = _queue.get()
-        if job is None:
-            return
-        key, what, compile_once, (inference, grad) = job
-        try:
-            if _compile_failure is None and not _closing:
-                with torch.inference_mode(inference), torch.set_grad_enabled(grad), _short_gil_turns():
-                    compile_once()
-                _compiled_configurations.add(key)
-        except Exception as error:  # noqa: BLE001 - any compiler failure: eager from now on, loudly
-            if not _closing:  # at exit the compiler's own thread pools refuse work: no failure to report
-                _failed(what, error)
-        finally:
-            _queue.task_done()
+    try:
+        while (job := _queue.get()) is not None:
+            _compile_one(*job)
+    except _Abandoned:
+        pass
+
+
+def _compile_one(key: tuple, what: str, compile_once: Callable[[], object], state: tuple[bool, bool, int]) -> None:
+    inference, grad, threads = state
+    try:
+        if _compile_failure is None and not _closing:
+            torch.set_num_threads(threads)  # this thread's own setting (OpenMP's is per thread)
+            with torch.inference_mode(inference), torch.set_grad_enabled(grad), _short_gil_turns(), \
+                    _tracing_in_this_thread():
+                compile_once()
+            _compiled_configurations.add(key)
+    except Exception as error:  # noqa: BLE001 - any compiler failure: eager from now on, loudly
+        if not _closing:  # at exit the compiler's own thread pools refuse work: no failure to report
+            _failed(what, error)
+    finally:
+        _queue.task_done()
 
 
 _queue: queue.Queue = queue.Queue()
@@ -226,27 +266,28 @@ def wait_for_background() -> None:
 #: compiler is Python, and each of an eager frame's operations waits for it to hand back
 #: the interpreter lock (up to the interval, 5 ms by default) before it can go on.
 COMPILING_SWITCH_INTERVAL = 1e-4
-_compiling = 0
 
 
 @contextlib.contextmanager
 def _short_gil_turns() -> Iterator[None]:
-    """Within (in a background compilation), threads take the interpreter lock in turns of
-    :data:`COMPILING_SWITCH_INTERVAL`; the interval is restored when the last one ends."""
-    global _compiling, _switch_interval
-    if _compiling == 0:
-        _switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(COMPILING_SWITCH_INTERVAL)
-    _compiling += 1
+    """Within (a background compilation: one at a time, in the compiler thread), threads take
+    the interpreter lock in turns of :data:`COMPILING_SWITCH_INTERVAL`."""
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(COMPILING_SWITCH_INTERVAL)
     try:
         yield
     finally:
-        _compiling -= 1
-        if _compiling == 0:
-            sys.setswitchinterval(_switch_interval)
+        sys.setswitchinterval(interval)
 
 
-_switch_interval = sys.getswitchinterval()
+@contextlib.contextmanager
+def _tracing_in_this_thread() -> Iterator[None]:
+    """Within, torch's compiling flag counts for this thread only (:mod:`torchphong._tracing`)."""
+    _tracing.background_compiler = threading.get_ident()
+    try:
+        yield
+    finally:
+        _tracing.background_compiler = None
 
 
 def _failed(what: str, error: Exception) -> None:
@@ -264,21 +305,31 @@ def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
     not failed."""
     setting = _setting()
     return setting != "0" and _compile_failure is None and (
-        setting == "1" or ("kernel", name) in _compiled_configurations) and not gradients_needed(
+        setting == "1" or _kernel_key(name) in _compiled_configurations) and not gradients_needed(
         arg for arg in args if isinstance(arg, Tensor))
 
 
 def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
-    """One eager call of kernel ``name``, towards compiling it (``compiled(*args)``) in the
-    background once its inputs have held :data:`BACKGROUND_MIN_ELEMENTS` (not with
-    ``TORCHPHONG_COMPILE=0``, nor for calls that need gradients)."""
-    key = ("kernel", name)
+    """One eager call of kernel ``name``, towards compiling the renderer's kernels in the
+    background: once all of them together have been given :data:`BACKGROUND_MIN_ELEMENTS`,
+    each is compiled (``compiled(*args)``, queued in the order they are called) from its next
+    call on, so a frame's kernels are ready about together. Not with ``TORCHPHONG_COMPILE=0``,
+    nor for calls that need gradients (which do not count)."""
     tensors = [arg for arg in args if isinstance(arg, Tensor)]
     if _setting() == "0" or gradients_needed(tensors):
         return
-    _seen[key] = _seen.get(key, 0) + sum(t.numel() for t in tensors)
-    if _seen[key] >= BACKGROUND_MIN_ELEMENTS:
-        in_background(key, "the renderer's kernels", lambda: compiled(*args))  # announced once for all
+    _seen[_KERNELS] = _seen.get(_KERNELS, 0) + sum(t.numel() for t in tensors)
+    if _seen[_KERNELS] >= BACKGROUND_MIN_ELEMENTS:
+        in_background(_kernel_key(name), "the renderer's kernels", lambda: compiled(*args))  # announced once for all
+
+
+#: The key under which :data:`_seen` counts every kernel's calls.
+_KERNELS = ("kernels",)
+
+
+def _kernel_key(name: str) -> tuple:
+    """What kernel ``name``'s compiled code depends on: the kernel, and the thread state."""
+    return "kernel", name, *_thread_state()
 
 
 def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
@@ -286,13 +337,13 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
     (the same values) if compiling fails: then with one warning, and never compiled again."""
     if _compile_failure is not None:
         return eager(*args)
-    _notice("the renderer's kernels", ("kernels",))
+    _notice("the renderer's kernels", _KERNELS)
     try:
         result = compiled(*args)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly
         _failed(name, error)
         return eager(*args)
-    _compiled_configurations.add(("kernel", name))
+    _compiled_configurations.add(_kernel_key(name))
     return result
 
 
@@ -338,4 +389,4 @@ def _shade_compiled(stage: torch.nn.Module, gbuffer: GBuffer) -> Tensor:
     import torch._dynamo  # only here: compiling is what needs it
 
     with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS):
-        return _compiled_shade(stage, gbuffer)
+        return _compiled_shade(stage, dense(gbuffer))

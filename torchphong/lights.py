@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_batch, check_same_lights
 from ._numerics import one_minus_cosine, power_of_cosine, reciprocal, step, unit, unit_and_length
+from ._tracing import tracing
 from .vectors import Vectors
 
 #: ``[a, b, c]`` of ``1 / (a + b d + c d^2)`` when a light does not say: the inverse-square
@@ -436,7 +437,7 @@ class Lights(nn.Module):
         self.directional = directional
         self.point = point
         self.spot = spot
-        if not torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
+        if not tracing():  # traced sizes are symbolic; the tracer checks them
             shapes = {}
             for kind in KINDS:
                 group = getattr(self, kind)

@@ -20,6 +20,7 @@ from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import unit_field
+from ._tracing import tracing
 from .raster import face_corners
 from .limits import check_limit
 from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials, resolver
@@ -95,7 +96,7 @@ class Mesh:
         if not isinstance(faces, Tensor) or faces.is_floating_point() or faces.ndim != 2 or faces.shape[1] != 3:
             raise InputError(f"Mesh.faces must be an integer tensor of shape (F, 3), got "
                              f"{getattr(faces, 'shape', type(faces).__name__)}")
-        if len(faces) and not torch.compiler.is_compiling() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
+        if len(faces) and not tracing() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
             raise InputError(f"Mesh.faces: indices must be in [0, {len(vertices)}) for {len(vertices)} vertices")
         if self.vertex_normals is None:
             object.__setattr__(self, "vertex_normals", average_vertex_normals(vertices, faces.long()))

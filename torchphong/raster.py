@@ -42,6 +42,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
+from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
@@ -214,7 +215,7 @@ def _plane_columns(planes: Tensor, tri: Tensor) -> Tensor:
     contiguous columns, so eagerly the columns are gathered as such, by ``torch.gather``
     (1.6-3x faster than ``index_select`` along the columns' axis, measured).
     """
-    if torch.compiler.is_compiling():
+    if tracing():
         return planes.index_select(0, tri).t()
     return torch.gather(planes.t(), 1, tri.expand(planes.shape[1], -1))
 
@@ -679,7 +680,7 @@ def rasterize(
     dtype = verts_clip.dtype if dtype is None else dtype
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
-    if not torch.compiler.is_compiling():
+    if not tracing():
         settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
@@ -766,7 +767,7 @@ def _interpolate_every_pixel(values: Tensor, faces: Tensor, fragments: Fragments
     batch, _, height, width = bary.shape
     corner = [values.index_select(0, corners[:, i]).view(batch, height, width, -1).permute(0, 3, 1, 2) for i in range(3)]
     total = bary[:, 0:1] * corner[0] + bary[:, 1:2] * corner[1] + bary[:, 2:3] * corner[2]
-    return torch.where(hit, total, 0.0)
+    return torch.where(hit, total, 0.0).contiguous()  # laid out as the eager kernel's (the stage is specialised to it)
 
 
 _compiled_interpolate = compile_lazily(_interpolate_every_pixel, dynamic=True)

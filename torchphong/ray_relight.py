@@ -2,18 +2,21 @@
 
 The same job as :func:`~torchphong.relight_job.run_relight`, planned and checked the same
 way on the driver (nothing is written when a check fails; outputs that exist are skipped,
-so a stopped job resumes), then run as a Ray Data pipeline::
+so a stopped job resumes), then run as a Ray Data pipeline of one stage::
 
-    from_items(pending frames) -> map(read the G-buffer file) -> map_batches(shade and write the images)
+    range(pending frames, blocks) -> map_batches(read, shade and write a block's frames)
 
-Reading and shading run as Ray tasks on whatever cluster ``ray.init`` connects to (a local
-one when none is running). Every worker must see the input and output folders at the same
-paths (a shared file system); the lights, random spec and options travel with the tasks.
-Damaged frames are reported in the summary, as in a single-process run.
+Each task reads its frames' files, shades them and writes their images itself, and hands
+Ray back one small row per frame (images written, or why it was skipped): no G-buffer
+travels through Ray's object store. Tasks run on whatever cluster ``ray.init`` connects to
+(a local one when none is running). Every worker must see the input and output folders at
+the same paths (a shared file system); the lights, random spec and options travel with the
+tasks. Damaged frames are reported in the summary, as in a single-process run.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,7 +30,15 @@ from .exr_gbuffer import ChannelMapping
 from .lights import Lights
 from .random_lights import RandomLights
 from .relight import DEFAULT_TILE_PIXELS
-from .relight_job import Frame, FrameFiles, RelightJob, Shader, Summary
+from .relight_job import Frame, FrameFiles, RelightJob, Shader, Summary, batches
+
+#: The most frames one task relights: a task is one Ray scheduling step (tens of
+#: milliseconds of overhead against ~0.1 s a frame), and a task that fails or is stopped
+#: repeats at most this many frames.
+MAX_FRAMES_PER_TASK = 32
+#: Tasks per CPU of the cluster at least (when there are frames enough): a CPU that ends
+#: its task early takes another, so no CPU waits for the slowest.
+TASKS_PER_CPU = 2
 
 
 def _ray():
@@ -39,38 +50,37 @@ def _ray():
     return ray
 
 
-class _Read:
-    """Row ``{"index": i}`` -> the frame's G-buffer (pickled) or why it could not be read."""
-
-    def __init__(self, files: FrameFiles) -> None:
-        self.files = files
-
-    def __call__(self, row: dict[str, Any]) -> dict[str, Any]:
-        index, gbuffer = self.files[int(row["index"])]
-        damaged = isinstance(gbuffer, str)
-        return {"index": index, "gbuffer": None if damaged else gbuffer, "error": gbuffer if damaged else ""}
+def task_count(frames: int, cpus: int) -> int:
+    """How many tasks relight ``frames`` pending frames on a cluster of ``cpus`` CPUs:
+    :data:`TASKS_PER_CPU` per CPU, more where a task would hold over
+    :data:`MAX_FRAMES_PER_TASK` frames, and never more than the frames."""
+    return min(frames, max(TASKS_PER_CPU * max(cpus, 1), math.ceil(frames / MAX_FRAMES_PER_TASK)))
 
 
-class _ShadeAndWrite:
-    """A batch of read frames -> their images written; one row per frame: how many, or the error."""
+class _RelightBlock:
+    """A block of pending frames (``{"id": indices}``) -> each read, shaded in batches of
+    ``batch_size`` frames of one size, and written; one row per frame: the images written
+    (a batch's total, on its first frame) and why the frame was skipped ("" if it was not)."""
 
-    def __init__(self, frames: Sequence[Frame], shader: Shader, wanted: set[Path]) -> None:
-        self.frames, self.shader, self.wanted = frames, shader, wanted
+    def __init__(self, files: FrameFiles, shader: Shader, wanted: set[Path], batch_size: int) -> None:
+        self.files, self.shader, self.wanted, self.batch_size = files, shader, wanted, batch_size
 
-    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def __call__(self, block: dict[str, np.ndarray]) -> dict[str, Any]:
         torch.set_num_threads(1)  # one task per CPU (in a Ray worker): Ray schedules the parallelism
-        indices = [int(i) for i in batch["index"]]
-        written = dict.fromkeys(indices, 0)
-        by_size: dict[tuple[int, int], list[int]] = {}
-        for i, error in zip(indices, batch["error"]):
-            if not error:
-                by_size.setdefault(self.frames[i].size, []).append(i)
-        gbuffers = dict(zip(indices, batch["gbuffer"]))
-        for group in by_size.values():
-            count = self.shader.write([self.frames[i] for i in group], [gbuffers[i] for i in group], self.wanted)
-            written[group[0]] = count  # the batch's total, on its first frame
+        indices = [int(i) for i in block["id"]]
+        written, errors = dict.fromkeys(indices, 0), dict.fromkeys(indices, "")
+        frames: list[Frame] = [self.files.frames[i] for i in indices]
+        for group in batches(frames, self.batch_size):
+            read = [self.files[indices[j]] for j in group]
+            for index, failure in read:
+                if isinstance(failure, str):
+                    errors[index] = failure
+            good = [(index, gbuffer) for index, gbuffer in read if not isinstance(gbuffer, str)]
+            if good:
+                written[good[0][0]] = self.shader.write([self.files.frames[i] for i, _ in good],
+                                                        [gbuffer for _, gbuffer in good], self.wanted)
         return {"index": np.array(indices), "written": np.array([written[i] for i in indices]),
-                "error": np.array(list(batch["error"]), dtype=object)}
+                "error": np.array([errors[i] for i in indices], dtype=object)}
 
 
 def run_relight_on_ray(
@@ -94,8 +104,9 @@ def run_relight_on_ray(
 
     Uses the Ray this process has initialised, else connects to ``address`` (as
     ``ray.init(address=...)`` takes it, e.g. ``"auto"`` or ``"ray://head:10001"``), else
-    starts a local one. Shading is eager on the CPU in each task (``compile=False``: short tasks
-    do not pay back a compilation).
+    starts a local one. The pending frames are split into :func:`task_count` blocks, one
+    task each. Shading is eager on the CPU in each task (``compile=False``: short tasks do
+    not pay back a compilation).
 
     Raises:
         InputError: a bad input, format or option; raised before any file is written.
@@ -109,10 +120,10 @@ def run_relight_on_ray(
         return job.summary
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    rows = (ray.data.from_items([{"index": i} for i in range(len(job.pending))])
-            .map(_Read(FrameFiles(job.pending, mapping, shader.fields())))
-            .map_batches(_ShadeAndWrite(job.pending, shader, job.wanted), batch_size=batch_size,
-                         batch_format="numpy")
+    blocks = task_count(len(job.pending), int(ray.cluster_resources().get("CPU", 1)))
+    task = _RelightBlock(FrameFiles(job.pending, mapping, shader.fields()), shader, job.wanted, batch_size)
+    rows = (ray.data.range(len(job.pending), override_num_blocks=blocks)
+            .map_batches(task, batch_size=None, batch_format="numpy")
             .take_all())
     for row in rows:
         if row["error"]:

@@ -27,6 +27,7 @@ from torch import Tensor
 from ._checks import InputError, check_choice, check_vectors
 from ._numerics import (compute_dtype, gradients_needed, is_exporting, one_minus_cosine, step, unit, unit_and_length,
                         unit_direction)
+from ._tracing import tracing
 from .lights import DirectionalLights, LightGroup, Lights, per_point, vector_per_point
 from .materials import PhongMaterial
 from .specular_power import SPECULAR_POWERS
@@ -96,7 +97,7 @@ def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
     """
     if not weights:
         return None
-    if len(weights) == 1 or (torch.compiler.is_compiling() and not is_exporting()):
+    if len(weights) == 1 or (tracing() and not is_exporting()):
         total = None
         for weight, colour in zip(weights, colours):
             total = _add(total, per_point(colour, weight) * weight)

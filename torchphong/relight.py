@@ -16,6 +16,7 @@ from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import step
+from ._tracing import tracing
 from .compiled import run_stage
 from .gbuffer import GBuffer
 from .lights import Lights
@@ -123,7 +124,7 @@ def relight(
     check_lights_fit(lights, gbuffer)  # before specialize reads the data
     shading = PhongShading(lights, convention=convention, two_sided=two_sided, background=background,
                            specular_power=specular_power).to(gbuffer.mask.device)
-    if torch.compiler.is_compiling():  # inside a user's compiled function: no looks at the data
+    if tracing():  # inside a user's compiled function: no looks at the data
         return shading(gbuffer)
     shading, gbuffer = specialize(shading, gbuffer)
     return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))

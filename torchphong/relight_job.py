@@ -112,7 +112,7 @@ def check_outdir(outdir: Path, frames: Sequence[Frame]) -> None:
         check_name_fits(longest, existing, "-o")
 
 
-def _batches(frames: list[Frame], batch_size: int) -> list[list[int]]:
+def batches(frames: list[Frame], batch_size: int) -> list[list[int]]:
     """Indices of consecutive groups of at most ``batch_size`` frames of one image size."""
     by_size: dict[tuple[int, int], list[int]] = {}
     for index, frame in enumerate(frames):
@@ -304,7 +304,7 @@ def run_relight(
     job = RelightJob.plan(inputs, shader, outdir, fmt=fmt, batch_size=batch_size, overwrite=overwrite,
                           mapping=mapping)
     pending, summary = job.pending, job.summary
-    loader = DataLoader(FrameFiles(pending, mapping, shader.fields()), batch_sampler=_batches(pending, batch_size),
+    loader = DataLoader(FrameFiles(pending, mapping, shader.fields()), batch_sampler=batches(pending, batch_size),
                         num_workers=workers, collate_fn=_as_list, worker_init_fn=_end_with_parent)
     with torch_threads(job_threads(workers, threads) if pending else torch.get_num_threads()), \
             tqdm(total=len(job.wanted), unit="image", disable=not progress, desc="relight") as bar:

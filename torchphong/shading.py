@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from ._checks import InputError, check_choice
 from ._numerics import gradients_needed, is_exporting
+from ._tracing import tracing
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import PhongMaterial
@@ -85,7 +86,7 @@ def _over_background_exported(rgb: Tensor, mask: Tensor, background: Tensor | No
 
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
     """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
-    if torch.compiler.is_compiling():  # traced sizes are symbolic; the tracer checks them
+    if tracing():  # traced sizes are symbolic; the tracer checks them
         return
     device, batch = gbuffer.mask.device, gbuffer.mask.shape[0]
     for name, value in list(lights.named_buffers()) + list(lights.named_parameters()):
@@ -270,7 +271,7 @@ def known_shininess(values: dict[str, Tensor]) -> float | None:
     """The shininess every mesh element of ``values`` (``name: (N, C)``) shares, as a number,
     or None (also when it is being learned, or while compiling)."""
     shininess = values.get("shininess")
-    if shininess is None or shininess.requires_grad or torch.compiler.is_compiling():
+    if shininess is None or shininess.requires_grad or tracing():
         return None
     return shared_shininess(shininess, 1.0)
 

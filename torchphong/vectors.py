@@ -19,11 +19,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._tracing import tracing
+
 
 def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
     """``torch.broadcast_shapes``, without its first eager call's import of sympy (~1 s of
     a one-frame render): numpy's rule eagerly, torch's while tracing (symbolic sizes)."""
-    if torch.compiler.is_compiling():
+    if tracing():
         return torch.broadcast_shapes(*shapes)
     return torch.Size(np.broadcast_shapes(*(tuple(shape) for shape in shapes)))
 

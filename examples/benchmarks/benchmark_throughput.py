@@ -42,9 +42,9 @@ from torchphong.relight_job import run_relight
 ROOT = Path(__file__).resolve().parents[2]
 LIGHTS = ROOT / "examples" / "demo_lights.json"
 #: name: the options a job of that configuration adds to the default command.
-CONFIGS = {"default": [], "workers1": ["--workers", "1"], "workers2": ["--workers", "2"],
+CONFIGS = {"default": [], "workers1": ["--workers", "1"], "workers2": ["--workers", "2"], "ray": ["--ray"],
            "threads1": ["--threads", "1"], "compile": ["--compile"]}
-LABELS = {"default": "default", "workers1": "`--workers 1`", "workers2": "`--workers 2`",
+LABELS = {"default": "default", "workers1": "`--workers 1`", "workers2": "`--workers 2`", "ray": "`--ray` (local)",
           "threads1": "`--threads 1`", "compile": "`--compile`"}
 
 
