@@ -309,7 +309,7 @@ def test_compiled_kernels_give_the_same_fragments(monkeypatch):
         results[setting] = rasterize_meshes(meshes, camera, 40, 52, chunk_pixels=700)
     eager, compiled = results["0"], results["1"]
     assert ({("kernel", f"raster.{name}") for name in ("screen", "triangles", "spans", "rows", "tiles", "winners")}
-            <= policy._compiled_configurations)
+            <= {key[:2] for key in policy._compiled_configurations})
     assert compiled.mask.sum() > 500 and (compiled.face_id == len(sphere.faces)).any()  # both meshes drawn
     for name in ("face_id", "bary", "depth", "mask"):
         assert torch.equal(getattr(eager, name), getattr(compiled, name)), name
