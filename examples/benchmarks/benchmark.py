@@ -81,7 +81,7 @@ RUNS: dict[str, Run] = {
         "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
         "same frame without textures, and peak memory; the same measured on an earlier revision, whose textures "
         "were float64 linear RGB copied and padded on every frame.",
-        ["--repeats", "9", "--compare-with", "ad85e6d"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
+        ["--repeats", "9", "--compare-before", "Real assets load as their authors meant them"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
     "benchmark_onnx": Run(
         "The ONNX stage in onnxruntime", "The exported shading stage against the C loop, eager and compiled "
         "PyTorch; node counts of exported graphs; the float16 model's error.",

@@ -3,14 +3,14 @@ frame without its textures; peak memory. Optionally the same measured on another
 of the library, in the same run.
 
     python examples/benchmarks/benchmark_textures.py [--texture-size 2048] [--size 256]
-        [--repeats 5] [--compare-with REVISION]
+        [--repeats 5] [--compare-before SUBJECT]
 
 The asset is the gallery's truck (examples/gallery/make_assets.py): a body and a cabin
 with a texture each, and two wheel nodes that show one wheel mesh with a third texture,
 here every texture ``--texture-size`` squared. Each measurement runs in a fresh process (so peak memory is
 its own), eager (``TORCHPHONG_COMPILE=0``), Phong shading at ``--size`` squared, one point
-light. ``--compare-with`` checks the revision out into a temporary git worktree and runs the
-same measurement on it.
+light. ``--compare-before SUBJECT`` checks out the revision just before the commit whose
+subject is ``SUBJECT`` into a temporary git worktree and runs the same measurement on it.
 """
 
 from __future__ import annotations
@@ -69,12 +69,22 @@ def measure(tree: Path, asset: Path, size: int, repeats: int) -> dict:
     return result
 
 
+def revision_before(subject: str) -> str:
+    """The revision just before the newest commit whose subject is ``subject``."""
+    found = subprocess.run(["git", "log", "-1", "--format=%H", "--fixed-strings", f"--grep={subject}"], cwd=ROOT,
+                           check=True, capture_output=True, text=True).stdout.strip()
+    if not found:
+        raise SystemExit(f"no commit has the subject {subject!r}")
+    return found + "^"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--texture-size", type=int, default=2048)
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--compare-with", metavar="REVISION", help="also measure this git revision")
+    parser.add_argument("--compare-before", metavar="SUBJECT",
+                        help="also measure the revision before the commit of this subject")
     args = parser.parse_args(argv)
     print("$ python examples/benchmarks/benchmark_textures.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     with tempfile.TemporaryDirectory() as folder:
@@ -82,15 +92,15 @@ def main(argv: list[str] | None = None) -> None:
         write_truck(asset, args.texture_size)
         megabytes = asset.stat().st_size / 2**20
         trees = {"this tree": ROOT}
-        if args.compare_with:
+        if args.compare_before:
             other = Path(folder) / "other"
-            subprocess.run(["git", "worktree", "add", "--detach", str(other), args.compare_with], cwd=ROOT,
-                           check=True, capture_output=True)
-            trees[f"revision {args.compare_with}"] = other
+            subprocess.run(["git", "worktree", "add", "--detach", str(other), revision_before(args.compare_before)],
+                           cwd=ROOT, check=True, capture_output=True)
+            trees["the earlier revision"] = other
         try:
             results = {label: measure(tree, asset, args.size, args.repeats) for label, tree in trees.items()}
         finally:
-            if args.compare_with:
+            if args.compare_before:
                 subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, check=True)
     print(f"\nThe truck: {megabytes:.1f} MB of glTF, three {args.texture_size}x{args.texture_size} "
           f"textures; frames {args.size}x{args.size}, Phong, median of {args.repeats}.\n")
