@@ -27,6 +27,26 @@ def test_save_load_roundtrip(tmp_path):
     assert not list(tmp_path.glob(".*partial*"))
 
 
+@pytest.mark.parametrize("save", [np.savez, np.savez_compressed], ids=["stored", "deflated"])
+@pytest.mark.parametrize("layout", ["C", "F"])
+@pytest.mark.parametrize("stored_dtype", ["<f4", ">f4", "<f8", ">f2", "<i2", "|u1"])
+def test_arrays_load_as_numpy_reads_them(tmp_path, save, layout, stored_dtype):
+    """Every array, in either byte order, memory order, dtype and zip method, loads as the
+    values ``np.load`` reads (float32; ``face_id`` int64), ``(1, C, H, W)``."""
+    arrays = random_gbuffer_arrays(np.random.default_rng(1), 5, 4)
+    written = {name: np.asarray(value.astype(stored_dtype), order=layout) for name, value in arrays.items()}
+    save(tmp_path / "frame.npz", **written)
+    loaded = tp.load_gbuffer(tmp_path / "frame.npz")
+    with np.load(tmp_path / "frame.npz") as expected:
+        for name in expected.files:
+            value = getattr(loaded, name)
+            reference = torch.from_numpy(expected[name].astype(np.float64))
+            reference = reference[None] if name == "eye" else reference.permute(2, 0, 1)[None]
+            assert value.dtype == (torch.int64 if name == "face_id" else torch.float32)
+            assert value.shape == reference.shape
+            torch.testing.assert_close(value.double(), reference.to(value.dtype).double(), rtol=0, atol=0)
+
+
 def test_unknown_arrays_ignored_and_materials_default(tmp_path):
     arrays = random_gbuffer_arrays(np.random.default_rng(0), 3, 3)
     minimal = {k: arrays[k] for k in ("position", "normal", "mask", "eye")}

@@ -8,21 +8,25 @@ produced (or is not needed) is None.
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
+import struct
 import zipfile
 import zlib
 from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from ._allocator import settle_malloc_thresholds
 from ._atomic import atomic_output
 from ._checks import DamagedFile, InputError
+from ._layout import in_memory_order
 from .exr_gbuffer import ChannelMapping, inspect_exr, load_exr_gbuffer
 from .limits import check_limit
 
@@ -184,6 +188,14 @@ class GBuffer:
 torch.export.register_dataclass(GBuffer, serialized_type_name="torchphong.GBuffer")
 
 
+def _read_header(member: BinaryIO) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """``(shape, fortran_order, dtype)`` from the header of an ``.npy`` being read."""
+    version = np.lib.format.read_magic(member)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran_order, dtype = read(member)
+    return tuple(shape), fortran_order, dtype
+
+
 def _array_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Shapes and dtypes of the arrays in an ``.npz``, read from their headers only."""
     headers = {}
@@ -192,11 +204,65 @@ def _array_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
             if not member.endswith(".npy"):
                 continue
             with archive.open(member) as f:
-                version = np.lib.format.read_magic(f)
-                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-                shape, _, dtype = read(f)
-            headers[member[: -len(".npy")]] = (tuple(shape), dtype)
+                shape, _, dtype = _read_header(f)
+            headers[member[: -len(".npy")]] = (shape, dtype)
     return headers
+
+
+def _read_arrays(path: Path, names: Collection[str]) -> dict[str, np.ndarray]:
+    """Those of the arrays ``names`` that an ``.npz`` holds (headers already checked), in
+    native byte order, each in memory of its own (no copy of a stored member's bytes)."""
+    arrays = {}
+    with zipfile.ZipFile(path) as archive, open(path, "rb", buffering=0) as raw:
+        members = {info.filename: info for info in archive.infolist()}
+        for name in names:
+            if f"{name}.npy" in members:
+                arrays[name] = _npy_array(_member_bytes(archive, raw, members[f"{name}.npy"]), name)
+    return arrays
+
+
+#: A zip member's local header up to the lengths of the name and extra field that follow it.
+LOCAL_HEADER = struct.Struct("<4s22xHH")
+
+
+def _member_bytes(archive: zipfile.ZipFile, raw: BinaryIO, info: zipfile.ZipInfo) -> bytearray:
+    """The bytes of an archive's member, its checksum checked. A stored (uncompressed) one,
+    ``np.savez``'s kind, is read from the open file ``raw`` straight into the memory it is
+    returned in (``np.load`` reads a member in steps of 256 kB and copies each); others
+    through ``zipfile``."""
+    if info.compress_type != zipfile.ZIP_STORED or info.flag_bits & 1:  # compressed, or encrypted
+        return bytearray(archive.read(info))
+    raw.seek(info.header_offset)
+    signature, name_length, extra_length = LOCAL_HEADER.unpack(raw.read(LOCAL_HEADER.size))
+    if signature != b"PK\x03\x04":
+        raise zipfile.BadZipFile(f"bad local header of {info.filename}")
+    raw.seek(info.header_offset + LOCAL_HEADER.size + name_length + extra_length)
+    data = bytearray(info.file_size)
+    view, done = memoryview(data), 0
+    while done < len(data):
+        got = raw.readinto(view[done:])
+        if not got:
+            raise EOFError(f"{info.filename} ends early")
+        done += got
+    if zlib.crc32(data) != info.CRC:
+        raise zipfile.BadZipFile(f"bad CRC-32 for {info.filename}")
+    return data
+
+
+def _npy_array(data: bytearray, name: str) -> np.ndarray:
+    """The array an ``.npy`` file's bytes ``data`` hold, a view of them (a copy where its
+    values would not be aligned), in native byte order."""
+    version = np.lib.format.read_magic(io.BytesIO(bytes(data[:8])))
+    prefix = 10 if version == (1, 0) else 12  # magic, version and the header's length
+    end = prefix + int.from_bytes(data[8:prefix], "little")
+    shape, fortran_order, dtype = _read_header(io.BytesIO(bytes(data[:end])))
+    if dtype.hasobject:
+        raise ValueError(f"{name!r} holds Python objects")
+    array = np.frombuffer(data, dtype=dtype, count=math.prod(shape), offset=end)
+    if end % dtype.alignment:
+        array = array.copy()
+    array = array.reshape(shape, order="F" if fortran_order else "C")
+    return array.astype(dtype.newbyteorder("="), copy=False)  # torch needs native order
 
 
 def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> tuple[int, int]:
@@ -258,11 +324,11 @@ def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
         if value is None or value.numel() == 0:
             continue
         material = name not in ("position", "normal")
-        low, high = (float(x) for x in torch.aminmax(value))  # NaN if any value is NaN
+        low, high = (float(x) for x in torch.aminmax(in_memory_order(value)))  # NaN if any value is NaN
         if (low >= 0.0 if material else low > -math.inf) and high < math.inf:
             continue
         hit = gbuffer.mask > 0.5 if hit is None else hit
-        low, high = (float(x) for x in torch.aminmax(torch.where(hit, value, 0.0)))
+        low, high = (float(x) for x in torch.aminmax(in_memory_order(torch.where(hit, value, 0.0))))
         if not (math.isfinite(low) and math.isfinite(high)):
             raise DamagedFile(f"{path}: non-finite {name!r} values on covered pixels")
         if material and low < 0.0:
@@ -272,7 +338,8 @@ def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
 
 def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None, *,
                  fields: Collection[str] | None = None) -> GBuffer:
-    """Read a G-buffer ``.npz`` (docs/gbuffer-file.md) as ``(1, C, H, W)`` tensors.
+    """Read a G-buffer ``.npz`` (docs/gbuffer-file.md) as ``(1, C, H, W)`` tensors: views of
+    the file's ``H x W x C`` arrays, so channels last in memory (no copy but the read).
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
     (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``); ``position``, ``normal``,
@@ -287,22 +354,22 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None,
     Raises:
         InputError: naming the file and the missing or malformed array.
     """
+    settle_malloc_thresholds()  # a frame's arrays are megabytes, taken and freed frame after frame
     wanted = set(CHANNELS) if fields is None else {*fields, "mask"}
     if Path(path).suffix.lower() == ".exr":
         return load_exr_gbuffer(path, mapping, fields=wanted)
     height, width = inspect_gbuffer(path)
-    arrays_read = {}
     try:
-        with np.load(path, allow_pickle=False) as arrays:
-            for name, channels in CHANNELS.items():
-                if name in arrays.files and name in wanted:
-                    array = arrays[name]  # in native byte order, which torch needs
-                    array = torch.from_numpy(np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("=")))
-                    dtype = torch.int64 if name == "face_id" else torch.float32
-                    arrays_read[name] = array.to(dtype).permute(2, 0, 1).unsqueeze(0).contiguous()
-            arrays_read["eye"] = torch.from_numpy(arrays["eye"].astype(np.float32)).unsqueeze(0)
+        arrays = _read_arrays(Path(path), ["eye", *(name for name in CHANNELS if name in wanted)])
     except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:  # data past the headers
         raise DamagedFile(f"{path}: G-buffer data cannot be read ({type(error).__name__}: {error})") from None
+    arrays_read = {}
+    for name, array in arrays.items():
+        if name == "eye":
+            arrays_read[name] = torch.from_numpy(array.astype(np.float32)).unsqueeze(0)
+        else:  # a view of the file's H x W x C layout, as (1, C, H, W): channels last in memory
+            dtype = torch.int64 if name == "face_id" else torch.float32
+            arrays_read[name] = torch.from_numpy(array).to(dtype).permute(2, 0, 1).unsqueeze(0)
     for name, value in MATERIAL_DEFAULTS.items():
         if name not in arrays_read and name in wanted:
             arrays_read[name] = torch.full((1, CHANNELS[name], height, width), value)

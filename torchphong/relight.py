@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._layout import in_memory_order
 from ._numerics import step
 from ._tracing import tracing
 from .compiled import run_stage
@@ -47,7 +48,7 @@ def drop_absent_terms(gbuffer: GBuffer) -> GBuffer:
 def _zero_everywhere(values: Tensor) -> bool:
     """Whether every element is 0 (one fused min/max pass: comparisons and ``any`` on
     boolean tensors are ~7x slower on CPU)."""
-    low, high = torch.aminmax(values)
+    low, high = torch.aminmax(in_memory_order(values))
     return bool(low == 0) and bool(high == 0)
 
 

@@ -93,5 +93,6 @@ class Vectors:
         return Vectors(self.x * factor, self.y * factor, self.z * factor)
 
     def dot(self, other: Vectors) -> Tensor:
-        """``x x' + y y' + z z'``, ``(B, 1, *S)``."""
-        return self.x * other.x + self.y * other.y + self.z * other.z
+        """``x x' + y y' + z z'``, ``(B, 1, *S)``: three passes over the points
+        (``addcmul`` multiplies and adds in one), not five."""
+        return torch.addcmul(torch.addcmul(self.x * other.x, self.y, other.y), self.z, other.z)
