@@ -25,9 +25,10 @@ demo: $(RUNTIME)
 	$(BIN)/torchphong render examples/scene.json -o out/demo.png --gbuffer out/demo.npz
 	@echo "wrote out/demo.png (and its G-buffer, out/demo.npz)"
 
-# pytest exits 5 when it collects no tests; that is not a failure of the suite.
+# pytest exits 5 when it collects no tests; that is not a failure of the suite. The tests run in
+# one process per core (pytest-xdist), each computing with one thread (tests/conftest.py).
 test: $(DEVELOPMENT)
-	$(BIN)/python -m pytest -q torchphong tests; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
+	$(BIN)/python -m pytest -q -n auto torchphong tests; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
 
 docs: $(DEVELOPMENT)
 	$(BIN)/mkdocs build --strict

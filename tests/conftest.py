@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
 
 import torchphong as tp
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Each of pytest-xdist's worker processes (one per core) computes with one torch thread,
+    # and so do the processes its tests start: torch's threads wait for each other at every
+    # operation, and two processes of two threads each on two cores slow each other down.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
