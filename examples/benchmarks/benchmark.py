@@ -49,9 +49,9 @@ RUNS: dict[str, Run] = {
         ["--repeats", "7"], ["--size", "16", "--repeats", "1", "--no-compile"]),
     "benchmark_throughput": Run(
         "Relighting throughput", "`torchphong relight` end to end in fresh processes, 100 frames a job, against the "
-        "file work alone (reading every array, writing the image), at two sizes and in three formats, with and "
+        "file work alone (reading every array, writing the image), at three sizes and in three formats, with and "
         "without another process on a core; where a default job's time goes.",
-        ["--sizes", "256", "512", "--formats", "npy", "png", "exr", "--frames", "100", "--rounds", "1", "--busy",
+        ["--sizes", "256", "512", "1024", "--formats", "npy", "png", "exr", "--frames", "100", "--rounds", "1", "--busy",
          "--configs", "default", "workers2", "compile"],
         ["--sizes", "16", "--formats", "npy", "--frames", "3", "--rounds", "1", "--configs", "default"]),
     "benchmark_specular": Run(
