@@ -48,6 +48,7 @@ from torch import Tensor
 
 from . import _tracing
 from ._checks import InputError
+from ._layout import contiguous_strides
 from ._numerics import gradients_needed
 from .gbuffer import GBuffer
 
@@ -69,8 +70,11 @@ MAX_CONFIGURATIONS = 64
 _compiled_configurations: set[tuple] = set()
 _announced: set[tuple] = set()
 _compile_failure: str | None = None
-#: Work seen per configuration (pixel-lights) or kernel (calls), towards a background compilation.
+#: Work seen per configuration of the shading stage (pixel-lights) and by the rasterizer's
+#: kernels together (their inputs' elements, under :data:`_KERNELS`), towards a background compilation.
 _seen: dict[tuple, int] = {}
+#: The key under which :data:`_seen` counts every kernel's calls.
+_KERNELS = ("kernels",)
 #: The background compilations asked for, by configuration or kernel: what each compiles.
 _background: dict[tuple, str] = {}
 
@@ -175,15 +179,7 @@ def dense(gbuffer: GBuffer) -> GBuffer:
     strides, so every compiled call gets these, and no layout recompiles it in the caller's
     thread."""
     return gbuffer.replace(**{name: _dense_copy(value) for name, value in gbuffer.fields().items()
-                              if value.stride() != _contiguous_strides(value.shape)})
-
-
-def _contiguous_strides(shape: torch.Size) -> tuple[int, ...]:
-    strides, step = [], 1
-    for size in reversed(shape):
-        strides.append(step)
-        step *= size
-    return tuple(reversed(strides))
+                              if value.stride() != contiguous_strides(value.shape)})
 
 
 def _dense_copy(value: Tensor) -> Tensor:
@@ -321,10 +317,6 @@ def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
     _seen[_KERNELS] = _seen.get(_KERNELS, 0) + sum(t.numel() for t in tensors)
     if _seen[_KERNELS] >= BACKGROUND_MIN_ELEMENTS:
         in_background(_kernel_key(name), "the renderer's kernels", lambda: compiled(*args))  # announced once for all
-
-
-#: The key under which :data:`_seen` counts every kernel's calls.
-_KERNELS = ("kernels",)
 
 
 def _kernel_key(name: str) -> tuple:

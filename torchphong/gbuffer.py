@@ -8,7 +8,6 @@ produced (or is not needed) is None.
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 import os
 import struct
@@ -188,37 +187,38 @@ class GBuffer:
 torch.export.register_dataclass(GBuffer, serialized_type_name="torchphong.GBuffer")
 
 
-def _read_header(member: BinaryIO) -> tuple[tuple[int, ...], bool, np.dtype]:
-    """``(shape, fortran_order, dtype)`` from the header of an ``.npy`` being read."""
-    version = np.lib.format.read_magic(member)
-    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-    shape, fortran_order, dtype = read(member)
-    return tuple(shape), fortran_order, dtype
+@dataclass(frozen=True)
+class _NpyMember:
+    """One ``.npy`` array of an ``.npz``, as its headers describe it."""
+
+    info: zipfile.ZipInfo
+    shape: tuple[int, ...]
+    fortran_order: bool
+    dtype: np.dtype
+    #: Where its values start in the member's bytes (after the ``.npy`` header).
+    data_offset: int
 
 
-def _array_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-    """Shapes and dtypes of the arrays in an ``.npz``, read from their headers only."""
+def _array_headers(path: Path) -> dict[str, _NpyMember]:
+    """The arrays of an ``.npz``, by name, read from their headers only."""
     headers = {}
     with zipfile.ZipFile(path) as archive:
-        for member in archive.namelist():
-            if not member.endswith(".npy"):
+        for info in archive.infolist():
+            if not info.filename.endswith(".npy"):
                 continue
-            with archive.open(member) as f:
-                shape, _, dtype = _read_header(f)
-            headers[member[: -len(".npy")]] = (shape, dtype)
+            with archive.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, fortran_order, dtype = read(f)
+                headers[info.filename[: -len(".npy")]] = _NpyMember(info, tuple(shape), fortran_order, dtype, f.tell())
     return headers
 
 
-def _read_arrays(path: Path, names: Collection[str]) -> dict[str, np.ndarray]:
-    """Those of the arrays ``names`` that an ``.npz`` holds (headers already checked), in
-    native byte order, each in memory of its own (no copy of a stored member's bytes)."""
-    arrays = {}
+def _read_arrays(path: Path, members: dict[str, _NpyMember]) -> dict[str, np.ndarray]:
+    """The arrays ``members`` (checked by :func:`inspect_gbuffer`) of the ``.npz`` at ``path``,
+    by name, in native byte order, each a view of memory of its own."""
     with zipfile.ZipFile(path) as archive, open(path, "rb", buffering=0) as raw:
-        members = {info.filename: info for info in archive.infolist()}
-        for name in names:
-            if f"{name}.npy" in members:
-                arrays[name] = _npy_array(_member_bytes(archive, raw, members[f"{name}.npy"]), name)
-    return arrays
+        return {name: _npy_array(_member_bytes(archive, raw, member.info), member) for name, member in members.items()}
 
 
 #: A zip member's local header up to the lengths of the name and extra field that follow it.
@@ -249,20 +249,22 @@ def _member_bytes(archive: zipfile.ZipFile, raw: BinaryIO, info: zipfile.ZipInfo
     return data
 
 
-def _npy_array(data: bytearray, name: str) -> np.ndarray:
-    """The array an ``.npy`` file's bytes ``data`` hold, a view of them (a copy where its
+def _npy_array(data: bytearray, member: _NpyMember) -> np.ndarray:
+    """The array that ``member``'s bytes ``data`` hold: a view of them (a copy where its
     values would not be aligned), in native byte order."""
-    version = np.lib.format.read_magic(io.BytesIO(bytes(data[:8])))
-    prefix = 10 if version == (1, 0) else 12  # magic, version and the header's length
-    end = prefix + int.from_bytes(data[8:prefix], "little")
-    shape, fortran_order, dtype = _read_header(io.BytesIO(bytes(data[:end])))
-    if dtype.hasobject:
-        raise ValueError(f"{name!r} holds Python objects")
-    array = np.frombuffer(data, dtype=dtype, count=math.prod(shape), offset=end)
-    if end % dtype.alignment:
+    array = np.frombuffer(data, dtype=member.dtype, count=math.prod(member.shape), offset=member.data_offset)
+    if member.data_offset % member.dtype.alignment:
         array = array.copy()
-    array = array.reshape(shape, order="F" if fortran_order else "C")
-    return array.astype(dtype.newbyteorder("="), copy=False)  # torch needs native order
+    array = array.reshape(member.shape, order="F" if member.fortran_order else "C")
+    return array.astype(member.dtype.newbyteorder("="), copy=False)  # torch needs native order
+
+
+def _existing(path: str | os.PathLike) -> Path:
+    """``path``, or an :class:`InputError` when no file is there."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: G-buffer file does not exist")
+    return path
 
 
 def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> tuple[int, int]:
@@ -273,11 +275,14 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
     Raises:
         InputError: naming the file and the missing or malformed array.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: G-buffer file does not exist")
+    path = _existing(path)
     if path.suffix.lower() == ".exr":
         return inspect_exr(path, mapping)
+    return _inspect_npz(path)[0]
+
+
+def _inspect_npz(path: Path) -> tuple[tuple[int, int], dict[str, _NpyMember]]:
+    """:func:`inspect_gbuffer` of an ``.npz``: its ``(height, width)``, and its arrays' headers."""
     try:
         headers = _array_headers(path)
     except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:
@@ -285,14 +290,14 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
     for name in REQUIRED:
         if name not in headers:
             raise InputError(f"{path}: G-buffer has no {name!r} array")
-    shape, dtype = headers["eye"]
-    if shape != (3,) or dtype.kind not in "fiu":
-        raise InputError(f"{path}: 'eye' must be 3 numbers, got shape {shape} of {dtype}")
+    eye = headers["eye"]
+    if eye.shape != (3,) or eye.dtype.kind not in "fiu":
+        raise InputError(f"{path}: 'eye' must be 3 numbers, got shape {eye.shape} of {eye.dtype}")
     size = None
     for name, channels in CHANNELS.items():
         if name not in headers:
             continue
-        shape, dtype = headers[name]
+        shape, dtype = headers[name].shape, headers[name].dtype
         if len(shape) != 3 or shape[2] != channels:
             raise InputError(f"{path}: {name!r} must be H x W x {channels}, got {shape}")
         if size is not None and shape[:2] != size:
@@ -301,7 +306,7 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
         if dtype.kind not in "fiub":
             raise InputError(f"{path}: {name!r} has non-numeric dtype {dtype}")
         check_limit("pixels", shape[0] * shape[1], f"{path}: {name!r} pixels")
-    return size
+    return size, headers
 
 
 def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
@@ -358,9 +363,10 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None,
     wanted = set(CHANNELS) if fields is None else {*fields, "mask"}
     if Path(path).suffix.lower() == ".exr":
         return load_exr_gbuffer(path, mapping, fields=wanted)
-    height, width = inspect_gbuffer(path)
+    (height, width), headers = _inspect_npz(_existing(path))
     try:
-        arrays = _read_arrays(Path(path), ["eye", *(name for name in CHANNELS if name in wanted)])
+        arrays = _read_arrays(path, {name: member for name, member in headers.items()
+                                     if name == "eye" or (name in CHANNELS and name in wanted)})
     except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:  # data past the headers
         raise DamagedFile(f"{path}: G-buffer data cannot be read ({type(error).__name__}: {error})") from None
     arrays_read = {}
