@@ -218,8 +218,8 @@ def test_kernels_compile_in_the_background_or_on_request(calls, monkeypatch):
     assert [kind for kind, _ in ran] == ["eager"] * 3
     with pytest.warns(compiled.CompileNotice, match="the renderer's kernels"):
         compiled.run_kernel("k", eager, fake, x)  # the third counted call: eager, and compiling starts
-    compiled.wait_for_background()
-    assert ran[-2:] == [("eager", "MainThread"), ("compiled", "torchphong compiler")]
+    compiled.wait_for_background()  # the compiler's warm-up call may run before or after the eager one
+    assert sorted(ran[-2:]) == [("compiled", "torchphong compiler"), ("eager", "MainThread")]
     compiled.run_kernel("k", eager, fake, x)
     assert ran[-1] == ("compiled", "MainThread")
     compiled.run_kernel("k", eager, fake, x.clone().requires_grad_())

@@ -24,11 +24,13 @@ from .lights import Lights
 from .shading import PhongShading, check_lights_fit
 from .specular_power import shared_shininess
 
-#: Pixels shaded per step in eager mode. Working in row tiles of about this size keeps the
-#: temporaries in cache and avoids page faults on fresh allocations (measured ~4x faster
-#: than whole 1024x1024 frames); it also bounds the temporary memory to ~100 bytes per
-#: pixel of a tile, whatever the image size.
-DEFAULT_TILE_PIXELS = 1 << 16
+#: Pixels shaded per step in eager mode: a 512x512 frame in one step, larger frames in
+#: bands of rows. Bands of about this size keep the temporaries in cache (whole 1024x1024
+#: frames: ~1.9x slower, measured), and few enough that the ~10 us dispatch of each of a
+#: band's ~200 operations stays small (bands of 64k pixels: 1.1-1.3x slower at 512x512);
+#: they also bound the temporary memory to ~100 bytes per pixel of a band, whatever the
+#: image size.
+DEFAULT_TILE_PIXELS = 1 << 18
 
 
 def drop_absent_terms(gbuffer: GBuffer) -> GBuffer:
