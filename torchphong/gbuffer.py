@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import torch
 from torch import Tensor
+from zlib_ng import zlib_ng
 
 from ._allocator import settle_malloc_thresholds
 from ._atomic import atomic_output
@@ -244,7 +245,7 @@ def _member_bytes(archive: zipfile.ZipFile, raw: BinaryIO, info: zipfile.ZipInfo
         if not got:
             raise EOFError(f"{info.filename} ends early")
         done += got
-    if zlib.crc32(data) != info.CRC:
+    if zlib_ng.crc32(data) != info.CRC:  # Python's zlib.crc32: 8x slower
         raise zipfile.BadZipFile(f"bad CRC-32 for {info.filename}")
     return data
 
