@@ -32,7 +32,7 @@ import trimesh
 
 import torchphong as tp
 from torchphong.camera import Camera
-from torchphong.mesh import Mesh, MeshBatch, average_vertex_normals
+from torchphong.mesh import Mesh, MeshBatch
 from torchphong.renderer import Renderer
 
 #: The lights' attenuation: the inverse-square law, so that a light's distance shows in
@@ -143,16 +143,14 @@ def fit_shape(size: int, steps: int, subdivisions: int, smoothness: float = 2.0)
     lights = tp.load_lights([{"type": "directional", "direction": [-1, -1, -1], "diffuse": 0.7, "specular": 0.5},
                              {"type": "directional", "direction": [1, 0.5, 1], "diffuse": 0.5, "specular": 0.3},
                              {"type": "directional", "direction": [0, 1, 0], "diffuse": 0.4}])
-    base = MeshBatch.pack([[(sphere, material)]] * len(SHAPE_VIEWS)).to(dtype=torch.float32)
+    base = MeshBatch.pack([[(sphere, material)]]).to(dtype=torch.float32)
     count = len(sphere.vertices)
     directions = (sphere.vertices / sphere.vertices.norm(dim=1, keepdim=True)).float()
     smooth = smoothing(sphere.faces, count, smoothness)
 
     def shaped(radius: torch.Tensor) -> MeshBatch:
-        vertices = directions * radius[:, None]
-        normals = average_vertex_normals(vertices, sphere.faces)
-        repeat = len(SHAPE_VIEWS)
-        return dataclasses.replace(base, vertices=vertices.repeat(repeat, 1), vertex_normals=normals.repeat(repeat, 1))
+        """The sphere with these radii (its normals follow), once per view."""
+        return base.replace(vertices=directions * radius[:, None]).extend(len(SHAPE_VIEWS))
 
     true_radius = bumpy_radius(directions)
     with torch.no_grad():

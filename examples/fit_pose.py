@@ -13,7 +13,6 @@ the angle left between fitted and true rotations.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -70,8 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def image(axis_angle: torch.Tensor) -> torch.Tensor:
         turn = rotation(axis_angle)
-        posed = dataclasses.replace(base, vertices=base.vertices @ turn.T, vertex_normals=base.vertex_normals @ turn.T)
-        return renderer(posed, camera, args.size, args.size)
+        return renderer(base.replace(vertices=base.vertices @ turn.T), camera, args.size, args.size)  # normals turn too
 
     axis = torch.tensor([1.0, 1.0, 0.3], dtype=torch.float64)
     truth = axis / axis.norm() * math.radians(args.start_degrees)

@@ -309,7 +309,7 @@ def test_connectivity_is_reused_while_it_holds():
 def test_points_mirrored_through_the_view_axis_weld_apart_by_their_hash(dtype):
     """Rows that differ only in signs get distinct hashes (so the full comparison, the slow
     path, is not needed), and welding finds each row's first equal."""
-    from torchphong.antialias import row_keys, weld
+    from torchphong._weld import row_keys, weld
 
     corners = torch.tensor([[-1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1], [1, -1, 0, 1], [-0.5, -2, 0, 1],
                             [0.5, 2, 0, 1], [-1, -1, 0, -1], [1, 1, 0, -1]], dtype=dtype)

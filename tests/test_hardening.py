@@ -4,7 +4,6 @@ output destinations checked before work; jobs that leave each other's files alon
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import re

@@ -255,8 +255,8 @@ def test_gradients_through_interpolated_attributes():
     shading = tp.PhongShading(lights).double()
 
     def image(vertices, normals, kd):
-        batch = MeshBatch(vertices, meshes.faces, normals, meshes.vertex_batch, meshes.face_batch,
-                          dict(meshes.materials, kd=kd), 1)
+        batch = MeshBatch(vertices, meshes.faces, meshes.vertex_batch, meshes.face_batch,
+                          dict(meshes.materials, kd=kd), 1, rest_normals=normals)
         return shading(gbuffer_from_fragments(fragments, batch, camera, shading.requires))
 
     inputs = [meshes.vertices.clone().requires_grad_(), meshes.vertex_normals.clone().requires_grad_(),

@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._weld import weld
 from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
 
 #: The edges of a triangle as the rasterizer numbers them: edge ``i``, opposite corner ``i``,
@@ -66,59 +67,25 @@ MAX_STEPS = 256
 END_SLACK = 1.0 / 128
 
 
-#: An odd 64-bit multiplier (the golden ratio's, as a signed int64) for :func:`row_keys`.
-_MIX = -7046029254386353131
-
-
-def row_keys(points: Tensor) -> Tensor:
-    """``(N,)`` int64 hashes of the rows of ``points`` ``(N, C)``, equal for equal rows: each
-    column's bits mixed in by a multiply and a shift (wrapping around), so that rows which
-    differ only in their signs (points mirrored through the view axis) differ in hash, as a
-    linear combination of the columns would not (a sign flips the top bit, which a product
-    by an even number cancels)."""
-    bits = points.contiguous().view(torch.int32).to(torch.int64) if points.dtype == torch.float32 else \
-        points.double().contiguous().view(torch.int64)
-    key = torch.zeros(len(points), dtype=torch.int64, device=points.device)
-    for column in bits.unbind(1):
-        key = (key ^ column) * _MIX
-        key = key ^ (key >> 29)
-    return key
-
-
-def weld(points: Tensor) -> Tensor:
-    """``(N,)`` for each row of ``points`` ``(N, C)``, the index of the first row equal to it:
-    rows hashed to one integer (:func:`row_keys`; ``torch.unique`` of rows is slow), the hash
-    checked, and rows compared in full where two distinct rows share one."""
-    first = _first_of_each(torch.unique(row_keys(points), return_inverse=True)[1])
-    if bool((points == points[first]).all()):
-        return first
-    return _first_of_each(torch.unique(points, dim=0, return_inverse=True)[1])  # a hash collision
-
-
-def _first_of_each(ids: Tensor) -> Tensor:
-    """``(N,)`` for each of ``ids`` ``(N,)``, the first position holding the same id."""
-    positions = torch.arange(len(ids), device=ids.device)
-    size = int(ids.max()) + 1 if len(ids) else 0
-    first = torch.full((size,), len(ids), dtype=torch.int64, device=ids.device)
-    return first.scatter_reduce(0, ids, positions, "amin")[ids]
-
-
-def edge_neighbours(clip: Tensor, faces: Tensor) -> Tensor:
+def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -> Tensor:
     """``(F, 3)``: the face across edge ``e`` of each face where exactly one other face shares
-    it, corners welded by clip position so that split vertices still meet; -1 for a
-    boundary edge, or one that more than two faces share.
+    it, corners welded so that split vertices still meet; -1 for a boundary edge, or one
+    that more than two faces share. ``welded`` ``(V,)`` is each vertex's representative (a
+    mesh's own topology, :attr:`~torchphong.mesh.MeshBatch.welded`); without it, vertices
+    are welded by clip position.
 
-    It is worked out once for the last ``faces`` seen (compared by value, so a scene
-    rendered again reuses it) and kept while the vertices it welded still coincide: a
-    fitting loop that moves the vertices reuses it.
+    It is worked out once for the last ``faces`` (and ``welded``) seen, compared by value so
+    that a scene rendered again reuses it. Without ``welded`` it is kept while the vertices
+    it welded still coincide: a fitting loop that moves the vertices reuses it.
     """
     points = clip.detach()
     cached = _NEIGHBOURS.get("faces")
     if cached is not None and cached.shape == faces.shape and cached.device == faces.device \
             and len(points) == len(_NEIGHBOURS["welded"]) and torch.equal(cached, faces) \
-            and bool((points == points[_NEIGHBOURS["welded"]]).all()):
+            and (torch.equal(welded, _NEIGHBOURS["welded"]) if welded is not None
+                 else bool((points == points[_NEIGHBOURS["welded"]]).all())):
         return _NEIGHBOURS["neighbour"]
-    welded = weld(points)
+    welded = weld(points) if welded is None else welded
     corner = welded[faces]  # (F, 3)
     a = torch.stack([corner[:, i] for i, _ in _EDGES], dim=1)
     b = torch.stack([corner[:, j] for _, j in _EDGES], dim=1)
@@ -212,7 +179,7 @@ def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple
     return (within % width).to(dtype) + 0.5, (within // width).to(dtype) + 0.5
 
 
-def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) -> Tensor:
+def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, welded: Tensor | None = None) -> Tensor:
     """``image`` with its silhouette and occlusion edges antialiased (module docstring).
 
     Args:
@@ -221,6 +188,8 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
         clip: ``(V, 4)`` clip coordinates of the vertices, as rasterized; gradients reach
             whatever they were computed from (vertex positions, camera matrices).
         faces: ``(F, 3)`` int64 vertex indices, as rasterized.
+        welded: ``(V,)`` each vertex's representative, whose faces meet across their edges
+            (:attr:`~torchphong.mesh.MeshBatch.welded`); None welds by clip position.
 
     Returns:
         ``(B, C, H, W)``, differentiable with respect to ``image`` and ``clip``.
@@ -234,7 +203,7 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor) 
     # Positions in pixels need float32 at least (float16 holds 1/2 pixel at 1024).
     geometry = torch.promote_types(image.dtype, torch.float32)
     x, y, in_front = screen_corners(clip.to(geometry), faces, height, width)
-    neighbour = edge_neighbours(clip, faces)
+    neighbour = edge_neighbours(clip, faces, welded)
     winding = facing(x, y)
     silhouette = silhouettes(neighbour, winding)
     planes = edge_planes(x, y, winding)

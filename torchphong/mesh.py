@@ -8,8 +8,10 @@ images with different meshes and vertex counts rasterize in one call.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,7 +22,9 @@ from torch import Tensor
 
 from ._checks import InputError
 from ._numerics import unit_field
+from ._pinned import pinned
 from ._tracing import tracing
+from ._weld import weld_within
 from .raster import face_corners
 from .limits import check_limit
 from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials, resolver
@@ -47,19 +51,55 @@ def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     return unit_field(cross.T[None])[0].T
 
 
-def average_vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
+def average_vertex_normals(vertices: Tensor, faces: Tensor, welded: Tensor | None = None) -> Tensor:
     """The lecture's vertex normals ``(V, 3)``: the normalised average of the unit normals of
     the faces that share each vertex (0 for a vertex no face uses).
 
     Vertices at the same position count as one (welded): a file that duplicates vertices,
-    or splits them along a texture seam, gets no crease there. Degenerate faces add nothing
-    (their normal is 0). Differentiable with respect to ``vertices``.
+    or splits them along a texture seam, gets no crease there. ``welded`` ``(V,)`` gives
+    each vertex's representative instead (:attr:`MeshBatch.welded`, a rest pose's).
+    Degenerate faces add nothing (their normal is 0). Differentiable with respect to
+    ``vertices``.
     """
     normals = face_normals(vertices, faces)
-    _, welded = torch.unique(vertices.detach(), dim=0, return_inverse=True)
+    if welded is None:
+        welded = weld_within(vertices.detach())
     corners = welded[faces.reshape(-1)]
     summed = vertices.new_zeros(len(vertices), 3).index_add_(0, corners, normals.repeat_interleave(3, dim=0))
     return unit_field(summed[welded].T[None])[0].T
+
+
+def vertex_frames(vertices: Tensor, faces: Tensor, welded: Tensor) -> Tensor:
+    """``(V, 3, 3)`` an orthonormal frame at each vertex, rows ``(tangent, bitangent,
+    normal)``: the averaged normal (:func:`average_vertex_normals` over ``welded``), the
+    direction to the next corner of the vertex's first face, made perpendicular to it, and
+    their cross product. It turns with the surface: a rigid motion turns every frame by
+    its rotation. Zero where it is undefined (a vertex no face uses, an edge along the
+    normal)."""
+    normal = average_vertex_normals(vertices, faces, welded)
+    corners = faces.reshape(-1)
+    first = torch.full((len(vertices),), len(corners), dtype=corners.dtype, device=corners.device).scatter_reduce(
+        0, corners, torch.arange(len(corners), device=corners.device), "amin")
+    used = first < len(corners)
+    first = torch.where(used, first, torch.zeros_like(first))
+    onward = corners[first - first % 3 + (first + 1) % 3] if len(corners) else first
+    edge = vertices[onward] - vertices
+    tangent = unit_field((edge - (edge * normal).sum(dim=1, keepdim=True) * normal).T[None])[0].T
+    frame = torch.stack([tangent, torch.linalg.cross(normal, tangent, dim=1), normal], dim=1)
+    return frame * used[:, None, None]
+
+
+def carried_normals(normals: Tensor, rest_vertices: Tensor, vertices: Tensor, faces: Tensor, welded: Tensor) -> Tensor:
+    """``normals`` ``(V, 3)`` given at ``rest_vertices``, carried to ``vertices`` (both
+    ``(V, 3)``): each keeps its coordinates in its vertex's :func:`vertex_frames`, so it
+    turns with the surface around it (exactly, under a rigid motion), and a file's hard
+    edges and smoothing stay. Where a frame is undefined, the averaged normal. Differentiable
+    with respect to ``vertices``."""
+    rest = vertex_frames(rest_vertices, faces, welded)
+    now = vertex_frames(vertices, faces, welded)
+    carried = (now.transpose(1, 2) @ (rest @ normals.unsqueeze(2))).squeeze(2)
+    defined = (rest != 0).any(dim=2).all(dim=1) & (now != 0).any(dim=2).all(dim=1)
+    return torch.where(defined[:, None], unit_field(carried.T[None])[0].T, now[:, 2])
 
 
 @dataclass(frozen=True)
@@ -98,6 +138,9 @@ class Mesh:
                              f"{getattr(faces, 'shape', type(faces).__name__)}")
         if len(faces) and not tracing() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
             raise InputError(f"Mesh.faces: indices must be in [0, {len(vertices)}) for {len(vertices)} vertices")
+        # Normals given (a file's, say) are carried when a batch's vertices move; averaged
+        # ones are averaged again.
+        object.__setattr__(self, "normals_given", self.vertex_normals is not None)
         if self.vertex_normals is None:
             object.__setattr__(self, "vertex_normals", average_vertex_normals(vertices, faces.long()))
 
@@ -130,7 +173,7 @@ class Mesh:
             normals = np.asarray(mesh.vertex_normals, dtype=np.float64) @ np.linalg.inv(linear)
             normals_t = unit_field(torch.from_numpy(normals).T[None])[0].T
         else:
-            normals_t = average_vertex_normals(vertices_t, faces_t)
+            normals_t = None  # averaged
         colors = uv = None
         if getattr(mesh.visual, "kind", None) == "vertex":
             colors = torch.from_numpy(np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
@@ -229,13 +272,77 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
                               textures=textures) for m, t in parts]
 
 
+#: The channels of each per-vertex material term of a :class:`MeshBatch`.
+MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1}
+
+
+def _shape_text(value: Any) -> str:
+    return str(tuple(value.shape)) if isinstance(value, Tensor) else type(value).__name__
+
+
+def _check_field(value: Any, name: str, shape: tuple[int | None, ...], shape_text: str, floating: bool,
+                 device: torch.device) -> None:
+    """An :class:`InputError` unless ``value`` is a tensor of ``shape`` (None: any size),
+    floating or integer, on ``device``."""
+    kind = "floating" if floating else "integer"
+    if not isinstance(value, Tensor) or value.ndim != len(shape) or any(
+            want is not None and got != want for got, want in zip(value.shape, shape)):
+        raise InputError(f"MeshBatch.{name} must be a {kind} tensor of shape {shape_text}, got {_shape_text(value)}")
+    if value.is_floating_point() != floating or value.dtype == torch.bool or value.is_complex():
+        raise InputError(f"MeshBatch.{name} must be a {kind} tensor {shape_text}, got {value.dtype}")
+    if value.device != device:
+        raise InputError(f"MeshBatch.{name} is on {value.device}, the vertices on {device}")
+
+
+def check_mesh_batch(batch: MeshBatch) -> None:
+    """An :class:`InputError` naming the field of ``batch`` whose shape, dtype or device does
+    not fit its vertex and face counts (``V``, ``F``); the data itself is not read."""
+    vertices, faces = batch.vertices, batch.faces
+    if not isinstance(vertices, Tensor):
+        raise InputError(f"MeshBatch.vertices must be a floating tensor of shape (V, 3), got {_shape_text(vertices)}")
+    device = vertices.device
+    _check_field(vertices, "vertices", (None, 3), "(V, 3)", True, device)
+    _check_field(faces, "faces", (None, 3), "(F, 3)", False, device)
+    v, f = len(vertices), len(faces)
+    _check_field(batch.vertex_batch, "vertex_batch", (v,), f"(V,) = ({v},)", False, device)
+    _check_field(batch.face_batch, "face_batch", (f,), f"(F,) = ({f},)", False, device)
+    if not isinstance(batch.batch_size, int) or isinstance(batch.batch_size, bool) or batch.batch_size < 0:
+        raise InputError(f"MeshBatch.batch_size must be a non-negative integer, got {batch.batch_size!r}")
+    if not isinstance(batch.materials, dict):
+        raise InputError(f"MeshBatch.materials must be a dict of per-vertex terms, got {type(batch.materials).__name__}")
+    for name, value in batch.materials.items():
+        if name not in MATERIAL_CHANNELS:
+            raise InputError(f"MeshBatch.materials: unknown term {name!r} (known: {', '.join(MATERIAL_CHANNELS)})")
+        c = MATERIAL_CHANNELS[name]
+        _check_field(value, f"materials[{name!r}]", (v, c), f"(V, {c}) = ({v}, {c})", True, device)
+    if batch.uv is not None:
+        _check_field(batch.uv, "uv", (v, 2), f"(V, 2) = ({v}, 2)", True, device)
+    for name, (maps, index) in batch.textures.items():
+        _check_field(index, f"textures[{name!r}] face index", (f,), f"(F,) = ({f},)", False, device)
+        for map_ in maps:
+            _check_field(map_, f"textures[{name!r}] image", (3, None, None), "(3, H, W)",
+                         map_.is_floating_point() if isinstance(map_, Tensor) else True, device)
+    if batch.textures and batch.uv is None:
+        raise InputError("MeshBatch.textures need uv (V, 2) texture coordinates")
+    if batch.welded is not None:
+        _check_field(batch.welded, "welded", (v,), f"(V,) = ({v},)", False, device)
+    for name in ("rest_normals", "rest_vertices"):
+        if getattr(batch, name) is not None:
+            _check_field(getattr(batch, name), name, (v, 3), f"(V, 3) = ({v}, 3)", True, device)
+
+
 @dataclass(frozen=True)
 class MeshBatch:
-    """The meshes of ``B`` images, packed.
+    """The meshes of ``B`` images, packed into one vertex list and one face list.
+
+    Its vertex normals are not stored: they follow the vertices (:attr:`vertex_normals`),
+    so a batch made with new vertices (:meth:`replace`, or ``dataclasses.replace``) is
+    shaded by its own geometry. The batch is checked when made: every field's shape
+    against the vertex and face counts.
 
     Attributes:
-        vertices: ``(V, 3)``; vertex_normals: ``(V, 3)``.
-        faces: ``(F, 3)`` int64 indices into the packed vertices.
+        vertices: ``(V, 3)`` world-space positions.
+        faces: ``(F, 3)`` int64 indices into the packed vertices, counter-clockwise = front.
         vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
         materials: per-vertex ``ka``, ``kd``, ``ks`` ``(V, 3)`` and ``shininess`` ``(V, 1)``;
             a term no mesh has is absent from the dict.
@@ -245,34 +352,113 @@ class MeshBatch:
         textures: ``{term: (T textures (3, H_t, W_t), (F,) index of each face's, -1 none)}``
             for the terms (``kd``, ``ks``) some mesh has a texture of; each multiplies the
             term's per-vertex factor.
+        welded: ``(V,)`` int64, each vertex's representative: the first vertex of its mesh
+            at the same rest position. Split copies of a vertex (along a UV seam or a hard
+            edge) share one. Averaged normals and antialiased edges use this topology, so
+            seams stay interior however the vertices move. None (the default) welds the
+            vertices as given.
+        rest_normals: ``(V, 3)`` the normals at the rest pose ``rest_vertices`` (the files'
+            normals, or averaged ones); None to average the current vertices' always.
+        rest_vertices: ``(V, 3)``, the vertices ``rest_normals`` belong to (None: ``vertices``).
     """
 
     vertices: Tensor
     faces: Tensor
-    vertex_normals: Tensor
     vertex_batch: Tensor
     face_batch: Tensor
     materials: dict[str, Tensor]
     batch_size: int
     uv: Tensor | None = None
     textures: dict[str, tuple[tuple[Tensor, ...], Tensor]] = field(default_factory=dict)
+    welded: Tensor | None = None
+    rest_normals: Tensor | None = None
+    rest_vertices: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        check_mesh_batch(self)
+        if self.welded is None:
+            object.__setattr__(self, "welded", weld_within(self.vertices.detach(), self.vertex_batch))
+        if self.rest_normals is not None and self.rest_vertices is None:
+            object.__setattr__(self, "rest_vertices", self.vertices)
+
+    @functools.cached_property
+    def vertex_normals(self) -> Tensor:
+        """``(V, 3)`` unit vertex normals of the current vertices, by the batch's rule:
+
+        - without ``rest_normals``, the lecture's average of the faces' normals over the
+          welded vertices (:func:`average_vertex_normals`);
+        - at the rest pose, ``rest_normals`` (a file's normals, exactly);
+        - elsewhere, the rest normals carried with the surface around each vertex
+          (:func:`carried_normals`): a rigid motion turns them with it, and a file's hard
+          edges and smoothing stay.
+
+        Differentiable with respect to ``vertices``.
+        """
+        if self.rest_normals is None:
+            return average_vertex_normals(self.vertices, self.faces, self.welded)
+        if self.vertices is self.rest_vertices:
+            return self.rest_normals
+        return carried_normals(self.rest_normals, self.rest_vertices, self.vertices, self.faces, self.welded)
+
+    def replace(self, **changes: Any) -> MeshBatch:
+        """This batch with some fields replaced (``vertices=`` say), checked; its normals
+        follow new vertices (:attr:`vertex_normals`)."""
+        return dataclasses.replace(self, **changes)
+
+    def extend(self, count: int) -> MeshBatch:
+        """Each image's meshes ``count`` times, as PyTorch3D's ``Meshes.extend``: image ``b``
+        becomes images ``b * count`` to ``b * count + count - 1``, for ``count`` views of
+        one batch. Differentiable: the gradients of the copies add up in this batch's tensors."""
+        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+            raise InputError(f"MeshBatch.extend: count must be a positive integer, got {count!r}")
+        if count == 1:
+            return self
+        vertex_order, face_order, faces, welded, vertex_image, face_image = [], [], [], [], [], []
+        new_index = torch.zeros_like(self.vertex_batch)  # an old vertex's index in the copy being made
+        total = 0
+        for b in range(self.batch_size):
+            own_vertices = torch.nonzero(self.vertex_batch == b).squeeze(1)
+            own_faces = torch.nonzero(self.face_batch == b).squeeze(1)
+            for k in range(count):
+                image = b * count + k
+                new_index = new_index.index_copy(0, own_vertices, torch.arange(
+                    total, total + len(own_vertices), device=new_index.device))
+                vertex_order.append(own_vertices)
+                face_order.append(own_faces)
+                faces.append(new_index[self.faces[own_faces]])
+                welded.append(new_index[self.welded[own_vertices]])
+                vertex_image.append(torch.full_like(own_vertices, image))
+                face_image.append(torch.full_like(own_faces, image))
+                total += len(own_vertices)
+        copied, copied_faces = torch.cat(vertex_order), torch.cat(face_order)
+        pick = lambda t: None if t is None else t[copied]  # noqa: E731
+        at_rest = self.rest_vertices is self.vertices  # then so are the copies (None: their vertices)
+        return MeshBatch(self.vertices[copied], torch.cat(faces), torch.cat(vertex_image), torch.cat(face_image),
+                         {name: value[copied] for name, value in self.materials.items()}, self.batch_size * count,
+                         pick(self.uv), {name: (maps, index[copied_faces]) for name, (maps, index) in self.textures.items()},
+                         torch.cat(welded), pick(self.rest_normals), None if at_rest else pick(self.rest_vertices))
 
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
-        to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``."""
-        vertices, faces, normals, vertex_batch, face_batch, uv = [], [], [], [], [], []
+        to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``.
+        Where some mesh has normals of its own (a file's), the meshes' normals are the
+        batch's rest normals; each mesh's vertices are welded within it (:attr:`welded`)."""
+        vertices, faces, normals, vertex_batch, face_batch, uv, welded = [], [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
         textures: dict[str, dict[int, tuple[int, Tensor]]] = {}
         face_texture: dict[str, list[tuple[int, int, int]]] = {}  # (texture, first face, count) per mesh
         present = set()
         offset = face_offset = 0
+        carried = False  # whether some mesh has normals of its own, which the batch then carries
         for b, meshes in enumerate(images):
             for mesh, material in meshes:
                 count = len(mesh.vertices)
                 vertices.append(mesh.vertices)
                 faces.append(mesh.faces + offset)
                 normals.append(mesh.vertex_normals)
+                carried = carried or mesh.normals_given
+                welded.append(weld_within(mesh.vertices.detach()) + offset)
                 uv.append(mesh.uv if mesh.uv is not None else mesh.vertices.new_zeros(count, 2))
                 for name, texture in mesh.textures.items():
                     maps = textures.setdefault(name, {})  # by identity: one image is sampled as one
@@ -293,7 +479,7 @@ class MeshBatch:
                 offset += count
         if not vertices:
             empty = torch.zeros(0, 3, dtype=torch.float64)
-            return MeshBatch(empty, torch.zeros(0, 3, dtype=torch.int64), empty, torch.zeros(0, dtype=torch.int64),
+            return MeshBatch(empty, torch.zeros(0, 3, dtype=torch.int64), torch.zeros(0, dtype=torch.int64),
                              torch.zeros(0, dtype=torch.int64), {}, len(images))
         if "ks" in present:
             present.add("shininess")
@@ -306,9 +492,9 @@ class MeshBatch:
             for t, first, count in face_texture[name]:
                 index[first:first + count] = t
             packed_textures[name] = (tuple(texture for _, texture in maps.values()), index)
-        return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(normals), torch.cat(vertex_batch),
-                         torch.cat(face_batch), materials, len(images), torch.cat(uv) if packed_textures else None,
-                         packed_textures)
+        return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(vertex_batch), torch.cat(face_batch),
+                         materials, len(images), torch.cat(uv) if packed_textures else None, packed_textures,
+                         torch.cat(welded), torch.cat(normals) if carried else None)
 
     @property
     def material_terms(self) -> tuple[str, ...]:
@@ -338,11 +524,26 @@ class MeshBatch:
         slot, _ = self._slots(batch)
         return padded[batch, :, slot]
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> MeshBatch:
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None, *,
+           non_blocking: bool = False) -> MeshBatch:
         """Move to ``device``; cast the floating fields to ``dtype``."""
-        def move(t: Tensor) -> Tensor:
-            return t.to(device=device, dtype=dtype if t.is_floating_point() else None)
-        return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_normals), move(self.vertex_batch),
-                         move(self.face_batch), {k: move(v) for k, v in self.materials.items()}, self.batch_size,
+        def move(t: Tensor | None) -> Tensor | None:
+            if t is None:
+                return None
+            return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
+        return self._map(move)
+
+    def pin_memory(self) -> MeshBatch:
+        """The batch in pinned (page-locked) memory, for ``DataLoader(pin_memory=True)`` and
+        fast copies to a GPU; itself where pinning is not available (no GPU)."""
+        return self._map(pinned)
+
+    def _map(self, move: Callable[[Tensor], Tensor]) -> MeshBatch:
+        """Every tensor of the batch through ``move`` (rest vertices that are the vertices stay so)."""
+        at_rest = self.rest_vertices is self.vertices
+        return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_batch), move(self.face_batch),
+                         {k: move(v) for k, v in self.materials.items()}, self.batch_size,
                          None if self.uv is None else move(self.uv),
-                         {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()})
+                         {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()},
+                         move(self.welded), None if self.rest_normals is None else move(self.rest_normals),
+                         None if at_rest or self.rest_vertices is None else move(self.rest_vertices))

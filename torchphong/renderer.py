@@ -154,7 +154,7 @@ class Renderer(nn.Module):
         if not self.antialias:
             return image
         clip, _ = camera.for_images(meshes.batch_size).project(meshes.vertices, meshes.vertex_batch)  # with gradients
-        return antialias(image, fragments, clip, meshes.faces)
+        return antialias(image, fragments, clip, meshes.faces, meshes.welded)
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
         camera = camera.for_images(meshes.batch_size)
