@@ -27,6 +27,7 @@ from ._allocator import settle_malloc_thresholds
 from ._atomic import atomic_output
 from ._checks import DamagedFile, InputError
 from ._layout import in_memory_order
+from ._pinned import pinned
 from .exr_gbuffer import ChannelMapping, inspect_exr, load_exr_gbuffer
 from .limits import check_limit
 
@@ -108,8 +109,10 @@ class GBuffer:
             **{name: value[:, :, start:stop] for name, value in self.fields().items() if name != "eye"}
         )
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> GBuffer:
-        """Move to ``device`` and cast floating fields to ``dtype`` (``face_id`` stays int64).
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None, *,
+           non_blocking: bool = False) -> GBuffer:
+        """Move to ``device`` and cast floating fields to ``dtype`` (``face_id`` stays int64);
+        ``non_blocking`` as for :meth:`torch.Tensor.to` (asynchronous from pinned memory).
 
         Casting to a narrower dtype saturates instead of overflowing: float16 cannot hold a
         shininess of 1e5, which becomes 65504 rather than inf.
@@ -120,8 +123,13 @@ class GBuffer:
                 limit = torch.finfo(dtype).max
                 value = value.clamp(-limit, limit) if torch.finfo(value.dtype).max > limit else value
                 value = value.to(dtype)
-            changes[name] = value.to(device) if device is not None else value
+            changes[name] = value.to(device, non_blocking=non_blocking) if device is not None else value
         return self.replace(**changes)
+
+    def pin_memory(self) -> GBuffer:
+        """Every field in pinned (page-locked) memory, for ``DataLoader(pin_memory=True)`` and
+        fast copies to a GPU; the fields as they are where pinning is not available."""
+        return self.replace(**{name: pinned(value) for name, value in self.fields().items()})
 
     def dynamic_shapes(self, *, batch: bool = True, size: bool = True) -> list[dict[int, Any] | None]:
         """The ``dynamic_shapes`` entry of this G-buffer for ``torch.export.export``: a

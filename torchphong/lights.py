@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_batch, check_same_lights
 from ._numerics import one_minus_cosine, power_of_cosine, reciprocal, step, unit, unit_and_length
+from ._pinned import pinned
 from ._tracing import tracing
 from .vectors import Vectors
 
@@ -466,6 +467,12 @@ class Lights(nn.Module):
                 fields[name] = None if values[0] is None else torch.cat(values)
             groups[kind] = type(present[0])(**fields)
         return Lights(**groups)
+
+    def pin_memory(self) -> Lights:
+        """Its tensors in pinned (page-locked) memory, for ``DataLoader(pin_memory=True)`` and
+        fast copies to a GPU (``lights.to(device, non_blocking=True)``); as they are where
+        pinning is not available. In place, as :meth:`torch.nn.Module.to`; returns itself."""
+        return self._apply(pinned)
 
     def fixed(self) -> Lights:
         """These lights for shading with fixed values: point and spot groups that know their

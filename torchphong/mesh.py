@@ -69,15 +69,16 @@ def average_vertex_normals(vertices: Tensor, faces: Tensor, welded: Tensor | Non
     return unit_field(summed[welded].T[None])[0].T
 
 
-def vertex_frames(vertices: Tensor, faces: Tensor, welded: Tensor) -> Tensor:
+def vertex_frames(vertices: Tensor, faces: Tensor) -> Tensor:
     """``(V, 3, 3)`` an orthonormal frame at each vertex, rows ``(tangent, bitangent,
-    normal)``: the averaged normal (:func:`average_vertex_normals` over ``welded``), the
-    direction to the next corner of the vertex's first face, made perpendicular to it, and
+    normal)``: the average of the unit normals of the faces that use this vertex (split
+    copies are not welded: a copy along a hard edge sees its own side's faces), the
+    direction to the next corner of the vertex's first face made perpendicular to it, and
     their cross product. It turns with the surface: a rigid motion turns every frame by
     its rotation. Zero where it is undefined (a vertex no face uses, an edge along the
     normal)."""
-    normal = average_vertex_normals(vertices, faces, welded)
     corners = faces.reshape(-1)
+    normal = average_vertex_normals(vertices, faces, torch.arange(len(vertices), device=vertices.device))
     first = torch.full((len(vertices),), len(corners), dtype=corners.dtype, device=corners.device).scatter_reduce(
         0, corners, torch.arange(len(corners), device=corners.device), "amin")
     used = first < len(corners)
@@ -89,14 +90,13 @@ def vertex_frames(vertices: Tensor, faces: Tensor, welded: Tensor) -> Tensor:
     return frame * used[:, None, None]
 
 
-def carried_normals(normals: Tensor, rest_vertices: Tensor, vertices: Tensor, faces: Tensor, welded: Tensor) -> Tensor:
+def carried_normals(normals: Tensor, rest_vertices: Tensor, vertices: Tensor, faces: Tensor) -> Tensor:
     """``normals`` ``(V, 3)`` given at ``rest_vertices``, carried to ``vertices`` (both
     ``(V, 3)``): each keeps its coordinates in its vertex's :func:`vertex_frames`, so it
-    turns with the surface around it (exactly, under a rigid motion), and a file's hard
-    edges and smoothing stay. Where a frame is undefined, the averaged normal. Differentiable
-    with respect to ``vertices``."""
-    rest = vertex_frames(rest_vertices, faces, welded)
-    now = vertex_frames(vertices, faces, welded)
+    turns with the faces around it: exactly under a rigid motion, and a flat face's
+    normals stay its normal however it moves (a file's hard edges stay hard). Where a frame
+    is undefined, the frame's normal. Differentiable with respect to ``vertices``."""
+    rest, now = vertex_frames(rest_vertices, faces), vertex_frames(vertices, faces)
     carried = (now.transpose(1, 2) @ (rest @ normals.unsqueeze(2))).squeeze(2)
     defined = (rest != 0).any(dim=2).all(dim=1) & (now != 0).any(dim=2).all(dim=1)
     return torch.where(defined[:, None], unit_field(carried.T[None])[0].T, now[:, 2])
@@ -388,9 +388,9 @@ class MeshBatch:
         - without ``rest_normals``, the lecture's average of the faces' normals over the
           welded vertices (:func:`average_vertex_normals`);
         - at the rest pose, ``rest_normals`` (a file's normals, exactly);
-        - elsewhere, the rest normals carried with the surface around each vertex
+        - elsewhere, the rest normals carried with the faces around each vertex
           (:func:`carried_normals`): a rigid motion turns them with it, and a file's hard
-          edges and smoothing stay.
+          edges stay hard.
 
         Differentiable with respect to ``vertices``.
         """
@@ -398,7 +398,7 @@ class MeshBatch:
             return average_vertex_normals(self.vertices, self.faces, self.welded)
         if self.vertices is self.rest_vertices:
             return self.rest_normals
-        return carried_normals(self.rest_normals, self.rest_vertices, self.vertices, self.faces, self.welded)
+        return carried_normals(self.rest_normals, self.rest_vertices, self.vertices, self.faces)
 
     def replace(self, **changes: Any) -> MeshBatch:
         """This batch with some fields replaced (``vertices=`` say), checked; its normals
