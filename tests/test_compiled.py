@@ -416,3 +416,11 @@ def test_a_background_compilation_serves_frames_laid_out_as_its_own_without_reco
             fast = compiled.run_stage(stage, frame, eager=lambda: pytest.fail("ran eagerly"))
         assert compiled._compiled_configurations == {compiled.configuration(stage, frame)}
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
+
+
+def test_empty_inputs_never_compile(monkeypatch):
+    """Inductor cannot lower some kernels for size 0 (an empty scene): those calls run eagerly,
+    so they never turn the compiler off for the rest of the process."""
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    assert compiled.kernel_compiles("raster.interpolate", args=(torch.ones(4, 3), torch.zeros(2, 3, dtype=torch.int64)))
+    assert not compiled.kernel_compiles("raster.interpolate", args=(torch.ones(0, 3), torch.zeros(0, 3, dtype=torch.int64)))

@@ -181,3 +181,39 @@ def test_pinned_memory_where_an_accelerator_allows_it():
     moved = gbuffer.to("cpu", non_blocking=True)
     assert torch.equal(moved.mask, gbuffer.mask)
     assert torch.equal(batch.to("cpu", non_blocking=True).vertices, batch.vertices)
+
+
+def test_batched_look_at_equals_one_camera_per_view():
+    eyes = torch.tensor([[0.0, 0.0, 3.0], [2.0, 1.0, 2.0], [-2.5, 0.5, 1.0]], dtype=torch.float64)
+    targets = torch.tensor([[0.0, 0.1, 0.0], [0.2, 0.0, 0.0], [0.0, 0.0, -0.3]], dtype=torch.float64)
+    fov = torch.tensor([30.0, 45.0, 60.0], dtype=torch.float64)
+    batched = Camera.look_at(eyes, targets, fov_y=fov, near=0.1, far=20.0)
+    alone = Camera.cat([Camera.look_at(eyes[k].tolist(), targets[k].tolist(), fov_y=float(fov[k]), near=0.1, far=20.0)
+                        for k in range(3)])
+    for field in dataclasses.fields(Camera):
+        torch.testing.assert_close(getattr(batched, field.name), getattr(alone, field.name), rtol=0, atol=1e-15)
+    shared_target = Camera.look_at(eyes)  # one target and up for every eye
+    assert shared_target.view_from_world.shape == (3, 4, 4) and shared_target.clip_from_view.shape == (3, 4, 4)
+
+
+def test_batched_look_at_is_differentiable_in_every_input():
+    eyes = torch.tensor([[0.0, 0.5, 3.0], [2.0, 1.0, 2.0]], dtype=torch.float64, requires_grad=True)
+    fov = torch.tensor([30.0, 50.0], dtype=torch.float64, requires_grad=True)
+    target = torch.tensor([0.1, 0.0, 0.0], dtype=torch.float64, requires_grad=True)
+
+    def matrices(eyes, fov, target):
+        camera = Camera.look_at(eyes, target, fov_y=fov)
+        return camera.clip_from_view @ camera.view_from_world
+
+    assert torch.autograd.gradcheck(matrices, (eyes, fov, target))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"eye": [[0.0, 0.0, 3.0]] * 2, "target": [[0.0, 0.0, 0.0]] * 3}, "do not broadcast"),
+    ({"eye": [0.0, 3.0]}, r"camera.eye must be 3 numbers or \(N, 3\)"),
+    ({"eye": [[0.0, 0.0, 3.0], [0.0, 0.0, 0.0]]}, "eye and target coincide"),
+    ({"eye": [[0.0, 0.0, 3.0]] * 2, "fov_y": torch.tensor([30.0, 190.0])}, r"fov_y must be in \(0, 180\)"),
+])
+def test_batched_look_at_names_what_is_wrong(kwargs, message):
+    with pytest.raises(tp.InputError, match=message):
+        Camera.look_at(**kwargs)

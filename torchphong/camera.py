@@ -20,7 +20,8 @@ from ._checks import InputError
 
 
 def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
-    """``view_from_world`` (4 x 4) for a camera at ``eye`` looking at ``target``, ``up`` fixing the roll.
+    """``view_from_world`` ``(..., 4, 4)`` for cameras at ``eye`` looking at ``target``, ``up``
+    fixing the roll (each ``(..., 3)``, broadcast together).
 
     Examples:
         >>> eye = torch.tensor([1.0, 2.0, 3.0])
@@ -28,20 +29,22 @@ def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
         >>> (view_from_world @ torch.cat([eye, torch.ones(1)])).tolist()  # the eye is the view origin
         [0.0, 0.0, 0.0, 1.0]
     """
+    eye, target, up = torch.broadcast_tensors(eye, target, up)
     forward = target - eye
-    if float(forward.detach().norm()) == 0.0:
+    distance = forward.norm(dim=-1, keepdim=True)
+    if bool((distance.detach() == 0.0).any()):
         raise InputError("camera: eye and target coincide")
-    forward = forward / forward.norm()
-    right = torch.linalg.cross(forward, up)
-    if float(right.detach().norm()) <= 1e-12 * float(up.detach().norm()):
+    forward = forward / distance
+    right = torch.linalg.cross(forward, up, dim=-1)
+    right_length = right.norm(dim=-1, keepdim=True)
+    if bool((right_length.detach() <= 1e-12 * up.detach().norm(dim=-1, keepdim=True)).any()):
         raise InputError("camera: up is parallel to the viewing direction")
-    right = right / right.norm()
-    true_up = torch.linalg.cross(right, forward)
-    world_from_view_rotation = torch.stack([right, true_up, -forward], dim=1)
-    view_from_world = torch.eye(4, dtype=eye.dtype, device=eye.device)
-    view_from_world[:3, :3] = world_from_view_rotation.T
-    view_from_world[:3, 3] = -(world_from_view_rotation.T @ eye)
-    return view_from_world
+    right = right / right_length
+    true_up = torch.linalg.cross(right, forward, dim=-1)
+    view_from_world_rotation = torch.stack([right, true_up, -forward], dim=-2)  # rows: the view axes in world
+    translation = -(view_from_world_rotation @ eye.unsqueeze(-1))
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=eye.dtype, device=eye.device).expand(*eye.shape[:-1], 1, 4)
+    return torch.cat([torch.cat([view_from_world_rotation, translation], dim=-1), bottom], dim=-2)
 
 
 def pixel_rays_world(
@@ -79,13 +82,14 @@ def pixel_rays_world(
 
 def perspective(fov_y: float | Tensor, aspect: float, near: float, far: float, *,
                 dtype: torch.dtype = torch.float64) -> Tensor:
-    """OpenGL's ``clip_from_view`` (4 x 4) for a pinhole camera; ``w_clip = -z_view`` (the depth).
+    """OpenGL's ``clip_from_view`` ``(..., 4, 4)`` for pinhole cameras of vertical field of view
+    ``fov_y`` (degrees, a number or a ``(...)`` tensor); ``w_clip = -z_view`` (the depth).
     Differentiable with respect to a tensor ``fov_y``."""
     f = 1.0 / torch.tan(torch.as_tensor(fov_y, dtype=dtype) * (math.pi / 360.0))
-    m = torch.zeros(4, 4, dtype=dtype)
-    m[0, 0], m[1, 1] = f / aspect, f
-    m[2, 2], m[2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
-    m[3, 2] = -1.0
+    m = torch.zeros(*f.shape, 4, 4, dtype=dtype, device=f.device)
+    m[..., 0, 0], m[..., 1, 1] = f / aspect, f
+    m[..., 2, 2], m[..., 2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
+    m[..., 3, 2] = -1.0
     return m
 
 
@@ -98,6 +102,15 @@ def orthographic(height: float, aspect: float, near: float, far: float, *, dtype
 
 
 PROJECTIONS = ("perspective", "orthographic")
+
+
+def _points(value: Sequence[float] | Tensor, name: str) -> Tensor:
+    """A camera's ``eye``, ``target`` or ``up``: ``(3,)`` or ``(N, 3)`` float64 (a float64
+    tensor as given, so that gradients reach it)."""
+    points = value.to(torch.float64) if isinstance(value, Tensor) else torch.as_tensor(value, dtype=torch.float64)
+    if points.ndim not in (1, 2) or points.shape[-1] != 3:
+        raise InputError(f"camera.{name} must be 3 numbers or (N, 3), got shape {tuple(points.shape)}")
+    return points
 
 
 @dataclass(frozen=True)
@@ -119,42 +132,59 @@ class Camera:
 
     @staticmethod
     def look_at(
-        eye: Sequence[float],
-        target: Sequence[float] = (0.0, 0.0, 0.0),
-        up: Sequence[float] = (0.0, 1.0, 0.0),
+        eye: Sequence[float] | Tensor,
+        target: Sequence[float] | Tensor = (0.0, 0.0, 0.0),
+        up: Sequence[float] | Tensor = (0.0, 1.0, 0.0),
         *,
         aspect: float = 1.0,
-        fov_y: float = 45.0,
+        fov_y: float | Tensor = 45.0,
         near: float = 0.01,
         far: float = 100.0,
         projection: str = "perspective",
         ortho_height: float = 2.0,
     ) -> Camera:
-        """One camera (``B = 1``) from the scene file's camera keys (docs/concepts.md);
-        ``aspect`` is width / height (1, a square image, by default, as in PyTorch3D).
+        """Cameras from the scene file's camera keys (docs/concepts.md): one (``B = 1``) for
+        an ``eye`` ``(3,)``, or ``N`` for eyes ``(N, 3)``; ``target`` and ``up`` are ``(3,)``
+        or ``(N, 3)`` too, and ``fov_y`` (degrees) a number or ``(N,)``, all broadcast
+        together. ``aspect`` is width / height (1, a square image, by default, as in
+        PyTorch3D).
 
-        Differentiable with respect to ``eye``, ``target`` and ``up`` given as ``(3,)``
-        tensors, and ``fov_y`` given as a 0-d tensor (degrees): an antialiased render's
-        gradients reach them, as they reach the fields of a ``Camera`` built from tensors of
-        one's own (``view_from_world`` ``(B, 4, 4)``, say).
+        Differentiable with respect to ``eye``, ``target``, ``up`` and ``fov_y`` given as
+        tensors: an antialiased render's gradients reach them, as they reach the fields of
+        a ``Camera`` built from tensors of one's own (``view_from_world`` ``(B, 4, 4)``, say).
+
+        Examples:
+            >>> eyes = torch.tensor([[0.0, 0.0, 3.0], [3.0, 0.0, 0.0], [0.0, 3.0, 0.1]])
+            >>> cameras = Camera.look_at(eyes, fov_y=torch.tensor([30.0, 40.0, 50.0]))
+            >>> cameras.view_from_world.shape, cameras.clip_from_view.shape
+            (torch.Size([3, 4, 4]), torch.Size([3, 4, 4]))
         """
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
+        eye_t, target_t, up_t = (_points(value, name) for value, name in ((eye, "eye"), (target, "target"), (up, "up")))
+        try:
+            shape = torch.broadcast_shapes(eye_t.shape[:-1], target_t.shape[:-1], up_t.shape[:-1],
+                                           torch.as_tensor(fov_y).shape)
+        except RuntimeError:
+            raise InputError(f"camera: eye {tuple(eye_t.shape)}, target {tuple(target_t.shape)}, up "
+                             f"{tuple(up_t.shape)} and fov_y {tuple(torch.as_tensor(fov_y).shape)} do not broadcast "
+                             "to (N, 3)") from None
+        count = shape[0] if shape else 1
         if projection == "perspective":
-            if not 0.0 < fov_y < 180.0:
+            fov = torch.as_tensor(fov_y, dtype=torch.float64).detach()
+            if not bool(((fov > 0.0) & (fov < 180.0)).all()):
                 raise InputError(f"camera.fov_y must be in (0, 180) degrees, got {fov_y}")
-            clip_from_view = perspective(fov_y, aspect, near, far)
+            clip_from_view = perspective(fov_y, aspect, near, far).expand(count, 4, 4)
         elif projection == "orthographic":
             if not ortho_height > 0.0:
                 raise InputError(f"camera.ortho_height must be positive, got {ortho_height}")
-            clip_from_view = orthographic(ortho_height, aspect, near, far)
+            clip_from_view = orthographic(ortho_height, aspect, near, far).expand(count, 4, 4)
         else:
             raise InputError(f"camera.projection must be one of {PROJECTIONS}, got {projection!r}")
-        eye_t = torch.as_tensor(eye, dtype=torch.float64)
-        view_from_world = look_at(eye_t, torch.as_tensor(target, dtype=torch.float64),
-                                  torch.as_tensor(up, dtype=torch.float64))
-        return Camera(view_from_world[None], clip_from_view[None], eye_t[None],
-                      torch.tensor([near], dtype=torch.float64), torch.tensor([far], dtype=torch.float64))
+        eye_t = eye_t.expand(count, 3)
+        view_from_world = look_at(eye_t, target_t, up_t)
+        return Camera(view_from_world, clip_from_view, eye_t, torch.full((count,), near, dtype=torch.float64),
+                      torch.full((count,), far, dtype=torch.float64))
 
     @staticmethod
     def cat(cameras: Sequence[Camera]) -> Camera:

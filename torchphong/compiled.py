@@ -297,12 +297,13 @@ def _failed(what: str, error: Exception) -> None:
 def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
     """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call: with
     ``TORCHPHONG_COMPILE=1``, or once its background compilation is ready (not with
-    ``TORCHPHONG_COMPILE=0``), when none of ``args`` needs gradients and the compiler has
-    not failed."""
+    ``TORCHPHONG_COMPILE=0``), when none of ``args`` needs gradients or is empty (an empty
+    scene: inductor cannot lower some kernels for size 0) and the compiler has not failed."""
     setting = _setting()
+    tensors = [arg for arg in args if isinstance(arg, Tensor)]
     return setting != "0" and _compile_failure is None and (
-        setting == "1" or _kernel_key(name) in _compiled_configurations) and not gradients_needed(
-        arg for arg in args if isinstance(arg, Tensor))
+        setting == "1" or _kernel_key(name) in _compiled_configurations) and not gradients_needed(tensors) \
+        and all(t.numel() for t in tensors)
 
 
 def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
