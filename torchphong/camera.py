@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._tracing import tracing
 
 
 def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
@@ -129,6 +130,24 @@ class Camera:
     eye: Tensor
     near: Tensor
     far: Tensor
+
+    def __post_init__(self) -> None:
+        if tracing():  # traced sizes are symbolic; the tracer checks them
+            return
+        count = None
+        for name, tail, text in (("view_from_world", (4, 4), "(B, 4, 4)"), ("clip_from_view", (4, 4), "(B, 4, 4)"),
+                                 ("eye", (3,), "(B, 3)"), ("near", (), "(B,)"), ("far", (), "(B,)")):
+            value = getattr(self, name)
+            if not isinstance(value, Tensor) or not value.is_floating_point() or value.ndim != 1 + len(tail) \
+                    or tuple(value.shape[1:]) != tail:
+                shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+                hint = " (one camera is a batch of 1: matrix[None])" if isinstance(value, Tensor) \
+                    and tuple(value.shape) == tail and tail else ""
+                raise InputError(f"Camera.{name} must be a floating tensor {text}, got {shape}{hint}")
+            if count is None:
+                count = len(value)
+            elif len(value) != count:
+                raise InputError(f"Camera.{name} holds {len(value)} cameras, view_from_world {count}")
 
     @staticmethod
     def look_at(

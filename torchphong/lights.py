@@ -152,6 +152,15 @@ def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -
     return default.expand(shape).clone()
 
 
+def check_is_lights(value: object, where: str = "lights") -> None:
+    """An :class:`InputError` unless ``value`` is a :class:`Lights` (a list of light objects
+    or a lights file is not: ``tp.load_lights`` makes one of either)."""
+    if not isinstance(value, Lights):
+        hint = " (tp.load_lights makes Lights of a list of light objects, or of a lights file)" \
+            if isinstance(value, (list, tuple, dict, str)) else ""
+        raise InputError(f"{where} must be torchphong Lights, got {type(value).__name__}{hint}")
+
+
 class NoIntensityWarning(UserWarning):
     """A light made with no ambient, diffuse or specular intensity: it adds nothing."""
 

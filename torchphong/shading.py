@@ -18,7 +18,7 @@ from ._checks import InputError, check_choice
 from ._numerics import gradients_needed, is_exporting
 from ._tracing import tracing
 from .gbuffer import GBuffer
-from .lights import Lights
+from .lights import Lights, check_is_lights
 from .materials import PhongMaterial
 from .mesh import MeshBatch, face_normals
 from .raster import Fragments, face_corners, face_values, interpolate
@@ -86,6 +86,7 @@ def _over_background_exported(rgb: Tensor, mask: Tensor, background: Tensor | No
 
 def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
     """Raise unless every light tensor is on the G-buffer's device with batch size 1 or ``B``."""
+    check_is_lights(lights)
     if tracing():  # traced sizes are symbolic; the tracer checks them
         return
     device, batch = gbuffer.mask.device, gbuffer.mask.shape[0]
@@ -168,6 +169,7 @@ class _Shading(nn.Module):
     def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
                  background: Sequence[float] | Tensor = (0.0, 0.0, 0.0), specular_power: str = "exact") -> None:
         super().__init__()
+        check_is_lights(lights)
         check_choice("convention", convention, CONVENTIONS)
         check_choice("specular_power", specular_power, SPECULAR_POWERS)
         self.lights = lights
