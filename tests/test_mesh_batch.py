@@ -217,3 +217,58 @@ def test_batched_look_at_is_differentiable_in_every_input():
 def test_batched_look_at_names_what_is_wrong(kwargs, message):
     with pytest.raises(tp.InputError, match=message):
         Camera.look_at(**kwargs)
+
+
+GALLERY = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "gallery"
+
+
+def render_as_the_scene(meshes: MeshBatch, scene: tp.Scene) -> torch.Tensor:
+    renderer = Renderer(scene.lights, shading=scene.shading, background=scene.background)
+    return renderer(meshes, scene.camera, scene.height, scene.width)
+
+
+def test_load_mesh_applies_the_files_materials_and_textures_as_a_scene_file_does():
+    scene = tp.load_scene(GALLERY / "barrel.json")
+    meshes = tp.load_mesh(GALLERY / "barrel.obj")
+    assert meshes.vertices.dtype == torch.float32 and set(meshes.textures) == {"kd", "ks"}
+    expected = tp.render(scene)
+    assert torch.equal(render_as_the_scene(meshes, scene), expected)
+    # The low-level path too: a term the material leaves out is the file's.
+    packed = MeshBatch.pack([[(mesh, {}) for mesh in tp.mesh.load_mesh_file(GALLERY / "barrel.obj")]])
+    assert torch.equal(render_as_the_scene(packed.to(dtype=torch.float32), scene), expected)
+
+
+def test_load_mesh_overrides_are_explicit_and_checked():
+    meshes = tp.load_mesh(GALLERY / "barrel.obj", material={"ks": 0.0, "kd": [0.5, 0.25, 0.125]})
+    assert "ks" not in meshes.materials and "ks" not in meshes.textures  # no specular work at all
+    assert meshes.materials["kd"][0].tolist() == [0.5, 0.25, 0.125]
+    assert meshes.materials["ka"][0].tolist() == [1.0, 1.0, 1.0]  # the file's Ka stays
+    with pytest.raises(tp.InputError, match="material.kd: coefficients must be in"):
+        tp.load_mesh(GALLERY / "barrel.obj", material={"kd": 2.0})
+    with pytest.raises(tp.InputError, match="unknown key 'albedo'|albedo"):
+        tp.load_mesh(GALLERY / "barrel.obj", material={"albedo": 0.5})
+    with pytest.raises(tp.InputError, match="does not exist"):
+        tp.load_mesh(GALLERY / "missing.obj")
+
+
+def test_load_mesh_of_a_trimesh_object_leaves_it_unchanged():
+    box = trimesh.creation.box()
+    split = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3), process=False)
+    meshes = tp.load_mesh(split, material={"kd": 0.5}, dtype=torch.float64)
+    assert len(split.vertices) == 36  # averaging merges a copy's duplicates, not the caller's mesh's
+    assert len(meshes.vertices) == 8
+    torch.testing.assert_close(meshes.vertex_normals.norm(dim=1), torch.ones(8, dtype=torch.float64))
+
+
+def test_one_call_renders_n_views_with_their_gbuffers():
+    meshes = tp.load_mesh(GALLERY / "barrel.obj")
+    eyes = torch.tensor([[1.6, 1.1, 2.2], [-2.0, 1.0, 1.0], [0.5, 2.5, -1.5]])
+    cameras = tp.Camera.look_at(eyes, [0.0, -0.05, 0.0], fov_y=40.0)
+    scene = tp.load_scene(GALLERY / "barrel.json")
+    renderer = tp.Renderer(scene.lights, antialias=True)
+    images, gbuffer = renderer.with_gbuffer(meshes.extend(3), cameras, 32, 32)
+    assert images.shape == (3, 3, 32, 32) and gbuffer.mask.shape == (3, 1, 32, 32)
+    for k in range(3):
+        alone = renderer(meshes, tp.Camera.look_at(eyes[k], [0.0, -0.05, 0.0], fov_y=40.0), 32, 32)
+        torch.testing.assert_close(images[k : k + 1], alone, rtol=0, atol=1e-6)
+    assert torch.equal(gbuffer.eye, cameras.eye.float())

@@ -2,7 +2,8 @@
 model) as batched, differentiable, exportable PyTorch modules over G-buffers.
 
 The stable entry points are :func:`load_scene`, :func:`render`, :func:`load_gbuffer`,
-:func:`load_lights` and :func:`relight` (docs/api.md); the building blocks are the
+:func:`load_lights` and :func:`relight` (docs/api.md); meshes from Python are
+:func:`load_mesh` (or :class:`MeshBatch`), :class:`Camera` and :class:`Renderer`; the building blocks are the
 light groups, :class:`PhongMaterial`, :func:`phong_illumination` (the one lighting
 formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 """
@@ -10,6 +11,7 @@ formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
 from ._checks import InputError
 from . import camera, mesh, raster, renderer
 from .analytic import sphere_gbuffer
+from .camera import Camera
 from .data import GBufferDataset, collate
 from .gbuffer import GBuffer, load_gbuffer
 from .lights import (
@@ -23,10 +25,13 @@ from .lights import (
 )
 from .lights_file import load_light_variants, load_lights, parse_lights
 from .materials import PhongMaterial
+from .mesh import Mesh, MeshBatch
+from .mesh_loading import load_mesh
 from .random_lights import RandomLights
 from .reflection import phong_illumination
 from .relight import relight
 from .render import render, render_with_gbuffer
+from .renderer import Renderer
 from .scene import Scene, load_scene
 from .shading import FlatShading, GouraudShading, PhongShading
 from .vectors import Vectors
@@ -35,6 +40,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AmbientLights",
+    "Camera",
     "DirectionalLights",
     "FlatShading",
     "GBuffer",
@@ -42,10 +48,13 @@ __all__ = [
     "GouraudShading",
     "InputError",
     "Lights",
+    "Mesh",
+    "MeshBatch",
     "PhongMaterial",
     "PhongShading",
     "PointLights",
     "RandomLights",
+    "Renderer",
     "Scene",
     "SpotLights",
     "Vectors",
@@ -55,6 +64,7 @@ __all__ = [
     "load_gbuffer",
     "load_light_variants",
     "load_lights",
+    "load_mesh",
     "load_scene",
     "mesh",
     "parse_lights",

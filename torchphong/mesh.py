@@ -248,6 +248,21 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
         raise
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
+    return meshes_of_trimesh(loaded, transform=transform, vertex_normals=vertex_normals, name=name, mtl=mtl,
+                             textures=textures, source=f"{name}.path: {path}")
+
+
+def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.ndarray | None = None,
+                      vertex_normals: str = "auto", name: str = "mesh", mtl: dict[str, dict[str, Any]] | None = None,
+                      textures: TextureCache | None = None, source: str = "") -> list[Mesh]:
+    """Every triangle mesh of a trimesh mesh or scene (node transforms applied, then
+    ``transform``), as :func:`load_mesh_file` makes them: processed (duplicated vertices
+    merged, winding made consistent) where normals are averaged. ``loaded`` is changed by
+    that processing: pass a copy of what must stay. ``source`` names it in errors.
+    """
+    import trimesh
+
+    source = source or f"{name}: the trimesh object"
     if isinstance(loaded, trimesh.Scene):
         parts = []
         for node in loaded.graph.nodes_geometry:
@@ -260,8 +275,8 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
         parts = []
     parts = [(m, t) for m, t in parts if len(m.faces)]
     if not parts:
-        raise InputError(f"{name}.path: {path} holds no triangle mesh")
-    check_limit("faces", sum(len(m.faces) for m, _ in parts), f"{name}.path: {path}: faces")
+        raise InputError(f"{source} holds no triangle mesh")
+    check_limit("faces", sum(len(m.faces) for m, _ in parts), f"{source}: faces")
     for mesh in {id(m): m for m, _ in parts}.values():  # a mesh that several nodes show, once
         if vertex_normals == "average" or (vertex_normals == "auto" and not has_file_normals(mesh)):
             mesh.process()
@@ -441,7 +456,8 @@ class MeshBatch:
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
-        to RGB and ``shininess`` to a number, and a mesh's vertex colours replace its ``kd``.
+        to RGB and ``shininess`` to a number; a term it leaves out is the mesh's own (its
+        file's, :attr:`Mesh.material`), else 0. A mesh's vertex colours replace its ``kd``.
         Where some mesh has normals of its own (a file's), the meshes' normals are the
         batch's rest normals; each mesh's vertices are welded within it (:attr:`welded`)."""
         vertices, faces, normals, vertex_batch, face_batch, uv, welded = [], [], [], [], [], [], []
@@ -468,7 +484,7 @@ class MeshBatch:
                 vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
                 face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
                 for name in per_vertex:
-                    value = torch.as_tensor(material.get(name, 0.0), dtype=torch.float64)
+                    value = torch.as_tensor(material.get(name, mesh.material.get(name, 0.0)), dtype=torch.float64)
                     if name == "kd" and mesh.vertex_colors is not None:
                         column = mesh.vertex_colors
                     else:

@@ -9,7 +9,7 @@ from ._checks import InputError
 from .limits import check_limit
 from .gbuffer import GBuffer
 from .mesh import MeshBatch
-from .renderer import GBUFFER_FIELDS, SHADING_MODES, Renderer, gbuffer_from_fragments
+from .renderer import SHADING_MODES, Renderer
 from .scene import Scene
 
 
@@ -65,8 +65,4 @@ def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: tor
     :func:`render` (the image only: the G-buffer is the hard rasterization's).
     """
     renderer, meshes = _setup(scene, shading, device, dtype, antialias)
-    fragments = renderer.fragments(meshes, scene.camera, scene.height, scene.width)
-    image = renderer.image(fragments, meshes, scene.camera)
-    gbuffer = gbuffer_from_fragments(fragments, meshes, scene.camera, GBUFFER_FIELDS,
-                                     face_normal=renderer.mode == "flat")
-    return image, gbuffer
+    return renderer.with_gbuffer(meshes, scene.camera, scene.height, scene.width)

@@ -134,6 +134,9 @@ class Renderer(nn.Module):
         self.antialias = antialias
 
     def fragments(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Fragments:
+        """The hard rasterization of ``meshes`` seen by ``camera`` (one per image, or one for
+        all) at ``height x width``: per pixel the nearest face, its barycentrics and depth
+        (:class:`~torchphong.raster.Fragments`, each ``(B, C, H, W)``)."""
         return rasterize_meshes(meshes, camera, height, width, cull_backfaces=self.cull_backfaces,
                                 chunk_pixels=self.chunk_pixels)
 
@@ -157,5 +160,17 @@ class Renderer(nn.Module):
         return antialias(image, fragments, clip, meshes.faces, meshes.welded)
 
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
+        """The ``(B, 3, H, W)`` image of ``meshes`` seen by ``camera`` (one per image, or one for all)."""
         camera = camera.for_images(meshes.batch_size)
         return self.image(self.fragments(meshes, camera, height, width), meshes, camera)
+
+    def with_gbuffer(self, meshes: MeshBatch, camera: Camera, height: int, width: int,
+                     fields: Iterable[str] = GBUFFER_FIELDS) -> tuple[Tensor, GBuffer]:
+        """The image (as :meth:`forward`) and the G-buffer ``fields`` of the same hard
+        rasterization: ``normal`` is the mode's shading normal, the face's for flat shading
+        and the renormalised interpolated vertex normal otherwise. Both differentiable with
+        respect to the meshes' vertex attributes (the image through antialiased edges too)."""
+        camera = camera.for_images(meshes.batch_size)
+        fragments = self.fragments(meshes, camera, height, width)
+        gbuffer = gbuffer_from_fragments(fragments, meshes, camera, fields, face_normal=self.mode == "flat")
+        return self.image(fragments, meshes, camera), gbuffer

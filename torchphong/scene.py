@@ -83,7 +83,7 @@ def _boolean(value: Any, where: str) -> bool:
     return value
 
 
-def _material(value: Any, where: str, file: dict[str, Any] | None = None, file_where: str = "") -> dict[str, Any]:
+def resolve_material(value: Any, where: str, file: dict[str, Any] | None = None, file_where: str = "") -> dict[str, Any]:
     """``value``'s material keys over ``file``'s (a mesh file's own material) over the
     defaults, resolved. Only the values used are checked: a file's value out of range is
     an error (naming ``file_where``) unless the scene overrides it."""
@@ -146,7 +146,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
         transform = matrix4(entry["transform"], f"{where}.transform") if "transform" in entry else None
         normals = _choice(entry.get("vertex_normals", "auto"), f"{where}.vertex_normals", NORMAL_SOURCES)
         given = entry.get("material", {})
-        _material(given, f"{where}.material")  # checked before any file is read
+        resolve_material(given, f"{where}.material")  # checked before any file is read
         if "path" in entry:
             check_object(entry, where, allowed=_MESH_KEYS)
             if not isinstance(entry["path"], str):
@@ -159,7 +159,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
             meshes = [Mesh.from_trimesh(_primitive(entry, where), transform=transform, vertex_normals=normals,
                                         name=where)]
         # The scene's keys override the file's material, which overrides the defaults.
-        loaded += [(mesh, _material(given, f"{where}.material", mesh.material, f"{where}.path: {entry.get('path')}"))
+        loaded += [(mesh, resolve_material(given, f"{where}.material", mesh.material, f"{where}.path: {entry.get('path')}"))
                    for mesh in meshes]
     return loaded
 
