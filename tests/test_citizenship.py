@@ -116,3 +116,26 @@ def test_light_with_only_global_ambient_does_no_per_point_work():
     _, ambient_ops = _call_ops(tp.PhongShading(ambient), gbuffer.replace(kd=None, ks=None, shininess=None))
     assert point_ops == ambient_ops
     torch.testing.assert_close(tp.PhongShading(point)(gbuffer), tp.PhongShading(ambient)(gbuffer))
+
+
+def test_an_exported_program_and_a_gbuffer_load_quietly_with_weights_only(tmp_path, capfd, caplog):
+    """A .pt2 whose example inputs hold a GBuffer, and a saved GBuffer, load with
+    weights_only=True: no fallback to full unpickling, nothing logged."""
+    gbuffer, lights = _scene(np.random.default_rng(7))
+    shading = tp.PhongShading(lights)
+    torch.export.save(torch.export.export(shading, (gbuffer,)), tmp_path / "shading.pt2")
+    torch.save(gbuffer, tmp_path / "frame.pt")
+    capfd.readouterr()
+    loaded = torch.export.load(tmp_path / "shading.pt2")
+    frame = torch.load(tmp_path / "frame.pt", weights_only=True)
+    state = torch.load(_saved_state(shading, tmp_path), weights_only=True)
+    out, err = capfd.readouterr()
+    assert not [r for r in caplog.records if r.levelno >= 30] and "Logging error" not in err and "Fallback" not in err + out
+    assert torch.equal(frame.mask, gbuffer.mask) and set(state) == set(shading.state_dict())
+    torch.testing.assert_close(loaded.module()(gbuffer), shading(gbuffer))
+
+
+def _saved_state(module: torch.nn.Module, folder) -> str:
+    path = folder / "state.pt"
+    torch.save(module.state_dict(), path)
+    return path

@@ -272,3 +272,18 @@ def test_one_call_renders_n_views_with_their_gbuffers():
         alone = renderer(meshes, tp.Camera.look_at(eyes[k], [0.0, -0.05, 0.0], fov_y=40.0), 32, 32)
         torch.testing.assert_close(images[k : k + 1], alone, rtol=0, atol=1e-6)
     assert torch.equal(gbuffer.eye, cameras.eye.float())
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+@pytest.mark.parametrize("antialiased", [False, True], ids=["hard", "antialiased"])
+def test_autocast_moves_no_edge(dtype, antialiased):
+    """Projection, rasterization and the antialiasing geometry stay float32 under autocast:
+    the image is float32's, coverage and edges alike."""
+    meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=3, radius=0.8),
+                          material={"kd": 0.8, "ks": 0.3, "shininess": 10}).extend(2)
+    cameras = Camera.look_at(torch.tensor([[0.3, 0.2, 3.0], [2.0, 1.0, 2.0]]))
+    renderer = Renderer(tp.load_lights(DIRECTIONAL), antialias=antialiased)
+    expected = renderer(meshes, cameras, 48, 48)
+    with torch.autocast("cpu", dtype=dtype):
+        image = renderer(meshes, cameras, 48, 48)
+    assert torch.equal(image, expected)

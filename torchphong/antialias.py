@@ -26,6 +26,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ._autocast import without_autocast
 from ._checks import InputError
 from ._weld import weld
 from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
@@ -179,8 +180,10 @@ def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple
     return (within % width).to(dtype) + 0.5, (within // width).to(dtype) + 0.5
 
 
+@without_autocast
 def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, welded: Tensor | None = None) -> Tensor:
-    """``image`` with its silhouette and occlusion edges antialiased (module docstring).
+    """``image`` with its silhouette and occlusion edges antialiased (module docstring); its
+    geometry is worked in float32 or better, under ``torch.autocast`` too.
 
     Args:
         image: ``(B, C, H, W)``, the hard image of ``fragments`` (any shading: your own too).

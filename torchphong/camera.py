@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ._autocast import without_autocast
 from ._checks import InputError
 from ._tracing import tracing
 
@@ -221,8 +222,10 @@ class Camera:
         return Camera(*(getattr(self, f.name).expand(count, *getattr(self, f.name).shape[1:])
                         for f in dataclasses.fields(Camera)))
 
+    @without_autocast
     def project(self, points_world: Tensor, batch: Tensor) -> tuple[Tensor, Tensor]:
-        """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``.
+        """Clip coordinates ``(N, 4)`` and view depths ``(N,)`` of points ``(N, 3)`` seen by camera ``batch`` ``(N,)``,
+        in the points' dtype (also under ``torch.autocast``).
 
         One matrix product for a single camera (which then sees every point, whatever
         ``batch`` says); with several, each point's matrix is gathered (``clip_from_world``

@@ -236,8 +236,10 @@ class GBuffer:
                 np.savez(f, **arrays)
 
 
-# So torch.export and torch.compile can take a GBuffer as an input (fields may be None).
+# So torch.export and torch.compile can take a GBuffer as an input (fields may be None), and
+# torch.load(weights_only=True) can read one back (an exported program's example inputs, say).
 torch.export.register_dataclass(GBuffer, serialized_type_name="torchphong.GBuffer")
+torch.serialization.add_safe_globals([GBuffer])
 
 
 @dataclass(frozen=True)
