@@ -38,6 +38,7 @@ nav:
   - Concepts and conventions: concepts.md
   - The lighting model: lighting.md
   - Rendering meshes: rendering.md
+  - Rendering from Python: python-meshes.md
   - Gallery: gallery.md
   - Files:
       - The scene file: scene-file.md

@@ -129,6 +129,18 @@ def test_fit_lights_converges(capsys):
     assert shape["radius_rmse_end"] < shape["radius_rmse_start"] / 1.5
 
 
+def test_fit_multiview_converges(capsys):
+    """The multi-view fit, small: the silhouettes meet (IoU 0.996 at this size, from 0.85),
+    the image error falls 20x or more, the light moves towards the truth."""
+    result = runpy.run_path("examples/fit_multiview.py")["main"](["--quick"])
+    assert "silhouette IoU" in capsys.readouterr().out
+    before, after = result["iou"]
+    assert 0.75 < before < 0.9 and after > 0.98
+    assert result["mse"][1] < result["mse"][0] / 20
+    truth, start = torch.tensor([2.5, 3.0, 2.5]), torch.tensor([1.5, 3.5, 3.0])
+    assert (torch.tensor(result["light"]) - truth).norm() < (start - truth).norm() / 2
+
+
 def test_gallery_assets_are_what_the_gallery_says(tmp_path):
     """make_assets writes the committed assets' kinds: each loads with the property its
     row of the gallery shows."""

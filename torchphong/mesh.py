@@ -117,6 +117,11 @@ class Mesh:
             defaults for the scene's (see :mod:`torchphong.textures`).
         textures: ``kd``/``ks`` textures ``(3, H, W)``, sampled at ``uv``: integer sRGB
             texels or floating linear ones (see :func:`~torchphong.textures.linear_texels`).
+
+    Examples:
+        >>> triangle = Mesh(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), torch.tensor([[0, 1, 2]]))
+        >>> triangle.vertex_normals.tolist()  # averaged: counter-clockwise faces +z
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]
     """
 
     vertices: Tensor
@@ -375,6 +380,14 @@ class MeshBatch:
         rest_normals: ``(V, 3)`` the normals at the rest pose ``rest_vertices`` (the files'
             normals, or averaged ones); None to average the current vertices' always.
         rest_vertices: ``(V, 3)``, the vertices ``rest_normals`` belong to (None: ``vertices``).
+
+    Examples:
+        >>> import trimesh
+        >>> sphere = Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=1))
+        >>> batch = MeshBatch.pack([[(sphere, {"kd": 0.8})]])      # one image, one mesh
+        >>> views = batch.replace(vertices=batch.vertices * 1.5).extend(4)  # 4 views; normals follow
+        >>> views.batch_size, tuple(views.vertices.shape), tuple(views.vertex_normals.shape)
+        (4, (168, 3), (168, 3))
     """
 
     vertices: Tensor

@@ -38,7 +38,8 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
         material: overrides of the file's material.
         transform: a 4 x 4 matrix (column vectors) applied after the file's own transforms.
         vertex_normals: ``"auto"``, ``"average"`` or ``"file"``.
-        dtype, device: of the batch's floating fields (float32 by default, as torch's).
+        dtype: of the batch's floating fields (float32 by default, as torch's).
+        device: where the batch is (default cpu).
 
     Returns:
         A :class:`~torchphong.mesh.MeshBatch` with ``batch_size`` 1; ``.extend(n)`` for ``n`` views.

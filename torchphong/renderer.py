@@ -117,6 +117,16 @@ class Renderer(nn.Module):
           :class:`~torchphong.camera.Camera` (or one camera for every image), and the
           image size.
         - Output: ``(B, 3, H, W)`` linear RGB in the meshes' dtype.
+
+    Examples:
+        >>> import trimesh
+        >>> import torchphong as tp
+        >>> meshes = tp.load_mesh(trimesh.creation.icosphere(), material={"kd": 0.8}).extend(2)
+        >>> cameras = tp.Camera.look_at(torch.tensor([[0.0, 0.0, 3.0], [3.0, 0.0, 0.0]]))
+        >>> renderer = Renderer(tp.load_lights([{"type": "point", "position": [2, 2, 3], "color": 1}]),
+        ...                     antialias=True)
+        >>> renderer(meshes, cameras, 32, 32).shape
+        torch.Size([2, 3, 32, 32])
     """
 
     def __init__(self, lights: Lights, *, shading: str = "phong", convention: str = "lecture",
