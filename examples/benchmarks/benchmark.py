@@ -77,6 +77,12 @@ RUNS: dict[str, Run] = {
         "`tp.relight` on a DataLoader of G-buffers with random lights, eager and under "
         "`torch.compile(fullgraph=True)` from the same start; speeds and final values.", [],
         ["--quick", "--backend", "aot_eager", "--workers", "0"], ["training.png"]),
+    "benchmark_multiview": Run(
+        "Multi-view fitting", "`examples/fit_multiview.py` (shape, albedo and a light of the textured barrel "
+        "from 6 antialiased views) against the same loop in PyTorch3D's soft rasterizer "
+        "(`examples/fit_multiview_pytorch3d.py`, where PyTorch3D is installed): lines of code, time per step, "
+        "peak memory and convergence.", [],
+        ["--views", "2", "--size", "16", "--steps", "1", "--fit-views", "2", "--fit-size", "16", "--fit-steps", "1"]),
     "benchmark_textures": Run(
         "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
         "same frame without textures, and peak memory; the same measured on an earlier revision, whose textures "
