@@ -14,7 +14,6 @@ final intersection over union of the hard silhouettes, per view and in all.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -48,9 +47,8 @@ def laplacian(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 
 def silhouettes(renderer: Renderer, mesh: Mesh, vertices: torch.Tensor, camera: Camera, size: int) -> torch.Tensor:
     """``(views, H, W)``: the mesh with ``vertices`` seen by every camera, one image each."""
-    views = len(camera.eye)
-    packed = MeshBatch.pack([[(mesh, WHITE)] for _ in range(views)]).to(dtype=vertices.dtype)
-    return renderer(dataclasses.replace(packed, vertices=vertices.repeat(views, 1)), camera, size, size)[:, 0]
+    packed = MeshBatch.pack([[(mesh, WHITE)]]).to(dtype=vertices.dtype)
+    return renderer(packed.replace(vertices=vertices).extend(len(camera.eye)), camera, size, size)[:, 0]
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -149,6 +149,11 @@ class Mesh:
         if self.vertex_normals is None:
             object.__setattr__(self, "vertex_normals", average_vertex_normals(vertices, faces.long()))
 
+    @functools.cached_property
+    def welded(self) -> Tensor:
+        """``(V,)`` each vertex's representative: the first vertex at the same position."""
+        return weld_within(self.vertices.detach())
+
     @staticmethod
     def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,
                      vertex_normals: str = "auto", name: str = "mesh",
@@ -241,8 +246,6 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     or material library the file names but that is missing is an error, and so is geometry
     that cannot be decoded (see :mod:`torchphong.mesh_files`).
     """
-    import trimesh
-
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
     if path.suffix.lower() == ".gltf":
@@ -378,8 +381,10 @@ class MeshBatch:
             seams stay interior however the vertices move. None (the default) welds the
             vertices as given.
         rest_normals: ``(V, 3)`` the normals at the rest pose ``rest_vertices`` (the files'
-            normals, or averaged ones); None to average the current vertices' always.
+            normals, or averaged ones), or None.
         rest_vertices: ``(V, 3)``, the vertices ``rest_normals`` belong to (None: ``vertices``).
+        carry_normals: whether new vertices carry ``rest_normals`` with them (some mesh has
+            normals of its own, a file's) rather than average their own faces' normals.
 
     Examples:
         >>> import trimesh
@@ -401,6 +406,7 @@ class MeshBatch:
     welded: Tensor | None = None
     rest_normals: Tensor | None = None
     rest_vertices: Tensor | None = None
+    carry_normals: bool = False
 
     def __post_init__(self) -> None:
         check_mesh_batch(self)
@@ -413,19 +419,18 @@ class MeshBatch:
     def vertex_normals(self) -> Tensor:
         """``(V, 3)`` unit vertex normals of the current vertices, by the batch's rule:
 
-        - without ``rest_normals``, the lecture's average of the faces' normals over the
-          welded vertices (:func:`average_vertex_normals`);
         - at the rest pose, ``rest_normals`` (a file's normals, exactly);
-        - elsewhere, the rest normals carried with the faces around each vertex
-          (:func:`carried_normals`): a rigid motion turns them with it, and a file's hard
-          edges stay hard.
+        - elsewhere, the lecture's average of the faces' normals over the welded vertices
+          (:func:`average_vertex_normals`), or with ``carry_normals`` the rest normals
+          carried with the faces around each vertex (:func:`carried_normals`): a rigid
+          motion turns them with it, and a file's hard edges stay hard.
 
         Differentiable with respect to ``vertices``.
         """
-        if self.rest_normals is None:
-            return average_vertex_normals(self.vertices, self.faces, self.welded)
-        if self.vertices is self.rest_vertices:
+        if self.rest_normals is not None and self.vertices is self.rest_vertices:
             return self.rest_normals
+        if self.rest_normals is None or not self.carry_normals:
+            return average_vertex_normals(self.vertices, self.faces, self.welded)
         return carried_normals(self.rest_normals, self.rest_vertices, self.vertices, self.faces)
 
     def replace(self, **changes: Any) -> MeshBatch:
@@ -464,15 +469,17 @@ class MeshBatch:
         return MeshBatch(self.vertices[copied], torch.cat(faces), torch.cat(vertex_image), torch.cat(face_image),
                          {name: value[copied] for name, value in self.materials.items()}, self.batch_size * count,
                          pick(self.uv), {name: (maps, index[copied_faces]) for name, (maps, index) in self.textures.items()},
-                         torch.cat(welded), pick(self.rest_normals), None if at_rest else pick(self.rest_vertices))
+                         torch.cat(welded), pick(self.rest_normals), None if at_rest else pick(self.rest_vertices),
+                         self.carry_normals)
 
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
         to RGB and ``shininess`` to a number; a term it leaves out is the mesh's own (its
         file's, :attr:`Mesh.material`), else 0. A mesh's vertex colours replace its ``kd``.
-        Where some mesh has normals of its own (a file's), the meshes' normals are the
-        batch's rest normals; each mesh's vertices are welded within it (:attr:`welded`)."""
+        The meshes' normals are the batch's rest normals, carried when some mesh has
+        normals of its own (a file's); each mesh's vertices are welded within it
+        (:attr:`welded`)."""
         vertices, faces, normals, vertex_batch, face_batch, uv, welded = [], [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
         textures: dict[str, dict[int, tuple[int, Tensor]]] = {}
@@ -487,7 +494,7 @@ class MeshBatch:
                 faces.append(mesh.faces + offset)
                 normals.append(mesh.vertex_normals)
                 carried = carried or mesh.normals_given
-                welded.append(weld_within(mesh.vertices.detach()) + offset)
+                welded.append(mesh.welded + offset)
                 uv.append(mesh.uv if mesh.uv is not None else mesh.vertices.new_zeros(count, 2))
                 for name, texture in mesh.textures.items():
                     maps = textures.setdefault(name, {})  # by identity: one image is sampled as one
@@ -523,7 +530,7 @@ class MeshBatch:
             packed_textures[name] = (tuple(texture for _, texture in maps.values()), index)
         return MeshBatch(torch.cat(vertices), torch.cat(faces), torch.cat(vertex_batch), torch.cat(face_batch),
                          materials, len(images), torch.cat(uv) if packed_textures else None, packed_textures,
-                         torch.cat(welded), torch.cat(normals) if carried else None)
+                         torch.cat(welded), torch.cat(normals), carry_normals=carried)
 
     @property
     def material_terms(self) -> tuple[str, ...]:
@@ -575,4 +582,5 @@ class MeshBatch:
                          None if self.uv is None else move(self.uv),
                          {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()},
                          move(self.welded), None if self.rest_normals is None else move(self.rest_normals),
-                         None if at_rest or self.rest_vertices is None else move(self.rest_vertices))
+                         None if at_rest or self.rest_vertices is None else move(self.rest_vertices),
+                         self.carry_normals)
