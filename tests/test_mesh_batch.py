@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,7 +223,7 @@ def test_batched_look_at_names_what_is_wrong(kwargs, message):
         Camera.look_at(**kwargs)
 
 
-GALLERY = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "gallery"
+GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
 
 
 def render_as_the_scene(meshes: MeshBatch, scene: tp.Scene) -> torch.Tensor:
@@ -287,3 +291,16 @@ def test_autocast_moves_no_edge(dtype, antialiased):
     with torch.autocast("cpu", dtype=dtype):
         image = renderer(meshes, cameras, 48, 48)
     assert torch.equal(image, expected)
+
+
+def test_making_cameras_and_batches_imports_no_sympy():
+    """torch.broadcast_shapes imports sympy on its first eager call (~1 s and 30 MB): cameras,
+    batches and a render of them stay clear of it."""
+    code = ("import sys, torch, trimesh, torchphong as tp\n"
+            "meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=1)).extend(2)\n"
+            "cameras = tp.Camera.look_at(torch.tensor([[0.0, 0.0, 3.0], [3.0, 0.0, 0.0]]), fov_y=torch.tensor([30.0, 40.0]))\n"
+            "tp.Renderer(tp.load_lights([{'type': 'ambient', 'color': 1}]), antialias=True)(meshes, cameras, 8, 8)\n"
+            "print('sympy' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                          env={**os.environ, "TORCHPHONG_COMPILE": "0"})
+    assert done.stdout.strip() == "False"

@@ -19,6 +19,7 @@ from torch import Tensor
 from ._autocast import without_autocast
 from ._checks import InputError
 from ._tracing import tracing
+from .vectors import broadcast_shapes
 
 
 def look_at(eye: Tensor, target: Tensor, up: Tensor) -> Tensor:
@@ -182,13 +183,14 @@ class Camera:
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
         eye_t, target_t, up_t = (_points(value, name) for value, name in ((eye, "eye"), (target, "target"), (up, "up")))
+        fov_shape = tuple(torch.as_tensor(fov_y).shape)
         try:
-            shape = torch.broadcast_shapes(eye_t.shape[:-1], target_t.shape[:-1], up_t.shape[:-1],
-                                           torch.as_tensor(fov_y).shape)
-        except RuntimeError:
+            shape = broadcast_shapes(eye_t.shape[:-1], target_t.shape[:-1], up_t.shape[:-1], fov_shape)
+        except (RuntimeError, ValueError):
+            shape = None
+        if shape is None or len(shape) > 1:
             raise InputError(f"camera: eye {tuple(eye_t.shape)}, target {tuple(target_t.shape)}, up "
-                             f"{tuple(up_t.shape)} and fov_y {tuple(torch.as_tensor(fov_y).shape)} do not broadcast "
-                             "to (N, 3)") from None
+                             f"{tuple(up_t.shape)} and fov_y {fov_shape} do not broadcast to (N, 3)")
         count = shape[0] if shape else 1
         if projection == "perspective":
             fov = torch.as_tensor(fov_y, dtype=torch.float64).detach()
