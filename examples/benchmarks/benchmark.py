@@ -77,6 +77,10 @@ RUNS: dict[str, Run] = {
         "`tp.relight` on a DataLoader of G-buffers with random lights, eager and under "
         "`torch.compile(fullgraph=True)` from the same start; speeds and final values.", [],
         ["--quick", "--backend", "aot_eager", "--workers", "0"], ["training.png"]),
+    "benchmark_host_syncs": Run(
+        "Host syncs", "The operations of a render that would make a GPU wait for the host (`nonzero`, `unique`, "
+        "`item()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, forward and "
+        "backward, over mesh and image sizes.", [], ["--subdivisions", "1", "--sizes", "16"]),
     "benchmark_multiview": Run(
         "Multi-view fitting", "`examples/fit_multiview.py` (shape, albedo and a light of the textured barrel "
         "from 6 antialiased views) against the same loop in PyTorch3D's soft rasterizer "
