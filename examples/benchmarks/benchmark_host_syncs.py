@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--subdivisions", type=int, nargs="+", default=[2, 4, 5])
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     args = parser.parse_args(argv)
+    os.environ["TORCHPHONG_COMPILE"] = "0"  # read per call: every render below runs eagerly
     print("$ python examples/benchmarks/benchmark_host_syncs.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print("\nHost syncs per frame of 2 views (the operations counted, summed over the kinds):\n")
     print("| faces | size | hard | hard, with backward | antialiased | antialiased, with backward | "
