@@ -15,31 +15,24 @@ a grey albedo and the light moved, and optimises with Adam, in one batched rende
 The loss is the mean squared difference of the antialiased images and of the antialiased
 silhouettes, plus a uniform-Laplacian regulariser. It prints the image error and the
 hard silhouettes' intersection over union before and after, the time per step and the
-process's peak memory.
+process's peak memory. The views, the truth, the start, the optimiser and the report are
+examples/_multiview.py's, shared with the same fit in PyTorch3D.
 """
 
 from __future__ import annotations
 
-import argparse
-import math
-import resource
-import time
+import sys
 from pathlib import Path
 
 import torch
 
 import torchphong as tp
 
-BARREL = Path(__file__).resolve().parent / "gallery" / "barrel.obj"
-LIGHT = [2.5, 3.0, 2.5]
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the examples folder, for _multiview
+from _multiview import (BARREL, FOV_Y, LIGHT, SMOOTHNESS, SQUASH, START_ALBEDO, START_LIGHT,  # noqa: E402
+                        adam, arguments, eyes, fit, iou, report)
+
 WHITE = tp.load_lights([{"type": "ambient", "color": 1}])
-
-
-def cameras(views: int) -> tp.Camera:
-    """``views`` cameras around the barrel, 20 degrees above it."""
-    turns = torch.arange(views, dtype=torch.float64) * (2 * math.pi / views)
-    eyes = torch.stack([2.6 * torch.sin(turns), torch.full_like(turns, 0.95), 2.6 * torch.cos(turns)], dim=1)
-    return tp.Camera.look_at(eyes, fov_y=40.0)
 
 
 def point_light(position: torch.Tensor) -> tp.Lights:
@@ -68,31 +61,17 @@ def render(meshes: tp.MeshBatch, camera: tp.Camera, light: torch.Tensor, size: i
     return images, silhouettes
 
 
-def iou(a: torch.Tensor, b: torch.Tensor) -> float:
-    return float((a & b).sum() / (a | b).sum())
-
-
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--views", type=int, default=6)
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--size", type=int, default=96)
-    parser.add_argument("--quick", action="store_true", help="3 views of 48x48, 60 steps (a smoke test)")
-    args = parser.parse_args(argv)
-    if args.quick:
-        args.views, args.steps, args.size = 3, 60, 48
+    args = arguments(argv, __doc__.splitlines()[0])
     target_mesh = tp.load_mesh(BARREL)
-    camera = cameras(args.views)
+    camera = tp.Camera.look_at(eyes(args.views), fov_y=FOV_Y)
     with torch.no_grad():
         target, target_silhouettes = render(target_mesh, camera, torch.tensor(LIGHT), args.size)
         _, target_hard = render(target_mesh, camera, torch.tensor(LIGHT), args.size, antialias=False)
-    squash = torch.tensor([0.9, 0.96, 0.9])
-    start = target_mesh.replace(vertices=target_mesh.vertices * squash)
+    start = target_mesh.replace(vertices=target_mesh.vertices * torch.tensor(SQUASH))
     offsets = torch.zeros_like(start.vertices, requires_grad=True)  # one row per vertex; only welded rows are used
-    albedo = torch.full_like(start.vertices, 0.6, requires_grad=True)
-    light = torch.tensor([1.5, 3.5, 3.0], requires_grad=True)
-    optimizer = torch.optim.Adam([{"params": [offsets], "lr": 0.005}, {"params": [albedo], "lr": 0.02},
-                                  {"params": [light], "lr": 0.05}])
+    albedo = torch.full_like(start.vertices, START_ALBEDO, requires_grad=True)
+    light = torch.tensor(START_LIGHT, requires_grad=True)
 
     def fitted() -> tp.MeshBatch:
         vertices = start.vertices + offsets[start.welded]  # the copies along a seam move together
@@ -104,30 +83,18 @@ def main(argv: list[str] | None = None) -> dict:
         image_error = torch.nn.functional.mse_loss(images, target)
         loss = image_error + torch.nn.functional.mse_loss(silhouettes, target_silhouettes)
         smooth = laplacian(meshes.vertices, meshes.faces, meshes.welded).square().sum(dim=1).mean()
-        return loss + 0.5 * smooth, image_error
+        return loss + SMOOTHNESS * smooth, image_error
+
+    def hard_iou(meshes: tp.MeshBatch) -> float:
+        return iou(render(meshes, camera, light, args.size, antialias=False)[1] > 0.5, target_hard > 0.5)
 
     with torch.no_grad():
-        before_error = float(losses()[1])
-        before_iou = iou(render(start, camera, light, args.size, antialias=False)[1] > 0.5, target_hard > 0.5)
-    history, started = [], time.perf_counter()
-    for _ in range(args.steps):
-        loss, _ = losses()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        history.append(loss.item())
-    seconds = (time.perf_counter() - started) / args.steps
+        before = float(losses()[1]), hard_iou(start)
+    history, seconds = fit(losses, adam(offsets, albedo, light), args.steps)
     with torch.no_grad():
-        after_error = float(losses()[1])
-        after_iou = iou(render(fitted(), camera, light, args.size, antialias=False)[1] > 0.5, target_hard > 0.5)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    result = {"mse": (before_error, after_error), "iou": (before_iou, after_iou), "seconds_per_step": seconds,
-              "peak_mb": peak_mb, "light": light.detach().tolist(), "losses": history}
-    print(f"{args.views} views of {args.size}x{args.size}, {args.steps} steps: image MSE {before_error:.4f} -> "
-          f"{after_error:.5f}, silhouette IoU {before_iou:.3f} -> {after_iou:.3f}, {seconds * 1e3:.0f} ms a step, "
-          f"peak memory {peak_mb:.0f} MB; light at {', '.join(f'{x:.2f}' for x in result['light'])} "
-          f"(truth {', '.join(f'{x:.2f}' for x in LIGHT)})")
-    return result
+        after = float(losses()[1]), hard_iou(fitted())
+    result = report("torchphong", args, (before[0], after[0]), (before[1], after[1]), seconds, light)
+    return {**result, "losses": history}
 
 
 if __name__ == "__main__":

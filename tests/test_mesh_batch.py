@@ -156,13 +156,13 @@ def test_a_seam_stays_interior_when_its_split_copies_drift_apart():
 
 @pytest.mark.parametrize("change, message", [
     ({"vertices": torch.zeros(5, 2)}, r"vertices must be a floating tensor of shape \(V, 3\), got \(5, 2\)"),
-    ({"faces": torch.zeros(4, 3)}, r"faces must be a integer tensor"),
+    ({"faces": torch.zeros(4, 3)}, r"faces must be an integer tensor"),
     ({"vertex_batch": torch.zeros(3, dtype=torch.int64)}, r"vertex_batch must be .* \(V,\) = \(162,\), got \(3,\)"),
     ({"materials": {"kd": torch.zeros(161, 3, dtype=torch.float64)}}, r"materials\['kd'\] must be .* \(162, 3\)"),
     ({"materials": {"albedo": torch.zeros(162, 3, dtype=torch.float64)}}, r"unknown term 'albedo'"),
     ({"uv": torch.zeros(162, 3)}, r"uv must be .* \(V, 2\)"),
     ({"batch_size": -1}, r"batch_size must be a non-negative integer"),
-    ({"welded": torch.zeros(162)}, r"welded must be a integer tensor"),
+    ({"welded": torch.zeros(162)}, r"welded must be an integer tensor"),
 ])
 def test_a_batch_is_checked_when_made(change, message):
     batch = MeshBatch.pack([[(Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=2)), {"kd": 0.5})]])
@@ -249,7 +249,7 @@ def test_load_mesh_overrides_are_explicit_and_checked():
     assert meshes.materials["ka"][0].tolist() == [1.0, 1.0, 1.0]  # the file's Ka stays
     with pytest.raises(tp.InputError, match="material.kd: coefficients must be in"):
         tp.load_mesh(GALLERY / "barrel.obj", material={"kd": 2.0})
-    with pytest.raises(tp.InputError, match="unknown key 'albedo'|albedo"):
+    with pytest.raises(tp.InputError, match=r"material: unknown key .albedo. \(allowed: ka, kd, ks, shininess\)"):
         tp.load_mesh(GALLERY / "barrel.obj", material={"albedo": 0.5})
     with pytest.raises(tp.InputError, match="does not exist"):
         tp.load_mesh(GALLERY / "missing.obj")
@@ -304,3 +304,14 @@ def test_making_cameras_and_batches_imports_no_sympy():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                           env={**os.environ, "TORCHPHONG_COMPILE": "0"})
     assert done.stdout.strip() == "False"
+
+
+def test_load_mesh_takes_a_transform_as_a_scene_file_does():
+    shift = np.eye(4)
+    shift[:3, 3] = [1.0, 2.0, 3.0]
+    plain = tp.load_mesh(GALLERY / "barrel.obj", dtype=torch.float64)
+    for given in (shift, torch.tensor(shift), shift.tolist()):
+        moved = tp.load_mesh(GALLERY / "barrel.obj", transform=given, dtype=torch.float64)
+        torch.testing.assert_close(moved.vertices, plain.vertices + torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
+    with pytest.raises(tp.InputError, match="transform: expected a 4x4 list of rows"):
+        tp.load_mesh(GALLERY / "barrel.obj", transform=np.eye(3))

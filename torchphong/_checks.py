@@ -21,6 +21,11 @@ class DamagedFile(InputError):
     """
 
 
+def shape_text(value: object) -> str:
+    """What an error says a value was: a tensor's shape, ``(3, 4)``, or the type of anything else."""
+    return str(tuple(value.shape)) if isinstance(value, Tensor) else type(value).__name__
+
+
 def check_vectors(name: str, x: Tensor, *, dim: int = 1, size: int = 3) -> None:
     """Raise unless ``x`` is a floating tensor with ``size`` entries along ``dim``."""
     if not x.is_floating_point():

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from ._autocast import without_autocast
-from ._checks import InputError
+from ._checks import InputError, shape_text
 from ._tracing import tracing
 from .vectors import broadcast_shapes
 
@@ -142,10 +142,9 @@ class Camera:
             value = getattr(self, name)
             if not isinstance(value, Tensor) or not value.is_floating_point() or value.ndim != 1 + len(tail) \
                     or tuple(value.shape[1:]) != tail:
-                shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
                 hint = " (one camera is a batch of 1: matrix[None])" if isinstance(value, Tensor) \
                     and tuple(value.shape) == tail and tail else ""
-                raise InputError(f"Camera.{name} must be a floating tensor {text}, got {shape}{hint}")
+                raise InputError(f"Camera.{name} must be a floating tensor {text}, got {shape_text(value)}{hint}")
             if count is None:
                 count = len(value)
             elif len(value) != count:
@@ -183,7 +182,8 @@ class Camera:
         if not 0.0 < near < far:
             raise InputError(f"camera: need 0 < near < far, got near={near}, far={far}")
         eye_t, target_t, up_t = (_points(value, name) for value, name in ((eye, "eye"), (target, "target"), (up, "up")))
-        fov_shape = tuple(torch.as_tensor(fov_y).shape)
+        fov = torch.as_tensor(fov_y, dtype=torch.float64).detach()
+        fov_shape = tuple(fov.shape)
         try:
             shape = broadcast_shapes(eye_t.shape[:-1], target_t.shape[:-1], up_t.shape[:-1], fov_shape)
         except (RuntimeError, ValueError):
@@ -193,7 +193,6 @@ class Camera:
                              f"{tuple(up_t.shape)} and fov_y {fov_shape} do not broadcast to (N, 3)")
         count = shape[0] if shape else 1
         if projection == "perspective":
-            fov = torch.as_tensor(fov_y, dtype=torch.float64).detach()
             if not bool(((fov > 0.0) & (fov < 180.0)).all()):
                 raise InputError(f"camera.fov_y must be in (0, 180) degrees, got {fov_y}")
             clip_from_view = perspective(fov_y, aspect, near, far).expand(count, 4, 4)

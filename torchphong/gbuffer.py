@@ -25,7 +25,7 @@ from zlib_ng import zlib_ng
 
 from ._allocator import settle_malloc_thresholds
 from ._atomic import atomic_output
-from ._checks import DamagedFile, InputError
+from ._checks import DamagedFile, InputError, shape_text
 from ._layout import in_memory_order
 from ._pinned import pinned
 from ._tracing import tracing
@@ -53,10 +53,6 @@ SHADING_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "
 MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
 
 
-def _shape(value: Any) -> str:
-    return str(tuple(value.shape)) if isinstance(value, Tensor) else type(value).__name__
-
-
 def check_gbuffer_shapes(gbuffer: GBuffer) -> None:
     """An :class:`InputError` naming the field of ``gbuffer`` that is not a tensor of the
     shape its name asks for, channels first (``(B, C, H, W)``, material maps ``C`` = 3 or
@@ -68,24 +64,24 @@ def check_gbuffer_shapes(gbuffer: GBuffer) -> None:
             raise InputError(f"GBuffer.{name} must be a tensor, got {type(value).__name__}")
         if name == "eye":
             if value.ndim != 2 or value.shape[1] != 3:
-                raise InputError(f"GBuffer.eye must be (B, 3), got {_shape(value)}")
+                raise InputError(f"GBuffer.eye must be (B, 3), got {shape_text(value)}")
             continue
         channels = (CHANNELS[name], 1) if name in ("ka", "kd", "ks") else (CHANNELS[name],)
         if value.ndim != 4 or value.shape[1] not in channels:
             layout = " (fields are channels first: an H x W x C array is value.permute(2, 0, 1)[None])" \
                 if value.ndim == 3 and value.shape[-1] in channels else ""
-            raise InputError(f"GBuffer.{name} must be (B, {CHANNELS[name]}, H, W), got {_shape(value)}{layout}")
+            raise InputError(f"GBuffer.{name} must be (B, {CHANNELS[name]}, H, W), got {shape_text(value)}{layout}")
         if size is None:
             size, first = (value.shape[0], *value.shape[2:]), name
         elif (value.shape[0], *value.shape[2:]) != size:
-            raise InputError(f"GBuffer.{name} is {_shape(value)}, but {first} is {size[0]} frames of "
+            raise InputError(f"GBuffer.{name} is {shape_text(value)}, but {first} is {size[0]} frames of "
                              f"{size[1]} x {size[2]}: every field must have the same B, H and W")
         integer = name == "face_id"
         if (not value.is_floating_point()) != integer and not (name == "mask" and value.dtype == torch.bool):
             kind = "an integer" if integer else "a floating"
             raise InputError(f"GBuffer.{name} must be {kind} tensor, got {value.dtype}")
     if gbuffer.eye is not None and size is not None and gbuffer.eye.shape[0] not in (1, size[0]):
-        raise InputError(f"GBuffer.eye is {_shape(gbuffer.eye)} for {size[0]} frames: give one eye or one per frame")
+        raise InputError(f"GBuffer.eye is {shape_text(gbuffer.eye)} for {size[0]} frames: give one eye or one per frame")
 
 
 @dataclass(frozen=True)
@@ -122,8 +118,8 @@ class GBuffer:
             return
         check_gbuffer_shapes(self)
         if self.mask is not None and self.mask.dtype == torch.bool:  # a boolean mask is welcome
-            like = self.position if self.position is not None and self.position.is_floating_point() else None
-            object.__setattr__(self, "mask", self.mask.to(like.dtype if like is not None else torch.float32))
+            dtype = self.position.dtype if self.position is not None else torch.float32
+            object.__setattr__(self, "mask", self.mask.to(dtype))
 
     def fields(self) -> dict[str, Tensor]:
         """The fields that are present, by name."""

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._checks import InputError
+from ._checks import InputError, shape_text
 from ._numerics import unit_field
 from ._pinned import pinned
 from ._tracing import tracing
@@ -131,20 +131,19 @@ class Mesh:
     uv: Tensor | None = None
     material: dict[str, Any] = field(default_factory=dict)
     textures: dict[str, Tensor] = field(default_factory=dict)
+    #: Whether the normals were given (a file's, say): a batch then carries them when its
+    #: vertices move; averaged ones are averaged again.
+    normals_given: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         vertices, faces = self.vertices, self.faces
         if not isinstance(vertices, Tensor) or not vertices.is_floating_point() or vertices.ndim != 2 \
                 or vertices.shape[1] != 3:
-            raise InputError(f"Mesh.vertices must be a floating tensor of shape (V, 3), got "
-                             f"{getattr(vertices, 'shape', type(vertices).__name__)}")
+            raise InputError(f"Mesh.vertices must be a floating tensor of shape (V, 3), got {shape_text(vertices)}")
         if not isinstance(faces, Tensor) or faces.is_floating_point() or faces.ndim != 2 or faces.shape[1] != 3:
-            raise InputError(f"Mesh.faces must be an integer tensor of shape (F, 3), got "
-                             f"{getattr(faces, 'shape', type(faces).__name__)}")
+            raise InputError(f"Mesh.faces must be an integer tensor of shape (F, 3), got {shape_text(faces)}")
         if len(faces) and not tracing() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
             raise InputError(f"Mesh.faces: indices must be in [0, {len(vertices)}) for {len(vertices)} vertices")
-        # Normals given (a file's, say) are carried when a batch's vertices move; averaged
-        # ones are averaged again.
         object.__setattr__(self, "normals_given", self.vertex_normals is not None)
         if self.vertex_normals is None:
             object.__setattr__(self, "vertex_normals", average_vertex_normals(vertices, faces.long()))
@@ -299,20 +298,16 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
 MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1}
 
 
-def _shape_text(value: Any) -> str:
-    return str(tuple(value.shape)) if isinstance(value, Tensor) else type(value).__name__
-
-
-def _check_field(value: Any, name: str, shape: tuple[int | None, ...], shape_text: str, floating: bool,
+def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: str, floating: bool,
                  device: torch.device) -> None:
-    """An :class:`InputError` unless ``value`` is a tensor of ``shape`` (None: any size),
-    floating or integer, on ``device``."""
-    kind = "floating" if floating else "integer"
-    if not isinstance(value, Tensor) or value.ndim != len(shape) or any(
-            want is not None and got != want for got, want in zip(value.shape, shape)):
-        raise InputError(f"MeshBatch.{name} must be a {kind} tensor of shape {shape_text}, got {_shape_text(value)}")
+    """An :class:`InputError` unless ``value`` is a tensor of ``sizes`` (None: any size; an
+    error writes them as ``shape``), floating or integer, on ``device``."""
+    kind = "a floating" if floating else "an integer"
+    if not isinstance(value, Tensor) or value.ndim != len(sizes) or any(
+            want is not None and got != want for got, want in zip(value.shape, sizes)):
+        raise InputError(f"MeshBatch.{name} must be {kind} tensor of shape {shape}, got {shape_text(value)}")
     if value.is_floating_point() != floating or value.dtype == torch.bool or value.is_complex():
-        raise InputError(f"MeshBatch.{name} must be a {kind} tensor {shape_text}, got {value.dtype}")
+        raise InputError(f"MeshBatch.{name} must be {kind} tensor {shape}, got {value.dtype}")
     if value.device != device:
         raise InputError(f"MeshBatch.{name} is on {value.device}, the vertices on {device}")
 
@@ -322,7 +317,7 @@ def check_mesh_batch(batch: MeshBatch) -> None:
     not fit its vertex and face counts (``V``, ``F``); the data itself is not read."""
     vertices, faces = batch.vertices, batch.faces
     if not isinstance(vertices, Tensor):
-        raise InputError(f"MeshBatch.vertices must be a floating tensor of shape (V, 3), got {_shape_text(vertices)}")
+        raise InputError(f"MeshBatch.vertices must be a floating tensor of shape (V, 3), got {shape_text(vertices)}")
     device = vertices.device
     _check_field(vertices, "vertices", (None, 3), "(V, 3)", True, device)
     _check_field(faces, "faces", (None, 3), "(F, 3)", False, device)
@@ -563,11 +558,8 @@ class MeshBatch:
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None, *,
            non_blocking: bool = False) -> MeshBatch:
         """Move to ``device``; cast the floating fields to ``dtype``."""
-        def move(t: Tensor | None) -> Tensor | None:
-            if t is None:
-                return None
-            return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
-        return self._map(move)
+        return self._map(lambda t: t.to(device=device, dtype=dtype if t.is_floating_point() else None,
+                                        non_blocking=non_blocking))
 
     def pin_memory(self) -> MeshBatch:
         """The batch in pinned (page-locked) memory, for ``DataLoader(pin_memory=True)`` and
@@ -576,11 +568,10 @@ class MeshBatch:
 
     def _map(self, move: Callable[[Tensor], Tensor]) -> MeshBatch:
         """Every tensor of the batch through ``move`` (rest vertices that are the vertices stay so)."""
+        optional = lambda t: None if t is None else move(t)  # noqa: E731
         at_rest = self.rest_vertices is self.vertices
         return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_batch), move(self.face_batch),
-                         {k: move(v) for k, v in self.materials.items()}, self.batch_size,
-                         None if self.uv is None else move(self.uv),
+                         {k: move(v) for k, v in self.materials.items()}, self.batch_size, optional(self.uv),
                          {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()},
-                         move(self.welded), None if self.rest_normals is None else move(self.rest_normals),
-                         None if at_rest or self.rest_vertices is None else move(self.rest_vertices),
-                         self.carry_normals)
+                         move(self.welded), optional(self.rest_normals),
+                         None if at_rest else optional(self.rest_vertices), self.carry_normals)

@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from ._checks import InputError
+from ._checks import InputError, check_choice
+from ._json_values import matrix4
 from .mesh import NORMAL_SOURCES, MeshBatch, load_mesh_file, meshes_of_trimesh
 from .scene import resolve_material
 
@@ -52,11 +53,10 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
     """
     import trimesh
 
-    if vertex_normals not in NORMAL_SOURCES:
-        raise InputError(f"vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
+    check_choice("vertex_normals", vertex_normals, NORMAL_SOURCES)
     overrides = {} if material is None else dict(material) if isinstance(material, Mapping) else material
     resolve_material(overrides, "material")  # checked before any file is read
-    matrix = None if transform is None else _matrix4(transform)
+    matrix = None if transform is None else matrix4(_rows(transform), "transform")
     if isinstance(source, (trimesh.Trimesh, trimesh.Scene)):
         meshes = meshes_of_trimesh(source.copy(), transform=matrix, vertex_normals=vertex_normals)
         where = "the trimesh object"
@@ -72,8 +72,8 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
     return MeshBatch.pack([resolved]).to(device=device, dtype=dtype)
 
 
-def _matrix4(value: Any) -> np.ndarray:
-    matrix = np.asarray(value.detach().cpu() if isinstance(value, torch.Tensor) else value, dtype=np.float64)
-    if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
-        raise InputError(f"transform must be a finite 4 x 4 matrix, got shape {matrix.shape}")
-    return matrix
+def _rows(value: Any) -> Any:
+    """A matrix given as a tensor or an array, as a scene file writes it (a list of rows)."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().tolist()
+    return value.tolist() if isinstance(value, np.ndarray) else value

@@ -8,7 +8,8 @@ PyTorch3D is installed), each in a fresh process: ``--steps`` steps at ``--views
 of ``--size`` squared for the time per step and the peak memory, then a fit of
 ``--fit-steps`` steps at the smaller ``--fit-views`` / ``--fit-size`` for the convergence
 (PyTorch3D's soft rasterizer is too slow on a CPU for the full fit). Lines of code are
-the script's lines that are neither blank, comments nor docstrings.
+the script's lines that are neither blank, comments nor docstrings; the task both scripts
+share (examples/_multiview.py: views, truth, start, optimiser, report) counts for neither.
 """
 
 from __future__ import annotations
