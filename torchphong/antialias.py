@@ -28,6 +28,7 @@ from torch import Tensor
 
 from ._autocast import without_autocast
 from ._checks import InputError
+from ._tracing import tracing
 from ._weld import weld
 from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
 
@@ -141,7 +142,7 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     for _ in range(MAX_STEPS):
         if len(active) == 0:
             break
-        at = torch.bmm(planes[here], ends[active])  # (k, 3, 2): the edges' planes at both ends
+        at = torch.bmm(planes.index_select(0, here), ends.index_select(0, active))  # (k, 3, 2): at both ends
         at_a, at_b = at.unbind(2)
         falling = at_a - at_b
         # Where the segment crosses each edge's line outward; at once where it is out already
@@ -149,29 +150,32 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
         t = torch.maximum(at_a / falling, after[:, None])
         step, edge = torch.where(falling > 0, t, never).min(dim=1)
         edge_id = 3 * here + edge
-        across = torch.where(step <= 1.0 + END_SLACK, onward[edge_id], -2)
+        across = torch.where(step <= 1.0 + END_SLACK, onward.index_select(0, edge_id), -2)
         met = torch.nonzero(across == -1).squeeze(1)
-        crossed[active[met]] = edge_id[met]
+        crossed.index_copy_(0, active.index_select(0, met), edge_id.index_select(0, met))
         going = torch.nonzero(across >= 0).squeeze(1)
-        active, here, after = active[going], across[going], step[going]
+        active, here, after = (t.index_select(0, going) for t in (active, across, step))
     return crossed
 
 
-def _pairs(face_id: Tensor, depth: Tensor, axis: int) -> tuple[Tensor, Tensor]:
-    """Flat pixel indices ``(front, other)`` of the neighbour pairs along ``axis`` (3: x,
-    2: y) that show different triangles, the nearer (or the only) triangle's pixel first."""
+def _pairs(face_id: Tensor, depth: Tensor, axis: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The neighbour pairs along ``axis`` (3: x, 2: y) that show different triangles: their
+    index among the axis' ``B * H * (W - 1)`` (x) or ``B * (H - 1) * W`` (y) pairs, and the
+    flat pixel indices ``(front, other)``, the nearer (or the only) triangle's pixel first."""
     batch, _, height, width = face_id.shape
     if axis == 3:
         differ, step = face_id[..., :-1] != face_id[..., 1:], 1
     else:
         differ, step = face_id[:, :, :-1] != face_id[:, :, 1:], width
-    b, _, row, column = torch.nonzero(differ).unbind(1)
-    first = (b * height + row) * width + column
+    rows, columns = differ.shape[2:]
+    index = torch.nonzero(differ.reshape(-1)).squeeze(1)
+    first = index // (rows * columns) * (height * width) + index % (rows * columns) // columns * width \
+        + index % columns
     second = first + step
     face, near = face_id.reshape(-1), depth.reshape(-1)
-    fa, fb = face[first], face[second]
-    second_in_front = (fa < 0) | ((fb >= 0) & (near[second] < near[first]))
-    return torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
+    fa, fb = face.index_select(0, first), face.index_select(0, second)
+    second_in_front = (fa < 0) | ((fb >= 0) & (near.index_select(0, second) < near.index_select(0, first)))
+    return index, torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
 
 
 def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
@@ -206,45 +210,194 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, 
     # Positions in pixels need float32 at least (float16 holds 1/2 pixel at 1024).
     geometry = torch.promote_types(image.dtype, torch.float32)
     x, y, in_front = screen_corners(clip.to(geometry), faces, height, width)
-    neighbour = edge_neighbours(clip, faces, welded)
     winding = facing(x, y)
-    silhouette = silhouettes(neighbour, winding)
     planes = edge_planes(x, y, winding)
-    (front_x, other_x), (front_y, other_y) = (_pairs(fragments.face_id, fragments.depth, axis) for axis in (3, 2))
+    # Traced, each data-dependent step is an operator whose outputs' shapes follow from its
+    # inputs' (the crossings listed among every pixel pair); eagerly, the same functions are
+    # called directly.
+    ops = torch.ops.torchphong
+    traced = tracing()
+    neighbour = (ops.edge_neighbours.default if traced else edge_neighbours)(clip.detach(), faces, welded)
+    crossing = (ops.outline_crossings.default if traced else outline_crossings)(
+        fragments.face_id, fragments.depth, planes.detach(), x.detach(), y.detach(), in_front, neighbour, winding)
+    return (ops.blend_outlines.default if traced else _blend)(image, planes, *crossing[-3:])
+
+
+def outline_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
+                      neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The pixel pairs whose segment crosses an outline, and the edge it crosses, without
+    gradient: ``(pair, front, other, crossed)`` ``(K,)`` each, the pair's index among every
+    pair (the ``B * H * (W - 1)`` horizontal ones, then the vertical ones), the flat pixel
+    indices of its nearer and other pixel, and the edge ``3 * face + edge`` it is
+    antialiased across.
+
+    Args:
+        face_id, depth: the fragments' ``(B, 1, H, W)``.
+        planes: ``(F, 3, 3)`` the faces' edge planes (:func:`edge_planes`); x, y: ``(F, 3)``
+            their corners on the screen; in_front: ``(F,)`` whether each is in front of the
+            eye (:func:`screen_corners`); neighbour: ``(F, 3)`` (:func:`edge_neighbours`);
+            winding: ``(F,)`` (:func:`facing`).
+    """
+    silhouette = silhouettes(neighbour, winding)
+    batch, _, height, width = face_id.shape
+    (pair_x, front_x, other_x), (pair_y, front_y, other_y) = (_pairs(face_id, depth, axis) for axis in (3, 2))
+    pair = torch.cat([pair_x, pair_y + batch * height * (width - 1)])
     front, other = torch.cat([front_x, front_y]), torch.cat([other_x, other_y])
     horizontal = torch.arange(len(front), device=front.device) < len(front_x)
-    face_of = fragments.face_id.reshape(-1)
-    triangle, beyond = face_of[front], face_of[other]
+    face_of = face_id.reshape(-1)
+    triangle, beyond = face_of.index_select(0, front), face_of.index_select(0, other)
     # Two triangles of one surface, side by side across an edge that is no silhouette: no
     # outline between their pixels (most pairs).
-    joined = ((neighbour[triangle] == beyond[:, None]) & ~silhouette[triangle]).any(dim=1)
-    keep = in_front[triangle] & ~joined
-    front, other, horizontal, triangle = front[keep], other[keep], horizontal[keep], triangle[keep]
-    ax, ay = _centre(front, height, width, geometry)
-    bx, by = _centre(other, height, width, geometry)
+    joined = ((neighbour.index_select(0, triangle) == beyond[:, None])
+              & ~silhouette.index_select(0, triangle)).any(dim=1)
+    keep = torch.nonzero(in_front.index_select(0, triangle) & ~joined).squeeze(1)
+    pair, front, other, horizontal, triangle = (t.index_select(0, keep) for t in (pair, front, other, horizontal,
+                                                                                   triangle))
     # Follow each segment through the triangles it crosses to a silhouette edge.
     onward = torch.where(silhouette, -1, torch.where(in_front[neighbour.clamp(min=0)], neighbour, -2)).reshape(-1)
-    ones = torch.ones_like(ax)
-    ends = torch.stack([torch.stack([ax, bx], 1), torch.stack([ay, by], 1), torch.stack([ones, ones], 1)], 1)
-    crossed = _walk(planes.detach(), onward, triangle, ends)
+    crossed = _walk(planes, onward, triangle, _ends(front, other, height, width, planes.dtype))
     # Each edge is antialiased across the axis it is closer to perpendicular to (as in
     # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
     edge_id = crossed.clamp(min=0)
     face, start, end = edge_id // 3, (edge_id + 1) % 3, (edge_id + 2) % 3  # edge i: corners i+1 -> i+2
-    steep = (y[face, end] - y[face, start]).detach().abs() >= (x[face, end] - x[face, start]).detach().abs()
-    across = (crossed >= 0) & (steep == horizontal)
-    front, other, crossed, ends = front[across], other[across], crossed[across], ends[across]
-    # Where the segment crosses that edge, as a function of the corners (the gradient's path).
-    at_a, at_b = (planes.view(-1, 1, 3)[crossed] @ ends).squeeze(1).unbind(1)
+    steep = (y[face, end] - y[face, start]).abs() >= (x[face, end] - x[face, start]).abs()
+    across = torch.nonzero((crossed >= 0) & (steep == horizontal)).squeeze(1)
+    return tuple(t.index_select(0, across) for t in (pair, front, other, crossed))
+
+
+def _ends(front: Tensor, other: Tensor, height: int, width: int, dtype: torch.dtype) -> Tensor:
+    """``(K, 3, 2)`` the segments between the centres of pixels ``front`` and ``other``
+    ``(K,)``: columns ``(x, y, 1)``, one per end."""
+    ax, ay = _centre(front, height, width, dtype)
+    bx, by = _centre(other, height, width, dtype)
+    ones = torch.ones_like(ax)
+    return torch.stack([torch.stack([ax, bx], 1), torch.stack([ay, by], 1), torch.stack([ones, ones], 1)], 1)
+
+
+def _blend(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor) -> Tensor:
+    """``image`` ``(B, C, H, W)`` with the colours of each pair of pixels ``front, other``
+    ``(K,)`` shared where its segment crosses the edge ``crossed`` ``(K,)`` of the faces'
+    edge ``planes`` ``(F, 3, 3)``: the crossing ``t`` as a function of the planes (the
+    gradient's path), and the pixel on the far side of the midpoint takes ``|t - 1/2|`` of
+    the other's colour."""
+    _, _, height, width = image.shape
+    _, at_a, at_b = _edge_at_ends(planes, front, other, crossed, height, width)
     t = (at_a / (at_a - at_b)).clamp(-END_SLACK, 1 + END_SLACK)  # the walk's bounds, up to rounding
     share = (t - 0.5).unsqueeze(1).to(image.dtype)  # > 0: the edge lies in the other pixel's half
-    pixels = height * width
     flat = image.flatten(2)  # (B, C, H * W)
-    difference = flat[front // pixels, :, front % pixels] - flat[other // pixels, :, other % pixels]  # (K, C)
+    difference = _at_pixels(flat, front) - _at_pixels(flat, other)  # (K, C)
     into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
     into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
-    target = torch.cat([other, front])[:, None]
-    channel = torch.arange(channels, device=image.device)[None, :]
-    blended = flat.index_put((target // pixels, channel, target % pixels), torch.cat([into_other, into_front]),
-                             accumulate=True)
-    return blended.view_as(image)
+    return _added_at_pixels(flat, torch.cat([other, front]), torch.cat([into_other, into_front])).view_as(image)
+
+
+def _edge_at_ends(planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor, height: int,
+                  width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``(ends, at_a, at_b)``: the segments of the pairs (:func:`_ends`, ``(K, 3, 2)``) and the
+    plane of the edge each crosses at its two ends, ``(K,)`` each."""
+    ends = _ends(front, other, height, width, planes.dtype)
+    at_a, at_b = (planes.view(-1, 1, 3).index_select(0, crossed) @ ends).squeeze(1).unbind(1)
+    return ends, at_a, at_b
+
+
+def _at_pixels(flat: Tensor, pixel: Tensor) -> Tensor:
+    """``(K, C)`` the values of images ``flat`` ``(B, C, H * W)`` at flat pixel indices ``pixel`` ``(K,)``."""
+    pixels = flat.shape[2]
+    return flat[pixel // pixels, :, pixel % pixels]
+
+
+def _added_at_pixels(flat: Tensor, pixel: Tensor, values: Tensor) -> Tensor:
+    """Images ``flat`` ``(B, C, H * W)`` with ``values`` ``(K, C)`` added at flat pixel indices
+    ``pixel`` ``(K,)`` (out of place)."""
+    pixels = flat.shape[2]
+    target, channel = pixel[:, None], torch.arange(flat.shape[1], device=flat.device)[None, :]
+    return flat.index_put((target // pixels, channel, target % pixels), values, accumulate=True)
+
+
+def _every_pair(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
+                neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`outline_crossings` at every pixel pair, ``P = B * H * (W - 1) + B * (H - 1) *
+    W`` of them (the operator ``torchphong::outline_crossings``): ``(P,)`` each, ``crossed``
+    -1 (and pixel 0 twice) where a pair crosses no outline."""
+    pair, *crossing = outline_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
+    pairs = _pair_count(face_id)
+    every = [face_id.new_zeros(pairs, dtype=torch.int64), face_id.new_zeros(pairs, dtype=torch.int64),
+             face_id.new_full((pairs,), -1, dtype=torch.int64)]
+    return tuple(whole.index_copy_(0, pair, part) for whole, part in zip(every, crossing))
+
+
+def _pair_count(face_id: Tensor) -> int:
+    """The horizontal and vertical pixel pairs of images ``(B, 1, H, W)``."""
+    batch, _, height, width = face_id.shape
+    return batch * (height * (width - 1) + (height - 1) * width)
+
+
+def _every_pair_shapes(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
+                       neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    pairs = _pair_count(face_id)
+    return tuple(face_id.new_empty(pairs, dtype=torch.int64) for _ in range(3))
+
+
+def _blend_every_pair(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor) -> Tensor:
+    """:func:`_blend` of the pairs among ``front, other, crossed`` ``(P,)`` that cross an edge
+    (``crossed`` -1 for the others): the operator ``torchphong::blend_outlines``."""
+    kept = torch.nonzero(crossed >= 0).squeeze(1)
+    return _blend(image, planes, *(t.index_select(0, kept) for t in (front, other, crossed)))
+
+
+def _blend_gradients(grad: Tensor, image: Tensor, planes: Tensor, front: Tensor, other: Tensor,
+                     crossed: Tensor) -> tuple[Tensor, Tensor]:
+    """The gradients of :func:`_blend_every_pair` with respect to ``image`` and ``planes``,
+    given ``grad`` ``(B, C, H, W)`` of its output (the operator
+    ``torchphong::blend_outlines_backward``): the chain rule through :func:`_blend`, step by
+    step backwards, as autograd takes it eagerly."""
+    kept = torch.nonzero(crossed >= 0).squeeze(1)
+    front, other, crossed = (t.index_select(0, kept) for t in (front, other, crossed))
+    _, _, height, width = image.shape
+    ends, at_a, at_b = _edge_at_ends(planes, front, other, crossed, height, width)
+    ratio = at_a / (at_a - at_b)
+    share = (ratio.clamp(-END_SLACK, 1 + END_SLACK) - 0.5).unsqueeze(1).to(image.dtype)
+    flat, flat_grad = image.flatten(2), grad.flatten(2)
+    difference = _at_pixels(flat, front) - _at_pixels(flat, other)
+    to_other, to_front = _at_pixels(flat_grad, other), _at_pixels(flat_grad, front)
+    # Through the difference: each pair moves share x grad between its two pixels.
+    moved = torch.where(share > 0, share, 0.0) * to_other + torch.where(share < 0, share, 0.0) * to_front
+    image_grad = _added_at_pixels(flat_grad, torch.cat([front, other]), torch.cat([moved, -moved])).view_as(image)
+    # Through the share: the clamp, the ratio at_a / (at_a - at_b), then the planes at both ends.
+    share_grad = (difference * torch.where(share > 0, to_other, torch.where(share < 0, to_front, 0.0))).sum(dim=1)
+    inside = (ratio >= -END_SLACK) & (ratio <= 1 + END_SLACK)
+    ratio_grad = torch.where(inside, share_grad.to(ratio.dtype), 0.0) / (at_a - at_b) ** 2
+    plane_grad = (-at_b * ratio_grad)[:, None] * ends[:, :, 0] + (at_a * ratio_grad)[:, None] * ends[:, :, 1]
+    planes_grad = planes.new_zeros(planes.numel() // 3, 3).index_add_(0, crossed, plane_grad).view_as(planes)
+    return image_grad, planes_grad
+
+
+def _save_blend_inputs(ctx, inputs: tuple, output: Tensor) -> None:
+    ctx.save_for_backward(*inputs)
+
+
+def _blend_backward(ctx, grad: Tensor) -> tuple:
+    image, planes, front, other, crossed = ctx.saved_tensors
+    return (*torch.ops.torchphong.blend_outlines_backward.default(grad, image, planes, front, other, crossed),
+            None, None, None)
+
+
+def _neighbour_shapes(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Tensor:
+    return faces.new_empty(faces.shape, dtype=torch.int64)
+
+
+def _neighbours_copied(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Tensor:
+    """:func:`edge_neighbours`, a copy (an operator's output is its own)."""
+    return edge_neighbours(clip, faces, welded).clone()
+
+
+# Eager calls call the functions themselves: an operator's first call imports torch._dynamo (1-2 s).
+torch.library.custom_op("torchphong::outline_crossings", _every_pair, mutates_args=()).register_fake(
+    _every_pair_shapes)
+torch.library.custom_op("torchphong::edge_neighbours", _neighbours_copied, mutates_args=()).register_fake(
+    _neighbour_shapes)
+_blend_op = torch.library.custom_op("torchphong::blend_outlines", _blend_every_pair, mutates_args=())
+_blend_op.register_fake(lambda image, planes, front, other, crossed: torch.empty_like(image))
+_blend_op.register_autograd(_blend_backward, setup_context=_save_blend_inputs)
+torch.library.custom_op("torchphong::blend_outlines_backward", _blend_gradients, mutates_args=()).register_fake(
+    lambda grad, image, planes, front, other, crossed: (torch.empty_like(image), torch.empty_like(planes)))

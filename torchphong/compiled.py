@@ -17,6 +17,8 @@ compiles unless
   :data:`BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
   have held :data:`BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
   while the calls go on eagerly, and calls run compiled once it is ready: no call waits for a compiler;
+  the rasterizer's kernels are so compiled from the first run of a caller's compiled graph
+  that renders (its ``torchphong::rasterize`` operator runs them);
 
 and never when gradients are wanted (a training pipeline compiles its own graph, through
 which torchphong traces: see the training page of the docs), nor with
@@ -47,6 +49,7 @@ import torch
 from torch import Tensor
 
 from . import _tracing
+from ._tracing import tracing
 from ._checks import InputError
 from ._layout import contiguous_strides
 from ._numerics import gradients_needed
@@ -320,6 +323,13 @@ def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
         in_background(_kernel_key(name), "the renderer's kernels", lambda: compiled(*args))  # announced once for all
 
 
+def kernels_wanted() -> None:
+    """A caller's compiled graph runs the rasterizer (its operator): the caller compiles, so
+    the rasterizer's kernels are compiled in the background from their next calls on, as
+    once their work has reached :data:`BACKGROUND_MIN_ELEMENTS` (no call waits for them)."""
+    _seen[_KERNELS] = max(_seen.get(_KERNELS, 0), BACKGROUND_MIN_ELEMENTS)
+
+
 def _kernel_key(name: str) -> tuple:
     """What kernel ``name``'s compiled code depends on: the kernel, and the thread state."""
     return "kernel", name, *_thread_state()
@@ -343,7 +353,10 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
 def run_kernel(name: str, eager: Callable, compiled: Callable, *args):
     """``eager(*args)``, or ``compiled(*args)`` (the same values, under ``torch.compile``,
     dynamic shapes, without gradients) where :func:`kernel_compiles`: a part of the
-    rasterizer, say."""
+    rasterizer, say. Traced (a caller's ``torch.compile``), the function ``compiled`` was
+    made from: the caller's graph takes it in."""
+    if tracing():
+        return compiled.__wrapped__(*args)
     if kernel_compiles(name, args=args):
         return run_compiled(name, eager, compiled, *args)
     count_kernel_call(name, compiled, args)
@@ -361,6 +374,8 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
         work: the pixel-lights this stage will shade in all (a job's total), for the
             policy; None when unknown.
     """
+    if tracing():  # inside a caller's compiled function: its graph takes the stage in
+        return stage(gbuffer)
     if compile is None:
         compile = _want_compiled(stage, gbuffer, work)
     if not compile or _compile_failure is not None:  # a compiler that failed is not tried again

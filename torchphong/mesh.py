@@ -410,7 +410,7 @@ class MeshBatch:
         if self.rest_normals is not None and self.rest_vertices is None:
             object.__setattr__(self, "rest_vertices", self.vertices)
 
-    @functools.cached_property
+    @property
     def vertex_normals(self) -> Tensor:
         """``(V, 3)`` unit vertex normals of the current vertices, by the batch's rule:
 
@@ -420,8 +420,17 @@ class MeshBatch:
           carried with the faces around each vertex (:func:`carried_normals`): a rigid
           motion turns them with it, and a file's hard edges stay hard.
 
-        Differentiable with respect to ``vertices``.
+        Differentiable with respect to ``vertices``. Worked out once per batch (not cached
+        while traced: a cache is state that ``torch.compile`` cannot carry across calls).
         """
+        normals = self.__dict__.get("_vertex_normals")
+        if normals is None:
+            normals = self._current_normals()
+            if not tracing():
+                self.__dict__["_vertex_normals"] = normals  # a frozen dataclass: set beside its fields
+        return normals
+
+    def _current_normals(self) -> Tensor:
         if self.rest_normals is not None and self.vertices is self.rest_vertices:
             return self.rest_normals
         if self.rest_normals is None or not self.carry_normals:
@@ -533,9 +542,13 @@ class MeshBatch:
         return tuple(name for name in ("ka", "kd", "ks") if name in self.materials)
 
     def _slots(self, batch: Tensor) -> tuple[Tensor, int]:
-        """Each element's position within its image, and the largest count per image."""
-        counts = torch.bincount(batch, minlength=self.batch_size)
+        """Each element's position within its image, and the largest count per image (traced,
+        the number of elements: a size that does not depend on the data)."""
+        counts = torch.zeros(self.batch_size, dtype=torch.int64, device=batch.device).index_add_(
+            0, batch, torch.ones_like(batch))
         slot = torch.arange(len(batch), device=batch.device) - (torch.cumsum(counts, 0) - counts)[batch]
+        if tracing():
+            return slot, len(batch)
         return slot, int(counts.max()) if len(batch) else 0
 
     def padded(self, values: Tensor, batch: Tensor) -> Tensor:

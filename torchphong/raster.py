@@ -43,7 +43,7 @@ from torch import Tensor
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
 from ._tracing import tracing
-from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
+from .compiled import compile_lazily, count_kernel_call, kernel_compiles, kernels_wanted, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -680,16 +680,42 @@ def rasterize(
     dtype = verts_clip.dtype if dtype is None else dtype
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
-    if not tracing():
-        settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
+    device = verts_clip.device
+    # Traced (torch.compile, torch.export), the rasterizer is one operator of fixed output
+    # shapes; eagerly, the same function is called directly.
+    nearest = torch.ops.torchphong.rasterize.default if tracing() else nearest_fragments
+    face, bary, depth, coverage = nearest(
+        verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
+        far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage)
+    shape = (batch_size, height, width)
+    return Fragments(
+        face_id=face.view(shape).unsqueeze(1),
+        bary=bary.view(3, *shape).transpose(0, 1).to(dtype, memory_format=torch.contiguous_format),
+        depth=depth.view(shape).unsqueeze(1).to(dtype),
+        mask=(face >= 0).view(shape).unsqueeze(1),
+        coverage=coverage.view(shape).unsqueeze(1) if count_coverage else None,
+    )
+
+
+def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor,
+                      far: Tensor, batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int,
+                      count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Steps 1-6 (:func:`rasterize`'s arguments, its clip coordinates, depths and clipping
+    distances in float64), as flat images of ``P = batch_size * height * width`` pixels:
+    ``(face, bary, depth, coverage)``, ``(P,)`` int64 (-1 on the background), ``(3, P)``
+    float64, ``(P,)`` float32 and ``(P,)`` int64 (``(0,)`` without ``count_coverage``).
+
+    Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
+    follow from its arguments, however many triangles cover however many pixels.
+    """
+    settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
-        near, far = near.double().to(device), far.double().to(device)
-        tris = _screen_triangles(verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch,
-                                 height=height, width=width, near=near, far=far, cull_backfaces=cull_backfaces)
+        tris = _screen_triangles(verts_clip, verts_depth, faces, face_batch, height=height, width=width, near=near,
+                                 far=far, cull_backfaces=cull_backfaces)
         pixels = batch_size * height * width
         key = torch.full((pixels,), NEVER, dtype=torch.int64, device=device)
-        coverage = torch.zeros(pixels, dtype=torch.int64, device=device) if count_coverage else None
+        coverage = torch.zeros(pixels if count_coverage else 0, dtype=torch.int64, device=device)
         # Large triangles tile by tile where that kernel is compiled (eager, it would write
         # every candidate to memory many times over); the others on rows of pixels.
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
@@ -698,7 +724,7 @@ def rasterize(
         if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles"):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
-        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage, **options)
+        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage if count_coverage else None, **options)
         if bool(tiled.any()):
             _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
 
@@ -708,19 +734,39 @@ def rasterize(
         else:
             face, bary, depth = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key, height,
                                            width)
-        shape = (batch_size, height, width)
-        return Fragments(
-            face_id=face.view(shape).unsqueeze(1),
-            bary=bary.view(3, *shape).transpose(0, 1).to(dtype, memory_format=torch.contiguous_format),
-            depth=depth.view(shape).unsqueeze(1).to(dtype),
-            mask=(face >= 0).view(shape).unsqueeze(1),
-            coverage=None if coverage is None else coverage.view(shape).unsqueeze(1),
-        )
+        return face, bary, depth, coverage
 
+
+def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,
+                              near: Tensor, far: Tensor, batch_size: int, height: int, width: int,
+                              cull_backfaces: bool, chunk_pixels: int,
+                              count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    pixels = batch_size * height * width
+    return (verts_clip.new_empty(pixels, dtype=torch.int64), verts_clip.new_empty(3, pixels, dtype=torch.float64),
+            verts_clip.new_empty(pixels, dtype=torch.float32),
+            verts_clip.new_empty(pixels if count_coverage else 0, dtype=torch.int64))
+
+
+def _nearest_fragments_in_graph(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,
+                                near: Tensor, far: Tensor, batch_size: int, height: int, width: int,
+                                cull_backfaces: bool, chunk_pixels: int,
+                                count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`nearest_fragments` run by a caller's compiled graph: its kernels are wanted
+    compiled (:func:`~torchphong.compiled.kernels_wanted`)."""
+    kernels_wanted()
+    return nearest_fragments(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width,
+                             cull_backfaces, chunk_pixels, count_coverage)
+
+
+# Eager calls call the function itself: an operator's first call imports torch._dynamo (1-2 s).
+torch.library.custom_op("torchphong::rasterize", _nearest_fragments_in_graph, mutates_args=()).register_fake(
+    _nearest_fragments_shapes)
 
 def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
     """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
     batch, _, height, width = fragments.face_id.shape
+    if tracing():  # every pixel is a hit (:func:`covered`)
+        return torch.where(fragments.mask, on_hits.view(-1, batch, height, width).transpose(0, 1), 0).contiguous()
     # In place into fresh zeros: out of place, index_copy would copy the zeros first.
     out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy_(1, hit, on_hits)
     return out.view(-1, batch, height, width).transpose(0, 1).contiguous()
@@ -737,7 +783,12 @@ def face_values(values: Tensor, fragments: Fragments) -> Tensor:
 
 
 def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
-    """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each."""
+    """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each.
+    Traced, every pixel, so that shapes do not depend on the data (face 0 on the background;
+    :func:`scatter_hits` leaves it out)."""
+    if tracing():
+        face = fragments.face_id.reshape(-1)
+        return torch.arange(len(face), device=face.device), face.clamp(min=0)
     hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
     return hit, fragments.face_id.reshape(-1).index_select(0, hit)
 

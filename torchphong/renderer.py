@@ -14,6 +14,7 @@ from torch import Tensor, nn
 
 from ._checks import check_choice
 from ._numerics import unit_field
+from ._tracing import tracing
 from .antialias import antialias
 from .camera import Camera
 from .compiled import run_stage
@@ -68,7 +69,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
             values = meshes.materials.get(name)
             if values is None:
                 out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
-            elif not values.requires_grad and bool((values == values[:1]).all()):
+            elif not values.requires_grad and not tracing() and bool((values == values[:1]).all()):
                 out[name] = covered * values[0].view(1, -1, 1, 1)
             else:
                 per_vertex[name] = values

@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._tracing import tracing
 from .limits import check_limit
 from .mesh_files import MTL_MAPS
 from .raster import Fragments, covered, interpolate_at, scatter_hits
@@ -50,7 +51,8 @@ def linear_texels(texels: Tensor, dtype: torch.dtype) -> Tensor:
     are already linear (a user's texture)."""
     if texels.is_floating_point():
         return texels.to(dtype)
-    return torch.take(_decoding_table(_FULL_SCALE[texels.dtype], dtype, texels.device), texels.long())
+    table = _decoding_table.__wrapped__ if tracing() else _decoding_table  # traced, a cache is not state to keep
+    return torch.take(table(_FULL_SCALE[texels.dtype], dtype, texels.device), texels.long())
 
 
 @functools.lru_cache(maxsize=16)
@@ -218,6 +220,9 @@ def sample_textures(textures: Sequence[Tensor], face_texture: Tensor, face: Tens
     which = face_texture.index_select(0, face)
     out = uv.new_ones(textures[0].shape[0], len(face))
     for index, texture in enumerate(textures):
+        if tracing():  # every point sampled, so that shapes do not depend on the data
+            out = torch.where(which == index, sample(texture, uv), out)
+            continue
         points = torch.nonzero(which == index).squeeze(1)
         out = out.index_copy(1, points, sample(texture, uv.index_select(0, points)))
     return out

@@ -77,6 +77,11 @@ RUNS: dict[str, Run] = {
         "`tp.relight` on a DataLoader of G-buffers with random lights, eager and under "
         "`torch.compile(fullgraph=True)` from the same start; speeds and final values.", [],
         ["--quick", "--backend", "aot_eager", "--workers", "0"], ["training.png"]),
+    "benchmark_render_graph": Run(
+        "A compiled render", "A 6-view antialiased fitting step of a textured mesh under "
+        "`torch.compile(fullgraph=True)`: the first compilation with an empty and a warm inductor cache, graph "
+        "breaks, recompilations, and the step's time against eager in the same run, at two sizes.", [],
+        ["--sizes", "32", "--views", "2", "--steps", "1"]),
     "benchmark_host_syncs": Run(
         "Host syncs", "The operations of a render that would make a GPU wait for the host (`nonzero`, `unique`, "
         "`item()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, forward and "

@@ -1,0 +1,172 @@
+"""The renderer as one graph: a render and its loss trace under ``torch.compile(fullgraph=True)``
+and ``torch.export`` with no graph break, their data-dependent steps being operators of
+fixed output shapes (``torchphong::rasterize``, ``edge_neighbours``, ``outline_crossings``,
+``blend_outlines``), and the traced render gives eager's values and gradients.
+
+Compiled runs use the ``aot_eager`` backend (the graph capture and autograd of inductor,
+without its code generation: a minute per test on two cores); the benchmarks page times
+inductor.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+import torch._dynamo
+import trimesh
+from torch import nn
+
+import torchphong as tp
+from torchphong import antialias as antialiasing
+from torchphong import compiled
+from torchphong.raster import nearest_fragments
+
+GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
+SIZE = 20
+LIGHTS = [{"type": "point", "position": [2, 2, 3], "color": 1}, {"type": "ambient", "color": 0.1}]
+
+
+@pytest.fixture(autouse=True)
+def _eager_kernels(monkeypatch):
+    """The rasterizer's kernels eager: a graph's first run would compile them in the background."""
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+
+
+def views(count: int = 3) -> tp.Camera:
+    turns = torch.arange(count, dtype=torch.float64) * (2 * torch.pi / count)
+    return tp.Camera.look_at(torch.stack([3 * torch.sin(turns), torch.full_like(turns, 0.8),
+                                          3 * torch.cos(turns)], dim=1))
+
+
+class Fit(nn.Module):
+    """Per-vertex offsets of a mesh seen from several views, as a fitting loop learns them."""
+
+    def __init__(self, meshes: tp.MeshBatch, renderer: tp.Renderer, cameras: tp.Camera) -> None:
+        super().__init__()
+        self.meshes, self.renderer, self.cameras = meshes, renderer, cameras
+        self.offsets = nn.Parameter(torch.zeros_like(meshes.vertices))
+
+    def forward(self, target: torch.Tensor) -> torch.Tensor:
+        """The mean squared error to ``target`` ``(B, 3, H, W)``, rendered at its size."""
+        moved = self.meshes.replace(vertices=self.meshes.vertices + self.offsets[self.meshes.welded])
+        return (self.renderer(moved, self.cameras, *target.shape[2:]) - target).square().mean()
+
+
+def fit(antialias: bool, dtype=torch.float64, shading: str = "phong") -> tuple[Fit, torch.Tensor]:
+    """A :class:`Fit` of an icosphere in 3 views, and its target: the mesh grown by 5%."""
+    meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=2), material={"kd": 0.8, "ks": 0.3,
+                                                                                "shininess": 20})
+    meshes = meshes.to(dtype=dtype).extend(3)
+    renderer = tp.Renderer(tp.load_lights(LIGHTS, dtype=dtype), shading=shading, antialias=antialias)
+    module = Fit(meshes, renderer, views())
+    with torch.no_grad():
+        target = module.renderer(meshes.replace(vertices=meshes.vertices * 1.05), module.cameras, SIZE, SIZE)
+    return module, target
+
+
+def loss_and_gradient(module: Fit, run, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    module.zero_grad()
+    loss = run(target)
+    loss.backward()
+    return loss.detach(), module.offsets.grad.clone()
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+@pytest.mark.parametrize("antialias", [False, True], ids=["hard", "antialiased"])
+def test_a_render_and_its_loss_have_no_graph_break(antialias, shading):
+    module, target = fit(antialias, dtype=torch.float32, shading=shading)
+    torch._dynamo.reset()
+    explained = torch._dynamo.explain(module)(target)
+    assert explained.graph_break_count == 0, [reason.reason for reason in explained.break_reasons]
+    assert explained.graph_count == 1
+
+
+@pytest.mark.parametrize("antialias", [False, True], ids=["hard", "antialiased"])
+def test_the_compiled_loss_and_gradients_equal_eagers(antialias):
+    """float64: values and gradients to 1e-12 relative (the traced render shades every
+    pixel where eager shades the covered ones, and sums in another order)."""
+    module, target = fit(antialias)
+    eager = loss_and_gradient(module, module, target)
+    torch._dynamo.reset()
+    compiled = loss_and_gradient(module, torch.compile(module, fullgraph=True, backend="aot_eager"), target)
+    assert eager[1].abs().max() > 0
+    torch.testing.assert_close(compiled, eager, rtol=1e-12, atol=1e-12 * float(eager[1].abs().max()))
+
+
+def test_a_textured_mesh_traces_to_eagers_image():
+    barrel = tp.load_mesh(GALLERY / "barrel.obj").extend(2)
+    renderer = tp.Renderer(tp.load_lights(LIGHTS), antialias=True)
+    cameras = views(2)
+
+    def render(vertices: torch.Tensor) -> torch.Tensor:
+        return renderer(barrel.replace(vertices=vertices), cameras, 24, 24)
+
+    torch._dynamo.reset()
+    compiled = torch.compile(render, fullgraph=True, backend="aot_eager")(barrel.vertices)
+    torch.testing.assert_close(compiled, render(barrel.vertices), rtol=1e-5, atol=1e-6)
+
+
+def test_steps_of_equal_shapes_compile_once_and_sizes_once_with_dynamic_shapes():
+    module, target = fit(True, dtype=torch.float32)
+    torch._dynamo.reset()
+    compiled = torch.compile(module, fullgraph=True, backend="aot_eager", dynamic=True)
+    loss_and_gradient(module, compiled, target)
+    with torch.no_grad():
+        bigger = module.renderer(module.meshes, module.cameras, SIZE + 8, SIZE + 8)
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        loss_and_gradient(module, compiled, target)  # a step of the same shapes
+        loss_and_gradient(module, compiled, bigger)  # another image size: the same graph
+
+
+def test_a_module_that_renders_exports():
+    module, target = fit(True, dtype=torch.float32)
+    program = torch.export.export(module, (target,))
+    with torch.no_grad():
+        torch.testing.assert_close(program.module()(target), module(target))
+
+
+def test_the_operators_schemas_fake_shapes_and_gradients():
+    """``torch.library.opcheck``: each operator's schema, fake (meta) implementation and
+    autograd registration agree with what it does, on a real rasterization."""
+    module, target = fit(True)
+    meshes, cameras = module.meshes, module.cameras.for_images(3)
+    clip, depth = cameras.project(meshes.vertices, meshes.vertex_batch)
+    raster_args = (clip, depth, meshes.faces, meshes.face_batch, cameras.near.double(), cameras.far.double(), 3,
+                   SIZE, SIZE, False, 1 << 18, False)
+    torch.library.opcheck(torch.ops.torchphong.rasterize.default, raster_args)
+    face_id, bary, fragment_depth, _ = nearest_fragments(*raster_args)
+    fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(meshes, cameras, SIZE, SIZE)
+    x, y, in_front = antialiasing.screen_corners(clip, meshes.faces, SIZE, SIZE)
+    winding = antialiasing.facing(x, y)
+    planes = antialiasing.edge_planes(x, y, winding)
+    neighbour_args = (clip, meshes.faces, meshes.welded)
+    torch.library.opcheck(torch.ops.torchphong.edge_neighbours.default, neighbour_args)
+    crossing_args = (fragments.face_id, fragments.depth, planes, x, y, in_front,
+                     antialiasing.edge_neighbours(*neighbour_args), winding)
+    torch.library.opcheck(torch.ops.torchphong.outline_crossings.default, crossing_args)
+    front, other, crossed = torch.ops.torchphong.outline_crossings(*crossing_args)
+    assert (crossed >= 0).sum() > 10 and len(crossed) == 3 * (SIZE * (SIZE - 1) * 2)
+    image = torch.rand(3, 3, SIZE, SIZE, dtype=torch.float64, requires_grad=True)
+    blend_args = (image, planes.detach().requires_grad_(), front, other, crossed)
+    torch.library.opcheck(torch.ops.torchphong.blend_outlines.default, blend_args)
+    torch.autograd.gradcheck(lambda image, planes: torch.ops.torchphong.blend_outlines(image, planes, front, other,
+                                                                                       crossed), blend_args[:2],
+                             fast_mode=True)
+
+
+def test_a_compiled_render_asks_for_the_rasterizers_kernels(monkeypatch):
+    """A caller who compiles a render compiles: the first run of its graph queues the
+    rasterizer's kernels for the background compiler, where eager frames of its size would
+    not for a long while."""
+    monkeypatch.delenv("TORCHPHONG_COMPILE")
+    monkeypatch.setattr(compiled, "_seen", {})
+    asked = []
+    monkeypatch.setattr(compiled, "in_background", lambda key, what, compile_once: asked.append(key[:2]))
+    module, target = fit(False, dtype=torch.float32)
+    module(target)
+    assert asked == []
+    torch._dynamo.reset()
+    torch.compile(module, fullgraph=True, backend="aot_eager")(target)
+    assert {("kernel", "raster.screen"), ("kernel", "raster.rows"), ("kernel", "raster.winners")} <= set(asked)
