@@ -21,7 +21,7 @@ from torch import nn
 import torchphong as tp
 from torchphong import antialias as antialiasing
 from torchphong import compiled
-from torchphong.raster import nearest_fragments
+from torchphong.textures import texture_images
 
 GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
 SIZE = 20
@@ -136,7 +136,6 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     raster_args = (clip, depth, meshes.faces, meshes.face_batch, cameras.near.double(), cameras.far.double(), 3,
                    SIZE, SIZE, False, 1 << 18, False)
     torch.library.opcheck(torch.ops.torchphong.rasterize.default, raster_args)
-    face_id, bary, fragment_depth, _ = nearest_fragments(*raster_args)
     fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(meshes, cameras, SIZE, SIZE)
     x, y, in_front = antialiasing.screen_corners(clip, meshes.faces, SIZE, SIZE)
     winding = antialiasing.facing(x, y)
@@ -151,6 +150,11 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     image = torch.rand(3, 3, SIZE, SIZE, dtype=torch.float64, requires_grad=True)
     blend_args = (image, planes.detach().requires_grad_(), front, other, crossed)
     torch.library.opcheck(torch.ops.torchphong.blend_outlines.default, blend_args)
+    values = meshes.vertices.detach().requires_grad_()
+    torch.library.opcheck(torch.ops.torchphong.interpolate.default, (values, meshes.faces, fragments.face_id,
+                                                                     fragments.bary))
+    torch.autograd.gradcheck(lambda values: torch.ops.torchphong.interpolate(values, meshes.faces, fragments.face_id,
+                                                                             fragments.bary), values, fast_mode=True)
     torch.autograd.gradcheck(lambda image, planes: torch.ops.torchphong.blend_outlines(image, planes, front, other,
                                                                                        crossed), blend_args[:2],
                              fast_mode=True)
@@ -170,3 +174,13 @@ def test_a_compiled_render_asks_for_the_rasterizers_kernels(monkeypatch):
     torch._dynamo.reset()
     torch.compile(module, fullgraph=True, backend="aot_eager")(target)
     assert {("kernel", "raster.screen"), ("kernel", "raster.rows"), ("kernel", "raster.winners")} <= set(asked)
+
+
+def test_the_texture_operator_samples_as_eager_code():
+    barrel = tp.load_mesh(GALLERY / "barrel.obj").extend(2)
+    fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(barrel, views(2), 24, 24)
+    maps, face_texture = barrel.textures["kd"]
+    args = (list(maps), face_texture, barrel.uv, barrel.faces, fragments.face_id, fragments.bary)
+    torch.library.opcheck(torch.ops.torchphong.texture_image.default, args)
+    expected = texture_images(barrel.textures, ["kd"], barrel.uv, barrel.faces, fragments)["kd"]
+    torch.testing.assert_close(torch.ops.torchphong.texture_image(*args), expected, rtol=0, atol=0)

@@ -832,7 +832,57 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     (no image-sized transposes); without, one compiled loop where compiling is asked for
     (:func:`torchphong.compiled.run_kernel`), with the same values.
 
+    Traced (a caller's ``torch.compile``), the operator ``torchphong::interpolate``, which
+    works at the covered pixels as eager code does, forward and backward (a compiled
+    gradient over every pixel adds into the vertices atomically, several times slower).
+
     Returns:
         ``(B, C, H, W)``.
     """
+    if tracing():
+        return torch.ops.torchphong.interpolate.default(values, faces, fragments.face_id, fragments.bary)
     return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments)
+
+
+def fragments_of(face_id: Tensor, bary: Tensor) -> Fragments:
+    """The :class:`Fragments` that :func:`covered` and :func:`interpolate_at` read (no depth)."""
+    return Fragments(face_id=face_id, bary=bary, depth=bary[:, :0], mask=face_id >= 0)
+
+
+def _interpolated(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
+    """:func:`interpolate` at the covered pixels of ``face_id`` ``(B, 1, H, W)`` and ``bary``
+    ``(B, 3, H, W)`` (the operator ``torchphong::interpolate``)."""
+    return _interpolate_covered(values, faces, fragments_of(face_id, bary))
+
+
+def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor, vertices: int) -> Tensor:
+    """The gradient of :func:`_interpolated` with respect to its ``(vertices, C)`` values,
+    given ``grad`` ``(B, C, H, W)``: each covered pixel's gradient times its barycentrics,
+    added into its face's corners (the operator ``torchphong::interpolate_backward``)."""
+    hit, face = covered(fragments_of(face_id, bary))
+    on_hits = grad.transpose(0, 1).reshape(grad.shape[1], -1).index_select(1, hit)  # (C, N)
+    weights = bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(grad.dtype)  # (3, N)
+    corners = faces.index_select(0, face)  # (N, 3)
+    out = grad.new_zeros(vertices, grad.shape[1])
+    for i in range(3):
+        out.index_add_(0, corners[:, i], (weights[i] * on_hits).t())
+    return out
+
+
+def _save_interpolation_inputs(ctx, inputs: tuple, output: Tensor) -> None:
+    values, faces, face_id, bary = inputs
+    ctx.vertices = values.shape[0]
+    ctx.save_for_backward(faces, face_id, bary)
+
+
+def _interpolation_backward(ctx, grad: Tensor) -> tuple:
+    faces, face_id, bary = ctx.saved_tensors
+    return torch.ops.torchphong.interpolate_backward.default(grad, faces, face_id, bary, ctx.vertices), None, None, None
+
+
+_interpolate_op = torch.library.custom_op("torchphong::interpolate", _interpolated, mutates_args=())
+_interpolate_op.register_fake(lambda values, faces, face_id, bary: values.new_empty(
+    face_id.shape[0], values.shape[1], *face_id.shape[2:]))
+_interpolate_op.register_autograd(_interpolation_backward, setup_context=_save_interpolation_inputs)
+torch.library.custom_op("torchphong::interpolate_backward", _interpolation_gradient, mutates_args=()).register_fake(
+    lambda grad, faces, face_id, bary, vertices: grad.new_empty(vertices, grad.shape[1]))

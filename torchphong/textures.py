@@ -36,7 +36,7 @@ from ._checks import InputError
 from ._tracing import tracing
 from .limits import check_limit
 from .mesh_files import MTL_MAPS
-from .raster import Fragments, covered, interpolate_at, scatter_hits
+from .raster import Fragments, covered, fragments_of, interpolate_at, scatter_hits
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: PNG colour types kornia-rs decodes at 16 bits, and its name for each.
@@ -241,6 +241,22 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
     names = [name for name in names if name in textures]
     if not names:
         return {}
+    if tracing() and not uv.requires_grad and not any(t.requires_grad for name in names for t in textures[name][0]):
+        # Nothing to differentiate: the operator samples the covered pixels, as eager code does.
+        return {name: torch.ops.torchphong.texture_image.default(list(textures[name][0]), textures[name][1], uv, faces,
+                                                                fragments.face_id, fragments.bary) for name in names}
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
     return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}
+
+
+def _texture_image(maps: list[Tensor], face_texture: Tensor, uv: Tensor, faces: Tensor, face_id: Tensor,
+                   bary: Tensor) -> Tensor:
+    """One term's :func:`texture_images` at the covered pixels of ``face_id`` ``(B, 1, H, W)``
+    and ``bary`` ``(B, 3, H, W)``, without gradients (the operator ``torchphong::texture_image``)."""
+    return texture_images({"map": (maps, face_texture)}, ["map"], uv, faces, fragments_of(face_id, bary))["map"]
+
+
+torch.library.custom_op("torchphong::texture_image", _texture_image, mutates_args=()).register_fake(
+    lambda maps, face_texture, uv, faces, face_id, bary: uv.new_empty(face_id.shape[0], maps[0].shape[0],
+                                                                      *face_id.shape[2:]))
