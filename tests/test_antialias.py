@@ -192,11 +192,9 @@ def test_a_float16_image_is_antialiased_on_float32_geometry():
     assert (half.double() - exact).abs().max() < 0.1 < (hard - exact).abs().max()
 
 
-def test_a_compiled_loss_equals_the_eager_one(monkeypatch):
+def test_a_compiled_loss_equals_the_eager_one():
     """Under ``torch.compile`` (its data-dependent steps operators of the graph): values and
-    gradients equal eager's. (The rasterizer's kernels stay eager: the graph's first run
-    would compile them in the background.)"""
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    gradients equal eager's."""
     loaded = scene(OCCLUDED, size=16)
     base = MeshBatch.pack([loaded.meshes])
     renderer = Renderer(loaded.lights, antialias=True)

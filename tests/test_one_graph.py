@@ -20,18 +20,11 @@ from torch import nn
 
 import torchphong as tp
 from torchphong import antialias as antialiasing
-from torchphong import compiled
 from torchphong.textures import texture_images
 
 GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
 SIZE = 20
 LIGHTS = [{"type": "point", "position": [2, 2, 3], "color": 1}, {"type": "ambient", "color": 0.1}]
-
-
-@pytest.fixture(autouse=True)
-def _eager_kernels(monkeypatch):
-    """The rasterizer's kernels eager: a graph's first run would compile them in the background."""
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
 
 
 def views(count: int = 3) -> tp.Camera:
@@ -158,22 +151,6 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     torch.autograd.gradcheck(lambda image, planes: torch.ops.torchphong.blend_outlines(image, planes, front, other,
                                                                                        crossed), blend_args[:2],
                              fast_mode=True)
-
-
-def test_a_compiled_render_asks_for_the_rasterizers_kernels(monkeypatch):
-    """A caller who compiles a render compiles: the first run of its graph queues the
-    rasterizer's kernels for the background compiler, where eager frames of its size would
-    not for a long while."""
-    monkeypatch.delenv("TORCHPHONG_COMPILE")
-    monkeypatch.setattr(compiled, "_seen", {})
-    asked = []
-    monkeypatch.setattr(compiled, "in_background", lambda key, what, compile_once: asked.append(key[:2]))
-    module, target = fit(False, dtype=torch.float32)
-    module(target)
-    assert asked == []
-    torch._dynamo.reset()
-    torch.compile(module, fullgraph=True, backend="aot_eager")(target)
-    assert {("kernel", "raster.screen"), ("kernel", "raster.rows"), ("kernel", "raster.winners")} <= set(asked)
 
 
 def test_the_texture_operator_samples_as_eager_code():

@@ -17,8 +17,6 @@ compiles unless
   :data:`BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
   have held :data:`BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
   while the calls go on eagerly, and calls run compiled once it is ready: no call waits for a compiler;
-  the rasterizer's kernels are so compiled from the first run of a caller's compiled graph
-  that renders (its ``torchphong::rasterize`` operator runs them);
 
 and never when gradients are wanted (a training pipeline compiles its own graph, through
 which torchphong traces: see the training page of the docs), nor with
@@ -321,13 +319,6 @@ def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
     _seen[_KERNELS] = _seen.get(_KERNELS, 0) + sum(t.numel() for t in tensors)
     if _seen[_KERNELS] >= BACKGROUND_MIN_ELEMENTS:
         in_background(_kernel_key(name), "the renderer's kernels", lambda: compiled(*args))  # announced once for all
-
-
-def kernels_wanted() -> None:
-    """A caller's compiled graph runs the rasterizer (its operator): the caller compiles, so
-    the rasterizer's kernels are compiled in the background from their next calls on, as
-    once their work has reached :data:`BACKGROUND_MIN_ELEMENTS` (no call waits for them)."""
-    _seen[_KERNELS] = max(_seen.get(_KERNELS, 0), BACKGROUND_MIN_ELEMENTS)
 
 
 def _kernel_key(name: str) -> tuple:

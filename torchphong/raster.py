@@ -43,7 +43,7 @@ from torch import Tensor
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
 from ._tracing import tracing
-from .compiled import compile_lazily, count_kernel_call, kernel_compiles, kernels_wanted, run_compiled, run_kernel
+from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
@@ -747,19 +747,8 @@ def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Te
             verts_clip.new_empty(pixels if count_coverage else 0, dtype=torch.int64))
 
 
-def _nearest_fragments_in_graph(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,
-                                near: Tensor, far: Tensor, batch_size: int, height: int, width: int,
-                                cull_backfaces: bool, chunk_pixels: int,
-                                count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`nearest_fragments` run by a caller's compiled graph: its kernels are wanted
-    compiled (:func:`~torchphong.compiled.kernels_wanted`)."""
-    kernels_wanted()
-    return nearest_fragments(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width,
-                             cull_backfaces, chunk_pixels, count_coverage)
-
-
 # Eager calls call the function itself: an operator's first call imports torch._dynamo (1-2 s).
-torch.library.custom_op("torchphong::rasterize", _nearest_fragments_in_graph, mutates_args=()).register_fake(
+torch.library.custom_op("torchphong::rasterize", nearest_fragments, mutates_args=()).register_fake(
     _nearest_fragments_shapes)
 
 def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:

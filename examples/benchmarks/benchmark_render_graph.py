@@ -15,9 +15,9 @@ first finds it empty (cold, as on a fresh machine), the second finds what the fi
 - the graph breaks (``torch._dynamo.explain``);
 - recompilations over ``--steps`` more steps of equal shapes, and over steps at a second
   size (the size + 32) with ``dynamic=True``;
-- eager and compiled steps in alternating blocks (medians), once the background
-  compilation of the rasterizer's kernels that the compiled graph's first run asks for is
-  done: eager steps run those kernels too, as a long eager loop comes to.
+- eager and compiled steps in alternating blocks (medians), both running the rasterizer's
+  kernels compiled (``TORCHPHONG_COMPILE=1`` for one eager step before anything is timed),
+  as a long loop comes to.
 """
 
 from __future__ import annotations
@@ -30,16 +30,16 @@ import sys
 import tempfile
 
 MEASURE = """
-import json, sys, time, warnings
+import json, os, sys, time, warnings
 import torch, torch._dynamo
 from torch import nn
 import torchphong as tp
-from torchphong import compiled
+from torchphong.compiled import CompileNotice
 sys.path.insert(0, sys.argv[4])
 from _timing import interleaved_medians
 
 size, views, steps = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-warnings.simplefilter("ignore", compiled.CompileNotice)
+warnings.simplefilter("ignore", CompileNotice)
 barrel = tp.load_mesh(sys.argv[5]).extend(views)
 turns = torch.arange(views, dtype=torch.float64) * (2 * torch.pi / views)
 cameras = tp.Camera.look_at(torch.stack([2.6 * torch.sin(turns), torch.full_like(turns, 0.95),
@@ -86,13 +86,15 @@ def counting_backend(graph, inputs):  # a compilation may restart its analysis: 
     return compile_fx(graph, inputs)
 
 eager_model, compiled_model = Fit(), Fit()
+eager_step = stepper(eager_model, eager_model, target)
+os.environ["TORCHPHONG_COMPILE"] = "1"  # the rasterizer's kernels compiled, for a step's state, before any timing
+eager_step()
+os.environ["TORCHPHONG_COMPILE"] = ""
 breaks = torch._dynamo.explain(compiled_model)(target).graph_break_count
 torch._dynamo.reset()
 compiled_step = stepper(compiled_model, torch.compile(compiled_model, fullgraph=True, backend=counting_backend),
                         target)
 first = seconds(compiled_step)
-compiled.wait_for_background()
-eager_step = stepper(eager_model, eager_model, target)
 for _ in range(steps):
     compiled_step()
 same_shapes = len(compiles) - 1
