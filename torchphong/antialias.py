@@ -28,6 +28,7 @@ from torch import Tensor
 
 from ._autocast import without_autocast
 from ._checks import InputError
+from ._operators import operator
 from ._tracing import tracing
 from ._weld import weld
 from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
@@ -204,7 +205,7 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, 
     if image.ndim != 4 or image.shape[0] != fragments.face_id.shape[0] or image.shape[2:] != fragments.face_id.shape[2:]:
         raise InputError(f"antialias: image {tuple(image.shape)} does not match fragments "
                          f"{tuple(fragments.face_id.shape)} (B x C x H x W)")
-    batch, channels, height, width = image.shape
+    _, _, height, width = image.shape
     if len(faces) == 0:
         return image
     # Positions in pixels need float32 at least (float16 holds 1/2 pixel at 1024).
@@ -215,21 +216,26 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, 
     # Traced, each data-dependent step is an operator whose outputs' shapes follow from its
     # inputs' (the crossings listed among every pixel pair); eagerly, the same functions are
     # called directly.
-    ops = torch.ops.torchphong
     traced = tracing()
-    neighbour = (ops.edge_neighbours.default if traced else edge_neighbours)(clip.detach(), faces, welded)
-    crossing = (ops.outline_crossings.default if traced else outline_crossings)(
+    neighbour = (_EDGE_NEIGHBOURS if traced else edge_neighbours)(clip.detach(), faces, welded)
+    crossing = (_OUTLINE_CROSSINGS if traced else outline_crossings)(
         fragments.face_id, fragments.depth, planes.detach(), x.detach(), y.detach(), in_front, neighbour, winding)
-    return (ops.blend_outlines.default if traced else _blend)(image, planes, *crossing[-3:])
+    return (_BLEND_OUTLINES if traced else _blend)(image, planes, *crossing)
 
 
 def outline_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
-                      neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                      neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """The pixel pairs whose segment crosses an outline, and the edge it crosses, without
-    gradient: ``(pair, front, other, crossed)`` ``(K,)`` each, the pair's index among every
-    pair (the ``B * H * (W - 1)`` horizontal ones, then the vertical ones), the flat pixel
-    indices of its nearer and other pixel, and the edge ``3 * face + edge`` it is
-    antialiased across.
+    gradient: ``(front, other, crossed)`` ``(K,)`` each, the flat pixel indices of each
+    pair's nearer and other pixel, and the edge ``3 * face + edge`` it is antialiased
+    across (:func:`_listed_crossings`' arguments)."""
+    return _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)[1:]
+
+
+def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
+                      neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`outline_crossings`, and first each pair's index among every pair (the ``B * H *
+    (W - 1)`` horizontal ones, then the vertical ones): ``(pair, front, other, crossed)``.
 
     Args:
         face_id, depth: the fragments' ``(B, 1, H, W)``.
@@ -280,24 +286,26 @@ def _blend(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed:
     edge ``planes`` ``(F, 3, 3)``: the crossing ``t`` as a function of the planes (the
     gradient's path), and the pixel on the far side of the midpoint takes ``|t - 1/2|`` of
     the other's colour."""
-    _, _, height, width = image.shape
-    _, at_a, at_b = _edge_at_ends(planes, front, other, crossed, height, width)
-    t = (at_a / (at_a - at_b)).clamp(-END_SLACK, 1 + END_SLACK)  # the walk's bounds, up to rounding
-    share = (t - 0.5).unsqueeze(1).to(image.dtype)  # > 0: the edge lies in the other pixel's half
     flat = image.flatten(2)  # (B, C, H * W)
-    difference = _at_pixels(flat, front) - _at_pixels(flat, other)  # (K, C)
+    _, _, _, _, share, difference = _crossing_shares(image, planes, front, other, crossed)
     into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
     into_front = torch.where(share < 0, share, torch.zeros_like(share)) * difference
     return _added_at_pixels(flat, torch.cat([other, front]), torch.cat([into_other, into_front])).view_as(image)
 
 
-def _edge_at_ends(planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor, height: int,
-                  width: int) -> tuple[Tensor, Tensor, Tensor]:
-    """``(ends, at_a, at_b)``: the segments of the pairs (:func:`_ends`, ``(K, 3, 2)``) and the
-    plane of the edge each crosses at its two ends, ``(K,)`` each."""
-    ends = _ends(front, other, height, width, planes.dtype)
+def _crossing_shares(image: Tensor, planes: Tensor, front: Tensor, other: Tensor,
+                     crossed: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """What :func:`_blend` computes per pair before it adds: ``(ends, at_a, at_b, ratio,
+    share, difference)``, the segments (:func:`_ends`, ``(K, 3, 2)``), the plane of the edge
+    each crosses at its two ends and where along the segment it crosses (``(K,)`` each), the
+    share ``(K, 1)`` (> 0: the edge lies in the other pixel's half) and the colour difference
+    ``(K, C)`` of the front and other pixels."""
+    ends = _ends(front, other, *image.shape[2:], planes.dtype)
     at_a, at_b = (planes.view(-1, 1, 3).index_select(0, crossed) @ ends).squeeze(1).unbind(1)
-    return ends, at_a, at_b
+    ratio = at_a / (at_a - at_b)
+    share = (ratio.clamp(-END_SLACK, 1 + END_SLACK) - 0.5).unsqueeze(1).to(image.dtype)  # the walk's bounds
+    flat = image.flatten(2)
+    return ends, at_a, at_b, ratio, share, _at_pixels(flat, front) - _at_pixels(flat, other)
 
 
 def _at_pixels(flat: Tensor, pixel: Tensor) -> Tensor:
@@ -319,7 +327,7 @@ def _every_pair(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Te
     """:func:`outline_crossings` at every pixel pair, ``P = B * H * (W - 1) + B * (H - 1) *
     W`` of them (the operator ``torchphong::outline_crossings``): ``(P,)`` each, ``crossed``
     -1 (and pixel 0 twice) where a pair crosses no outline."""
-    pair, *crossing = outline_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
+    pair, *crossing = _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
     pairs = _pair_count(face_id)
     every = [face_id.new_zeros(pairs, dtype=torch.int64), face_id.new_zeros(pairs, dtype=torch.int64),
              face_id.new_full((pairs,), -1, dtype=torch.int64)]
@@ -341,8 +349,13 @@ def _every_pair_shapes(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor
 def _blend_every_pair(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor) -> Tensor:
     """:func:`_blend` of the pairs among ``front, other, crossed`` ``(P,)`` that cross an edge
     (``crossed`` -1 for the others): the operator ``torchphong::blend_outlines``."""
+    return _blend(image, planes, *_crossing_pairs(front, other, crossed))
+
+
+def _crossing_pairs(front: Tensor, other: Tensor, crossed: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``front, other, crossed`` at the pairs that cross an edge (``crossed`` >= 0)."""
     kept = torch.nonzero(crossed >= 0).squeeze(1)
-    return _blend(image, planes, *(t.index_select(0, kept) for t in (front, other, crossed)))
+    return tuple(t.index_select(0, kept) for t in (front, other, crossed))
 
 
 def _blend_gradients(grad: Tensor, image: Tensor, planes: Tensor, front: Tensor, other: Tensor,
@@ -351,14 +364,9 @@ def _blend_gradients(grad: Tensor, image: Tensor, planes: Tensor, front: Tensor,
     given ``grad`` ``(B, C, H, W)`` of its output (the operator
     ``torchphong::blend_outlines_backward``): the chain rule through :func:`_blend`, step by
     step backwards, as autograd takes it eagerly."""
-    kept = torch.nonzero(crossed >= 0).squeeze(1)
-    front, other, crossed = (t.index_select(0, kept) for t in (front, other, crossed))
-    _, _, height, width = image.shape
-    ends, at_a, at_b = _edge_at_ends(planes, front, other, crossed, height, width)
-    ratio = at_a / (at_a - at_b)
-    share = (ratio.clamp(-END_SLACK, 1 + END_SLACK) - 0.5).unsqueeze(1).to(image.dtype)
-    flat, flat_grad = image.flatten(2), grad.flatten(2)
-    difference = _at_pixels(flat, front) - _at_pixels(flat, other)
+    front, other, crossed = _crossing_pairs(front, other, crossed)
+    ends, at_a, at_b, ratio, share, difference = _crossing_shares(image, planes, front, other, crossed)
+    flat_grad = grad.flatten(2)
     to_other, to_front = _at_pixels(flat_grad, other), _at_pixels(flat_grad, front)
     # Through the difference: each pair moves share x grad between its two pixels.
     moved = torch.where(share > 0, share, 0.0) * to_other + torch.where(share < 0, share, 0.0) * to_front
@@ -378,8 +386,7 @@ def _save_blend_inputs(ctx, inputs: tuple, output: Tensor) -> None:
 
 def _blend_backward(ctx, grad: Tensor) -> tuple:
     image, planes, front, other, crossed = ctx.saved_tensors
-    return (*torch.ops.torchphong.blend_outlines_backward.default(grad, image, planes, front, other, crossed),
-            None, None, None)
+    return *_BLEND_OUTLINES_BACKWARD(grad, image, planes, front, other, crossed), None, None, None
 
 
 def _neighbour_shapes(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Tensor:
@@ -391,13 +398,11 @@ def _neighbours_copied(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Te
     return edge_neighbours(clip, faces, welded).clone()
 
 
-# Eager calls call the functions themselves: an operator's first call imports torch._dynamo (1-2 s).
-torch.library.custom_op("torchphong::outline_crossings", _every_pair, mutates_args=()).register_fake(
-    _every_pair_shapes)
-torch.library.custom_op("torchphong::edge_neighbours", _neighbours_copied, mutates_args=()).register_fake(
-    _neighbour_shapes)
-_blend_op = torch.library.custom_op("torchphong::blend_outlines", _blend_every_pair, mutates_args=())
-_blend_op.register_fake(lambda image, planes, front, other, crossed: torch.empty_like(image))
-_blend_op.register_autograd(_blend_backward, setup_context=_save_blend_inputs)
-torch.library.custom_op("torchphong::blend_outlines_backward", _blend_gradients, mutates_args=()).register_fake(
+_OUTLINE_CROSSINGS = operator("outline_crossings", _every_pair, _every_pair_shapes)
+_EDGE_NEIGHBOURS = operator("edge_neighbours", _neighbours_copied, _neighbour_shapes)
+_BLEND_OUTLINES = operator("blend_outlines", _blend_every_pair,
+                           lambda image, planes, front, other, crossed: torch.empty_like(image),
+                           backward=_blend_backward, setup_context=_save_blend_inputs)
+_BLEND_OUTLINES_BACKWARD = operator(
+    "blend_outlines_backward", _blend_gradients,
     lambda grad, image, planes, front, other, crossed: (torch.empty_like(image), torch.empty_like(planes)))

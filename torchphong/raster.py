@@ -42,6 +42,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
+from ._operators import operator
 from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
@@ -681,9 +682,7 @@ def rasterize(
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
     device = verts_clip.device
-    # Traced (torch.compile, torch.export), the rasterizer is one operator of fixed output
-    # shapes; eagerly, the same function is called directly.
-    nearest = torch.ops.torchphong.rasterize.default if tracing() else nearest_fragments
+    nearest = _RASTERIZE if tracing() else nearest_fragments  # (torchphong._operators)
     face, bary, depth, coverage = nearest(
         verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
         far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage)
@@ -747,9 +746,7 @@ def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Te
             verts_clip.new_empty(pixels if count_coverage else 0, dtype=torch.int64))
 
 
-# Eager calls call the function itself: an operator's first call imports torch._dynamo (1-2 s).
-torch.library.custom_op("torchphong::rasterize", nearest_fragments, mutates_args=()).register_fake(
-    _nearest_fragments_shapes)
+_RASTERIZE = operator("rasterize", nearest_fragments, _nearest_fragments_shapes)
 
 def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
     """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
@@ -829,7 +826,7 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
         ``(B, C, H, W)``.
     """
     if tracing():
-        return torch.ops.torchphong.interpolate.default(values, faces, fragments.face_id, fragments.bary)
+        return _INTERPOLATE(values, faces, fragments.face_id, fragments.bary)
     return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments)
 
 
@@ -866,12 +863,11 @@ def _save_interpolation_inputs(ctx, inputs: tuple, output: Tensor) -> None:
 
 def _interpolation_backward(ctx, grad: Tensor) -> tuple:
     faces, face_id, bary = ctx.saved_tensors
-    return torch.ops.torchphong.interpolate_backward.default(grad, faces, face_id, bary, ctx.vertices), None, None, None
+    return _INTERPOLATE_BACKWARD(grad, faces, face_id, bary, ctx.vertices), None, None, None
 
 
-_interpolate_op = torch.library.custom_op("torchphong::interpolate", _interpolated, mutates_args=())
-_interpolate_op.register_fake(lambda values, faces, face_id, bary: values.new_empty(
-    face_id.shape[0], values.shape[1], *face_id.shape[2:]))
-_interpolate_op.register_autograd(_interpolation_backward, setup_context=_save_interpolation_inputs)
-torch.library.custom_op("torchphong::interpolate_backward", _interpolation_gradient, mutates_args=()).register_fake(
-    lambda grad, faces, face_id, bary, vertices: grad.new_empty(vertices, grad.shape[1]))
+_INTERPOLATE = operator("interpolate", _interpolated, lambda values, faces, face_id, bary: values.new_empty(
+    face_id.shape[0], values.shape[1], *face_id.shape[2:]), backward=_interpolation_backward,
+    setup_context=_save_interpolation_inputs)
+_INTERPOLATE_BACKWARD = operator("interpolate_backward", _interpolation_gradient,
+                                 lambda grad, faces, face_id, bary, vertices: grad.new_empty(vertices, grad.shape[1]))

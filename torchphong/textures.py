@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
+from ._operators import operator
 from ._tracing import tracing
 from .limits import check_limit
 from .mesh_files import MTL_MAPS
@@ -243,8 +244,8 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
         return {}
     if tracing() and not uv.requires_grad and not any(t.requires_grad for name in names for t in textures[name][0]):
         # Nothing to differentiate: the operator samples the covered pixels, as eager code does.
-        return {name: torch.ops.torchphong.texture_image.default(list(textures[name][0]), textures[name][1], uv, faces,
-                                                                fragments.face_id, fragments.bary) for name in names}
+        return {name: _TEXTURE_IMAGE(list(textures[name][0]), textures[name][1], uv, faces, fragments.face_id,
+                                     fragments.bary) for name in names}
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
     return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}
@@ -257,6 +258,5 @@ def _texture_image(maps: list[Tensor], face_texture: Tensor, uv: Tensor, faces: 
     return texture_images({"map": (maps, face_texture)}, ["map"], uv, faces, fragments_of(face_id, bary))["map"]
 
 
-torch.library.custom_op("torchphong::texture_image", _texture_image, mutates_args=()).register_fake(
-    lambda maps, face_texture, uv, faces, face_id, bary: uv.new_empty(face_id.shape[0], maps[0].shape[0],
-                                                                      *face_id.shape[2:]))
+_TEXTURE_IMAGE = operator("texture_image", _texture_image, lambda maps, face_texture, uv, faces, face_id, bary: uv.new_empty(
+    face_id.shape[0], maps[0].shape[0], *face_id.shape[2:]))

@@ -1,0 +1,25 @@
+"""The steps whose sizes depend on the data, as ``torch.library`` operators for tracers.
+
+``torch.compile`` and ``torch.export`` cannot follow a step whose outputs' sizes depend on
+the values (a ``nonzero``, the covered pixels): the graph breaks there. Registered as an
+operator whose fake implementation gives its outputs' shapes from its inputs' alone, the
+step is one call in the graph. Traced code calls the operator; eager code calls the
+function itself, as an operator's first call imports ``torch._dynamo`` (1-2 s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+
+def operator(name: str, function: Callable, fake: Callable, *, backward: Callable | None = None,
+             setup_context: Callable | None = None) -> torch._ops.OpOverload:
+    """``function`` registered as the operator ``torchphong::name``, with ``fake`` its shapes
+    and ``backward`` (after ``setup_context``) its gradient: ``torch.ops.torchphong.name.default``."""
+    custom = torch.library.custom_op(f"torchphong::{name}", function, mutates_args=())
+    custom.register_fake(fake)
+    if backward is not None:
+        custom.register_autograd(backward, setup_context=setup_context)
+    return getattr(torch.ops.torchphong, name).default
