@@ -70,6 +70,7 @@ def synthetic_gbuffer(batch: int = 2, height: int = 5, width: int = 7, *, seed: 
     fields = {"position": (rand(batch, 3, height, width) * 2 - 1) * mask, "normal": normal * mask,
               "ka": rand(batch, 3, height, width) * mask, "kd": rand(batch, 3, height, width) * mask,
               "ks": rand(batch, 3, height, width) * mask, "shininess": rand(batch, 1, height, width) * 64 * mask,
+              "ke": rand(batch, 3, height, width) * mask,
               "mask": mask, "eye": torch.tensor([[0.2, 0.3, 4.0]], dtype=torch.float64).expand(batch, 3)}
     return GBuffer(**{name: value.to(dtype).contiguous() for name, value in fields.items()})
 

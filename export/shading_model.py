@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from torchphong.gbuffer import GBuffer
+from torchphong.gbuffer import CHANNELS, GBuffer
 from torchphong.lights import AmbientLights, DirectionalLights, Lights, PointLights, SpotLights
 from torchphong.shading import PhongShading, shade_gbuffer
 
@@ -25,8 +25,6 @@ LIGHT_KINDS = {
     "spot": (SpotLights, ("position", "direction", "cutoff", "exponent", "attenuation", "ambient", "diffuse",
                           "specular")),
 }
-#: G-buffer inputs: their channels (``eye`` is ``B x 3``, the rest ``B x C x H x W``).
-GBUFFER_CHANNELS = {"position": 3, "normal": 3, "mask": 1, "eye": 3, "ka": 3, "kd": 3, "ks": 3, "shininess": 1}
 
 
 def light_inputs(lights: Lights) -> list[tuple[str, str, str, tuple[str, ...]]]:
@@ -67,8 +65,9 @@ class ShadingModel(nn.Module):
         return list(self.gbuffer_names) + [name for name, *_ in self.light_specs]
 
     def input_shapes(self) -> dict[str, tuple[str, ...]]:
-        """Symbolic shape of every input, for the model's metadata."""
-        shapes = {name: ("B", "3") if name == "eye" else ("B", str(GBUFFER_CHANNELS[name]), "H", "W")
+        """Symbolic shape of every input, for the model's metadata (``eye`` ``B x 3``, the
+        G-buffer's fields ``B x C x H x W``)."""
+        shapes = {name: ("B", "3") if name == "eye" else ("B", str(CHANNELS[name]), "H", "W")
                   for name in self.gbuffer_names}
         shapes.update({name: shape for name, _, _, shape in self.light_specs})
         return shapes

@@ -29,8 +29,9 @@ def _intensities(light: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-def shade(position, normal, eye, ka, kd, ks, shininess, lights, *, convention="lecture", two_sided=False):
-    """Radiance of N points, ``(N, 3)``: every array ``(N, 3)`` (``shininess`` ``(N,)``, ``eye`` ``(3,)`` or ``(N, 3)``)."""
+def shade(position, normal, eye, ka, kd, ks, shininess, lights, *, convention="lecture", two_sided=False, ke=None):
+    """Radiance of N points, ``(N, 3)``: every array ``(N, 3)`` (``shininess`` ``(N,)``, ``eye`` ``(3,)`` or ``(N, 3)``;
+    ``ke``, the emission, None for none)."""
     p = np.asarray(position, np.float64)
     n = _normalize(np.asarray(normal, np.float64))
     v = _normalize(np.asarray(eye, np.float64) - p)
@@ -39,7 +40,7 @@ def shade(position, normal, eye, ka, kd, ks, shininess, lights, *, convention="l
     opengl = convention == "opengl"
     if two_sided:
         n = np.where((n * v).sum(-1, keepdims=True) < 0, -n, n)
-    out = np.zeros_like(p)
+    out = np.zeros_like(p) if ke is None else np.broadcast_to(np.asarray(ke, np.float64), p.shape).copy()
     for light in lights:
         if light["type"] == "ambient":
             out += ka * _rgb(light.get("color", 0.0))
@@ -81,8 +82,9 @@ def shade_gbuffer(fields: dict, lights, *, convention="lecture", two_sided=False
     h, w = fields["mask"].shape[:2]
     flat = {k: np.asarray(fields[k], np.float64).reshape(h * w, -1) for k in
             ("position", "normal", "ka", "kd", "ks", "shininess")}
+    ke = np.asarray(fields["ke"], np.float64).reshape(h * w, 3) if "ke" in fields else None
     rgb = shade(flat["position"], flat["normal"], fields["eye"], flat["ka"], flat["kd"], flat["ks"],
-                flat["shininess"][:, 0], lights, convention=convention, two_sided=two_sided)
+                flat["shininess"][:, 0], lights, convention=convention, two_sided=two_sided, ke=ke)
     hit = fields["mask"].reshape(h * w, 1) > 0.5
     return np.where(hit, rgb, np.asarray(background, np.float64)).reshape(h, w, 3)
 

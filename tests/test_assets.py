@@ -114,9 +114,11 @@ def test_mtl_values_are_defaults_the_scene_overrides(tmp_path):
     write_quad(tmp_path, "newmtl mat\nKa 0.1 0.2 0.3\nKd 0.25 0.5 0.75\nKs 0.4\nNs 77\n")
     loaded = tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}]))
     material = loaded.meshes[0][1]
-    assert material == {"ka": [0.1, 0.2, 0.3], "kd": [0.25, 0.5, 0.75], "ks": [0.4] * 3, "shininess": 77.0}
+    assert material == {"ka": [0.1, 0.2, 0.3], "kd": [0.25, 0.5, 0.75], "ks": [0.4] * 3, "shininess": 77.0,
+                        "ke": [0.0] * 3}
     overridden = tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj", "material": {"kd": 1, "shininess": 5}}]))
-    assert overridden.meshes[0][1] == {"ka": [0.1, 0.2, 0.3], "kd": [1.0] * 3, "ks": [0.4] * 3, "shininess": 5.0}
+    assert overridden.meshes[0][1] == {"ka": [0.1, 0.2, 0.3], "kd": [1.0] * 3, "ks": [0.4] * 3, "shininess": 5.0,
+                                       "ke": [0.0] * 3}
     image = tp.render(loaded)[0, :, 1, 1]
     np.testing.assert_allclose(image.numpy(), [0.25, 0.5, 0.75], atol=1e-6)  # no ambient light, no highlight
 

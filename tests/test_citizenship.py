@@ -56,9 +56,12 @@ def test_requires_follows_the_lights():
     directional = tp.parse_lights([{"type": "directional", "direction": [0, 0, -1], "diffuse": 1}])
     full = tp.parse_lights([{"type": "ambient", "color": 0.1},
                             {"type": "point", "position": [0, 0, 1], "color": 1}])
-    assert tp.PhongShading(directional).requires == ("normal", "mask", "kd")
-    assert tp.PhongShading(directional, two_sided=True).requires == ("position", "normal", "mask", "eye", "kd")
-    assert tp.PhongShading(full).requires == ("position", "normal", "mask", "eye", "ka", "kd", "ks", "shininess")
+    assert tp.PhongShading(directional).requires == ("normal", "mask", "kd", "ke")  # ke: a G-buffer's, if it has one
+    assert tp.PhongShading(directional, two_sided=True).requires == ("position", "normal", "mask", "eye", "kd", "ke")
+    assert tp.PhongShading(full).requires == ("position", "normal", "mask", "eye", "ka", "kd", "ks", "shininess",
+                                              "ke")
+    assert tp.PhongShading(full, material_terms=("ka", "kd")).requires == ("position", "normal", "mask", "ka", "kd")
+    assert tp.PhongShading(tp.Lights(), material_terms=("ke",)).requires == ("normal", "mask", "ke")
 
 
 def test_relight_rejects_lights_that_do_not_fit():

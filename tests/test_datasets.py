@@ -82,6 +82,17 @@ def test_default_pass_names_of_other_renderers(tmp_path, frame, names):
         np.testing.assert_allclose(gbuffer.depth[0, 0].numpy(), arrays["depth"][..., 0], rtol=1e-6)
 
 
+@pytest.mark.parametrize("emission", ["ViewLayer.Emit", "emission", "VRaySelfIllumination"])
+def test_an_emission_pass_is_ke(tmp_path, frame, emission):
+    arrays, lights = frame
+    ke = np.random.default_rng(5).uniform(0, 2, arrays["kd"].shape) * arrays["mask"]
+    arrays = dict(arrays, ke=ke.astype(np.float32))
+    write_exr(tmp_path / "f.exr", arrays, dict(BLENDER, ke=[f"{emission}.{c}" for c in "RGB"]))
+    gbuffer = tp.load_gbuffer(tmp_path / "f.exr", ChannelMapping(eye=tuple(arrays["eye"].tolist())))
+    got = tp.relight(gbuffer, tp.load_lights(lights), compile=False)[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(got, _expected(arrays, lights, absent=("ka", "shininess")), rtol=1e-4, atol=1e-5)
+
+
 def test_eye_and_camera_space_from_the_header_or_the_mapping(tmp_path, frame):
     arrays, lights = frame
     rng = np.random.default_rng(0)
@@ -310,7 +321,8 @@ def test_a_frame_whose_data_is_damaged_is_a_damaged_file(tmp_path, save, where):
 
 
 def test_a_job_reads_only_the_fields_its_shading_reads(tmp_path):
-    """Under a diffuse directional light the stage reads normal, mask and kd: a frame whose
+    """Under a diffuse directional light the stage reads normal, mask, kd (and ke, absent
+    here): a frame whose
     ka, ks, shininess and position are NaN, and whose bary, depth and face_id data are
     damaged, relights as the sound frame does; under random lights every shading field
     is read, never depth, face_id or bary."""
@@ -324,13 +336,13 @@ def test_a_job_reads_only_the_fields_its_shading_reads(tmp_path):
     for name in ("bary", "depth", "face_id"):
         damage_array(tmp_path / "spoiled.npz", name, "middle")
     diffuse = [tp.load_lights([{"type": "directional", "direction": [0, 0, -1], "diffuse": 0.7}])]
-    assert Shader(diffuse, {}).fields() == ("kd", "mask", "normal")
+    assert Shader(diffuse, {}).fields() == ("kd", "ke", "mask", "normal")
     for name in ("sound", "spoiled"):
         summary = run_relight([tmp_path / f"{name}.npz"], diffuse, tmp_path / "out", fmt="npy", progress=False)
         assert summary.written == 1 and not summary.failed
     assert np.array_equal(np.load(tmp_path / "out" / "sound.npy"), np.load(tmp_path / "out" / "spoiled.npy"))
     random = RandomLights([{"type": "point", "position": [0, 1, 3], "color": {"uniform": [0, 1]}}])
-    assert Shader(random, {}).fields() == ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "eye")
+    assert Shader(random, {}).fields() == ("position", "normal", "ka", "kd", "ks", "shininess", "ke", "mask", "eye")
     with pytest.raises(DamagedFile, match="non-finite 'position'"):
         tp.load_gbuffer(tmp_path / "spoiled.npz", fields=("position", "normal"))
 

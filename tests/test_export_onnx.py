@@ -80,7 +80,7 @@ def test_matches_pytorch_and_the_float64_reference(full, batch, height, width):
     got = run_onnxruntime(path, {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))})
     for b in range(batch):
         fields = {name: value[b].permute(1, 2, 0).double().numpy() for name, value in gbuffer.fields().items()
-                  if name != "eye"}
+                  if name != "eye" and name in model.input_names}  # the scene emits no light: no ke
         fields["eye"] = gbuffer.eye[b].double().numpy()
         expected = reference.shade_gbuffer(fields, LIGHTS)
         relative = np.abs(got[b].transpose(1, 2, 0) - expected) / np.maximum(np.abs(expected), 1e-3)

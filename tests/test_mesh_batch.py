@@ -249,7 +249,7 @@ def test_load_mesh_overrides_are_explicit_and_checked():
     assert meshes.materials["ka"][0].tolist() == [1.0, 1.0, 1.0]  # the file's Ka stays
     with pytest.raises(tp.InputError, match="material.kd: coefficients must be in"):
         tp.load_mesh(GALLERY / "barrel.obj", material={"kd": 2.0})
-    with pytest.raises(tp.InputError, match=r"material: unknown key .albedo. \(allowed: ka, kd, ks, shininess\)"):
+    with pytest.raises(tp.InputError, match=r"material: unknown key .albedo. \(allowed: ka, kd, ke, ks, shininess\)"):
         tp.load_mesh(GALLERY / "barrel.obj", material={"albedo": 0.5})
     with pytest.raises(tp.InputError, match="does not exist"):
         tp.load_mesh(GALLERY / "missing.obj")

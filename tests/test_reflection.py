@@ -15,7 +15,7 @@ from . import reference
 from .conftest import TOLERANCE, assert_close_report, random_lights_json
 
 
-def shade_points(position, normal, eye, lights_json, *, ka=0.0, kd=1.0, ks=0.0, shininess=1.0,
+def shade_points(position, normal, eye, lights_json, *, ka=0.0, kd=1.0, ks=0.0, shininess=1.0, ke=None,
                  convention="lecture", two_sided=False, dtype=torch.float64):
     """torchphong on N points given as ``(N, 3)`` arrays; returns ``(N, 3)`` float64."""
     to = lambda x: torch.tensor(np.asarray(x, np.float64)).to(dtype)  # noqa: E731
@@ -23,7 +23,8 @@ def shade_points(position, normal, eye, lights_json, *, ka=0.0, kd=1.0, ks=0.0, 
     n = position.shape[0]
     rgb = lambda x: to(np.broadcast_to(np.asarray(x, np.float64), (n, 3))).T[None]  # noqa: E731
     material = tp.PhongMaterial(ka=rgb(ka), kd=rgb(kd), ks=rgb(ks),
-                                shininess=to(np.broadcast_to(shininess, (n,)))[None, None])
+                                shininess=to(np.broadcast_to(shininess, (n,)))[None, None],
+                                ke=None if ke is None else rgb(ke))
     lights = tp.parse_lights(lights_json, convention=convention, dtype=dtype)
     out = tp.phong_illumination(position.T[None], normal.T[None], to(eye)[None], material, lights,
                                 convention=convention, two_sided=two_sided)
@@ -120,7 +121,7 @@ def test_matches_reference(dtype, convention, two_sided):
     position = rng.uniform(-1, 1, (n, 3))
     normal = rng.normal(size=(n, 3)) * rng.uniform(0.5, 2, (n, 1))  # unnormalised on purpose
     material = dict(ka=rng.uniform(0, 1, (n, 3)), kd=rng.uniform(0, 1, (n, 3)), ks=rng.uniform(0, 1, (n, 3)),
-                    shininess=rng.uniform(0, 200, n))
+                    shininess=rng.uniform(0, 200, n), ke=rng.uniform(0, 2, (n, 3)) * (rng.uniform(size=(n, 1)) < 0.5))
     lights = random_lights_json(rng)
     if convention == "opengl":
         lights.append({"type": "spot", "position": [0, 0, 3], "direction": [0, 0, -1], "cutoff": 180,

@@ -28,7 +28,7 @@ def test_example_scene_and_defaults(tmp_path):
     minimal = tp.load_scene({"meshes": [{"primitive": "box"}]})
     assert (minimal.width, minimal.height, minimal.background) == (256, 256, (0.0, 0.0, 0.0))
     mesh, material = minimal.meshes[0]
-    assert material == {"ka": [0.0] * 3, "kd": [1.0] * 3, "ks": [0.0] * 3, "shininess": 1.0}
+    assert material == {"ka": [0.0] * 3, "kd": [1.0] * 3, "ks": [0.0] * 3, "shininess": 1.0, "ke": [0.0] * 3}
     assert minimal.convention == "lecture" and minimal.two_sided is False
 
 
@@ -41,7 +41,7 @@ SPELLED_OUT = {
                "projection": "perspective"},
     "shading": "phong", "convention": "lecture", "two_sided": False, "specular_power": "exact", "antialias": False,
     "meshes": [{"primitive": "box", "transform": IDENTITY, "vertex_normals": "auto",
-                "material": {"ka": [0, 0, 0], "kd": [1, 1, 1], "ks": [0, 0, 0], "shininess": 1}}],
+                "material": {"ka": [0, 0, 0], "kd": [1, 1, 1], "ks": [0, 0, 0], "shininess": 1, "ke": [0, 0, 0]}}],
     "lights": MINIMAL["lights"],
 }
 

@@ -28,9 +28,11 @@ def sphere_gbuffer(
     kd: Sequence[float] = (1.0, 1.0, 1.0),
     ks: Sequence[float] = (0.0, 0.0, 0.0),
     shininess: float = 1.0,
+    ke: Sequence[float] | None = None,
     dtype: torch.dtype = torch.float64,
 ) -> GBuffer:
-    """The G-buffer ``(1, C, H, W)`` of one sphere seen by a pinhole camera (eye outside it).
+    """The G-buffer ``(1, C, H, W)`` of one sphere seen by a pinhole camera (eye outside it),
+    of one material (``ke``: its emission; None, the default, emits no light).
 
     Examples:
         >>> g = sphere_gbuffer(height=8, width=6)
@@ -63,6 +65,7 @@ def sphere_gbuffer(
         kd=constant(kd),
         ks=constant(ks),
         shininess=constant([shininess]),
+        ke=None if ke is None else constant(ke),
         mask=image(torch.ones(height, width, 1, dtype=dtype)),
         depth=image((t[..., None] * directions) @ forward[:, None]),
         face_id=torch.where(hit, 0, -1).to(torch.int64)[None, None],

@@ -6,7 +6,8 @@ a pass is the layer's last segment, compared without case (``Normal``). Defaults
 (:data:`DEFAULT_PASSES`) cover Blender (``Position``, ``Normal``, ``DiffCol``,
 ``GlossCol``, ``Depth``), Arnold (``P``, ``N``, ``diffuse_albedo``, ``Z``), V-Ray
 (``VRayWorldPositions``, ``VRayNormals``, ``VRayDiffuseFilter``) and plain names
-(``position``, ``normal``, ``albedo``, ``mask``). A mapping file names channels exactly
+(``position``, ``normal``, ``albedo``, ``mask``; ``Emit``, ``emission`` or
+``VRaySelfIllumination`` as the emission ``ke``). A mapping file names channels exactly
 where the defaults do not fit, and says what the defaults cannot know (:class:`ChannelMapping`)::
 
     {"channels": {"position": ["P.X", "P.Y", "P.Z"], "kd": ["albedo.R", "albedo.G", "albedo.B"],
@@ -17,7 +18,7 @@ where the defaults do not fit, and says what the defaults cannot know (:class:`C
      "normal_encoding": "signed"}
 
 - ``position`` and ``normal`` are required; ``ka``/``kd``/``ks``/``shininess`` default as in
-  an ``.npz`` (docs/gbuffer-file.md); ``depth`` is read when present.
+  an ``.npz`` (docs/gbuffer-file.md); ``ke`` and ``depth`` are read when present.
 - ``mask``: a ``mask``/``alpha`` pass, else the ``A`` of the colour layer (``A``,
   ``Combined.A``, ``RGBA.A``), else the pixels with a non-zero normal; a pixel is covered
   where it is above ``mask_threshold`` (default 0.5).
@@ -56,6 +57,7 @@ DEFAULT_PASSES = {
     "ks": ("ks", "glosscol", "specular_albedo", "specularcolor", "specular_color", "vrayreflectionfilter"),
     "ka": ("ka",),
     "shininess": ("shininess",),
+    "ke": ("ke", "emit", "emission", "emissive", "vrayselfillumination"),
     "mask": ("mask", "alpha"),
     "depth": ("depth", "z"),
 }
@@ -63,7 +65,7 @@ DEFAULT_PASSES = {
 COMPONENTS = (("x", "y", "z"), ("r", "g", "b"))
 #: Colour layers whose ``A`` is the mask when there is no mask pass.
 COLOUR_LAYERS = ("", "combined", "rgba", "beauty", "image")
-VECTOR_FIELDS = ("position", "normal", "ka", "kd", "ks")
+VECTOR_FIELDS = ("position", "normal", "ka", "kd", "ks", "ke")
 SCALAR_FIELDS = ("shininess", "mask", "depth")
 SPACES = ("world", "camera")
 ENCODINGS = ("signed", "unsigned")

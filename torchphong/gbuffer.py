@@ -40,17 +40,21 @@ CHANNELS = {
     "kd": 3,
     "ks": 3,
     "shininess": 1,
+    "ke": 3,
     "mask": 1,
     "depth": 1,
     "face_id": 1,
     "bary": 3,
 }
-#: Fields a file must hold to be shaded; material maps default as a scene's material does.
+#: Fields a file must hold to be shaded; material maps default as a scene's material does,
+#: and a frame without ``ke`` emits no light.
 REQUIRED = ("position", "normal", "mask", "eye")
 #: Every field shading may read (a stage's ``requires`` is among them): not ``depth``,
 #: ``face_id`` or ``bary``.
-SHADING_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "eye")
+SHADING_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "ke", "mask", "eye")
 MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
+#: The fields checked as materials: finite and not negative on covered pixels.
+MATERIAL_FIELDS = ("ka", "kd", "ks", "shininess", "ke")
 
 
 def check_gbuffer_shapes(gbuffer: GBuffer) -> None:
@@ -66,7 +70,7 @@ def check_gbuffer_shapes(gbuffer: GBuffer) -> None:
             if value.ndim != 2 or value.shape[1] != 3:
                 raise InputError(f"GBuffer.eye must be (B, 3), got {shape_text(value)}")
             continue
-        channels = (CHANNELS[name], 1) if name in ("ka", "kd", "ks") else (CHANNELS[name],)
+        channels = (CHANNELS[name], 1) if name in ("ka", "kd", "ks", "ke") else (CHANNELS[name],)
         if value.ndim != 4 or value.shape[1] not in channels:
             layout = " (fields are channels first: an H x W x C array is value.permute(2, 0, 1)[None])" \
                 if value.ndim == 3 and value.shape[-1] in channels else ""
@@ -93,6 +97,7 @@ class GBuffer:
         normal: ``(B, 3, H, W)`` unit world-space shading normal; 0 off-mask.
         ka, kd, ks: ``(B, 3, H, W)`` material reflectances.
         shininess: ``(B, 1, H, W)`` specular exponent.
+        ke: ``(B, 3, H, W)`` emission (linear RGB, at least 0); None emits no light.
         mask: ``(B, 1, H, W)`` 1 where a surface was hit, else 0 (the background).
         depth: ``(B, 1, H, W)`` distance along the camera's viewing axis.
         face_id: ``(B, 1, H, W)`` int64 index of the face hit, -1 on the background.
@@ -107,6 +112,7 @@ class GBuffer:
     kd: Tensor | None = None
     ks: Tensor | None = None
     shininess: Tensor | None = None
+    ke: Tensor | None = None
     mask: Tensor | None = None
     depth: Tensor | None = None
     face_id: Tensor | None = None
@@ -363,7 +369,7 @@ def _inspect_npz(path: Path) -> tuple[tuple[int, int], dict[str, _NpyMember]]:
 def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
     """``gbuffer``, one frame read from ``path``, if its values can be shaded: finite positions
     and normals where a surface was hit, a finite eye, finite material maps that are not
-    negative (shininess included) there. Fields that are None are not checked.
+    negative (shininess and emission included) there. Fields that are None are not checked.
 
     Each field costs one pass: its smallest and largest values over every pixel, which
     prove the usual frame sound (background included). Only a field that fails that is
@@ -375,11 +381,11 @@ def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
     if not bool(torch.isfinite(gbuffer.eye).all()):
         raise DamagedFile(f"{path}: 'eye' is not finite")
     hit = None
-    for name in ("position", "normal", "ka", "kd", "ks", "shininess"):
+    for name in ("position", "normal", *MATERIAL_FIELDS):
         value = getattr(gbuffer, name)
         if value is None or value.numel() == 0:
             continue
-        material = name not in ("position", "normal")
+        material = name in MATERIAL_FIELDS
         low, high = (float(x) for x in torch.aminmax(in_memory_order(value)))  # NaN if any value is NaN
         if (low >= 0.0 if material else low > -math.inf) and high < math.inf:
             continue
@@ -398,8 +404,8 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None,
     the file's ``H x W x C`` arrays, so channels last in memory (no copy but the read).
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
-    (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``); ``position``, ``normal``,
-    ``mask`` and ``eye`` are required. A multi-channel ``.exr`` as other renderers write
+    (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``), and a frame without ``ke``
+    emits no light; ``position``, ``normal``, ``mask`` and ``eye`` are required. A multi-channel ``.exr`` as other renderers write
     it is read through its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
 
     Args:

@@ -1,9 +1,10 @@
-"""Phong materials: ``ka``, ``kd``, ``ks`` (RGB) and ``shininess``.
+"""Phong materials: ``ka``, ``kd``, ``ks`` (RGB), ``shininess`` and the emission ``ke`` (RGB).
 
 Each field is either constant per batch element, :math:`(B, C)`, or a map over the points,
 :math:`(B, C, *S)` (for example a G-buffer's per-pixel maps); ``C`` is 3 for the
-reflectances and 1 for shininess, and ``B = 1`` broadcasts. A reflectance that is None
-is *absent*: the reflection model skips its term entirely (no ``ks`` means no specular work).
+reflectances and the emission and 1 for shininess, and ``B = 1`` broadcasts. A term that
+is None is *absent*: the reflection model skips it entirely (no ``ks`` means no specular
+work, no ``ke`` no emission).
 Defaults for files (``kd = 1`` and so on) are applied by the file readers, not here.
 """
 
@@ -14,6 +15,8 @@ from torch import Tensor, nn
 
 from ._checks import InputError
 
+#: The material terms: the three reflectances and the emission (shininess goes with ``ks``).
+MATERIAL_TERMS = ("ka", "kd", "ks", "ke")
 #: The exponent used when a material has ``ks`` but no shininess (docs/scene-file.md).
 DEFAULT_SHININESS = 1.0
 
@@ -25,6 +28,7 @@ class PhongMaterial(nn.Module):
         ka: RGB ambient reflectance, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
         kd: RGB diffuse reflectance, likewise.
         ks: RGB specular reflectance, likewise.
+        ke: RGB emission (linear, at least 0), added to the reflected light, likewise.
         shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`, or a
             number when every point shares it (which lets the reflection model choose an
             exact fast path, see :mod:`torchphong.specular_power`); only used with ``ks``;
@@ -43,6 +47,7 @@ class PhongMaterial(nn.Module):
         kd: Tensor | None = None,
         ks: Tensor | None = None,
         shininess: Tensor | float | None = None,
+        ke: Tensor | None = None,
     ) -> None:
         super().__init__()
         if ks is not None and shininess is None:
@@ -53,7 +58,8 @@ class PhongMaterial(nn.Module):
             if not shininess >= 0:
                 raise InputError(f"material shininess must be >= 0, got {shininess}")
             self.shared_shininess, shininess = float(shininess), None
-        for name, value, channels in (("ka", ka, 3), ("kd", kd, 3), ("ks", ks, 3), ("shininess", shininess, 1)):
+        for name, value, channels in (("ka", ka, 3), ("kd", kd, 3), ("ks", ks, 3), ("shininess", shininess, 1),
+                                       ("ke", ke, 3)):
             if value is not None:
                 value = torch.as_tensor(value)
                 if not value.is_floating_point() or value.ndim < 2 or value.shape[1] != channels:

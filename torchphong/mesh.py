@@ -27,6 +27,7 @@ from ._tracing import tracing
 from ._weld import weld_within
 from .raster import face_corners
 from .limits import check_limit
+from .materials import MATERIAL_TERMS
 from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials, resolver
 from .textures import TextureCache, file_material, sized_by_torchphong
 
@@ -295,7 +296,7 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
 
 
 #: The channels of each per-vertex material term of a :class:`MeshBatch`.
-MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1}
+MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1, "ke": 3}
 
 
 def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: str, floating: bool,
@@ -362,13 +363,13 @@ class MeshBatch:
         vertices: ``(V, 3)`` world-space positions.
         faces: ``(F, 3)`` int64 indices into the packed vertices, counter-clockwise = front.
         vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
-        materials: per-vertex ``ka``, ``kd``, ``ks`` ``(V, 3)`` and ``shininess`` ``(V, 1)``;
-            a term no mesh has is absent from the dict.
+        materials: per-vertex ``ka``, ``kd``, ``ks``, the emission ``ke`` ``(V, 3)`` and
+            ``shininess`` ``(V, 1)``; a term no mesh has is absent from the dict.
         batch_size: ``B``.
         uv: ``(V, 2)`` texture coordinates (0 for meshes without), or None when no mesh
             has a texture.
         textures: ``{term: (T textures (3, H_t, W_t), (F,) index of each face's, -1 none)}``
-            for the terms (``kd``, ``ks``) some mesh has a texture of; each multiplies the
+            for the terms (``kd``, ``ks``, ``ke``) some mesh has a texture of; each multiplies the
             term's per-vertex factor.
         welded: ``(V,)`` int64, each vertex's representative: the first vertex of its mesh
             at the same rest position. Split copies of a vertex (along a UV seam or a hard
@@ -479,13 +480,13 @@ class MeshBatch:
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
-        to RGB and ``shininess`` to a number; a term it leaves out is the mesh's own (its
+        and the emission ``ke`` to RGB and ``shininess`` to a number; a term it leaves out is the mesh's own (its
         file's, :attr:`Mesh.material`), else 0. A mesh's vertex colours replace its ``kd``.
         The meshes' normals are the batch's rest normals, carried when some mesh has
         normals of its own (a file's); each mesh's vertices are welded within it
         (:attr:`welded`)."""
         vertices, faces, normals, vertex_batch, face_batch, uv, welded = [], [], [], [], [], [], []
-        per_vertex: dict[str, list[Tensor]] = {name: [] for name in ("ka", "kd", "ks", "shininess")}
+        per_vertex: dict[str, list[Tensor]] = {name: [] for name in MATERIAL_CHANNELS}
         textures: dict[str, dict[int, tuple[int, Tensor]]] = {}
         face_texture: dict[str, list[tuple[int, int, int]]] = {}  # (texture, first face, count) per mesh
         present = set()
@@ -512,7 +513,7 @@ class MeshBatch:
                     if name == "kd" and mesh.vertex_colors is not None:
                         column = mesh.vertex_colors
                     else:
-                        column = value.reshape(-1).expand(count, 1 if name == "shininess" else 3)
+                        column = value.reshape(-1).expand(count, MATERIAL_CHANNELS[name])
                     if name != "shininess" and bool((column != 0).any()):
                         present.add(name)
                     per_vertex[name].append(column)
@@ -538,8 +539,8 @@ class MeshBatch:
 
     @property
     def material_terms(self) -> tuple[str, ...]:
-        """The reflectances some mesh has (``ka``, ``kd``, ``ks``): the terms shading computes."""
-        return tuple(name for name in ("ka", "kd", "ks") if name in self.materials)
+        """The terms some mesh has (``ka``, ``kd``, ``ks``, ``ke``): those shading computes."""
+        return tuple(name for name in MATERIAL_TERMS if name in self.materials)
 
     def _slots(self, batch: Tensor) -> tuple[Tensor, int]:
         """Each element's position within its image, and the largest count per image (traced,

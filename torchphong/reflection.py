@@ -2,15 +2,17 @@
 
 Per point ``p`` with normal ``n``, seen from ``eye``, and per colour channel::
 
-    I = ka * A + sum_i [ ka * La_i + att_i * spot_i * ( kd * Ld_i * max(n.l_i, 0)
-                                     + ks * Ls_i * max(r_i.v, 0)^alpha * [n.l_i > 0] ) ]
+    I = ke + ka * A + sum_i [ ka * La_i + att_i * spot_i * ( kd * Ld_i * max(n.l_i, 0)
+                                          + ks * Ls_i * max(r_i.v, 0)^alpha * [n.l_i > 0] ) ]
+
+``ke`` is the surface's own emission, added as it is: not lit, not attenuated.
 
 It is shape-agnostic over points: vector fields are ``(B, 3, *S)``, with ``*S`` the pixels
 of a G-buffer (Phong shading), the vertices of a mesh (Gouraud) or its faces (flat), and
 are worked on as three planes (:class:`~torchphong.vectors.Vectors`).
 
 Work follows the scene: a material without ``ks`` or lights without specular intensities
-do no specular work, directional lights no attenuation, point lights no cone, and the
+do no specular work, one without ``ke`` no emission, directional lights no attenuation, point lights no cone, and the
 per-light ambient terms that need no per-point work are summed once per batch element.
 Each light's terms are scalar weights per point; the light colours are mixed in once,
 after the loop over lights (one matrix product per term, :func:`mix_colours`), and so are
@@ -239,16 +241,17 @@ def phong_illumination(
     diffuse, specular, local_ambient = (mix_colours(weights[term], colours[term])
                                         for term in ("diffuse", "specular", "ambient"))
 
-    rgb = None
+    rgb = material.field("ke", n)  # the emission: None when absent
     if ka is not None:
         ambient = lights.global_ambient(attenuated_ambient=opengl)
         ambient = local_ambient if ambient is None else _add(local_ambient, per_point(ambient, n))
-        rgb = None if ambient is None else ka * ambient
+        if ambient is not None:
+            rgb = _add(rgb, ka * ambient)
     if diffuse is not None:
         rgb = _add(rgb, kd * diffuse)
     if specular is not None:
         rgb = _add(rgb, ks * specular)
-    if rgb is None:  # nothing in the scene reflects: black
+    if rgb is None:  # nothing in the scene reflects or emits: black
         rgb = torch.zeros((), dtype=n.dtype, device=n.device)
     shape = broadcast_shapes(n.shape, rgb.shape)
     return rgb.expand(shape).to(out_dtype)

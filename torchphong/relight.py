@@ -34,14 +34,16 @@ DEFAULT_TILE_PIXELS = 1 << 18
 
 
 def drop_absent_terms(gbuffer: GBuffer) -> GBuffer:
-    """The G-buffer without material maps that are zero everywhere (``ka``, ``ks``).
+    """The G-buffer without material maps that are zero everywhere (``ka``, ``ks``, ``ke``).
 
-    A frame with no specular material then does no specular work at all. This looks at
-    the data, so it runs eagerly, before any compiled shading.
+    A frame with no specular material then does no specular work at all, and one that
+    emits no light no emission work. This looks at the data, so it runs eagerly, before
+    any compiled shading.
     """
     changes = {}
-    if gbuffer.ka is not None and _zero_everywhere(gbuffer.ka):
-        changes["ka"] = None
+    for name in ("ka", "ke"):
+        if getattr(gbuffer, name) is not None and _zero_everywhere(getattr(gbuffer, name)):
+            changes[name] = None
     if gbuffer.ks is not None and _zero_everywhere(gbuffer.ks):
         changes.update(ks=None, shininess=None)
     return gbuffer.replace(**changes)

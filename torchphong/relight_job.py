@@ -201,7 +201,7 @@ class Shader:
     def write(self, frames: Sequence[Frame], gbuffers: Sequence[GBuffer], wanted: set[Path]) -> int:
         """Shade ``frames`` (one image size) and write their ``wanted`` outputs; how many were written."""
         with torch.inference_mode():
-            batch = gbuffers[0] if len(gbuffers) == 1 else GBuffer.cat(list(gbuffers))  # cat copies even one
+            batch = gbuffers[0] if len(gbuffers) == 1 else GBuffer.cat(_emitting_alike(gbuffers))  # cat copies even one
             gbuffer, shininess = fit_to_data(batch.to(self.device, self.dtype))
             written = 0
             for k in range(self.count):
@@ -225,6 +225,14 @@ class Shader:
                     write_image(target, image)
                     written += 1
             return written
+
+
+def _emitting_alike(gbuffers: Sequence[GBuffer]) -> list[GBuffer]:
+    """The frames of one batch, each with an emission map ``ke`` where some frame has one
+    (zeros, no emission, for those without), so that they batch."""
+    if all((g.ke is None) == (gbuffers[0].ke is None) for g in gbuffers):
+        return list(gbuffers)
+    return [g if g.ke is not None else g.replace(ke=torch.zeros_like(g.normal)) for g in gbuffers]
 
 
 @dataclass

@@ -28,7 +28,8 @@ from .textures import texture_images
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 #: Every field a rendered G-buffer can hold (what ``render --gbuffer`` writes).
-GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "mask", "depth", "face_id", "bary", "eye")
+GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "ke", "mask", "depth", "face_id", "bary",
+                  "eye")
 
 
 def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
@@ -49,7 +50,8 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     ``normal`` is the interpolated vertex normal renormalised at every pixel (left as
     interpolated without ``unit_normals``, for a consumer that normalises it, as the
     reflection model does), or with ``face_normal`` the face's geometric normal. A
-    material term no mesh has is a map of zeros. Differentiable with respect to the
+    reflectance no mesh has is a map of zeros; an emission ``ke`` none has is left out (a
+    G-buffer without ``ke`` emits no light). Differentiable with respect to the
     meshes' vertex attributes.
     """
     fields = set(fields)
@@ -64,9 +66,11 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         per_vertex["position"] = meshes.vertices
     if "normal" in fields and not face_normal:
         per_vertex["normal"] = meshes.vertex_normals
-    for name in ("ka", "kd", "ks", "shininess"):
+    for name in ("ka", "kd", "ks", "shininess", "ke"):
         if name in fields:
             values = meshes.materials.get(name)
+            if values is None and name == "ke":
+                continue
             if values is None:
                 out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
             elif not values.requires_grad and not tracing() and bool((values == values[:1]).all()):

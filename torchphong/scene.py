@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 SHADING = ("flat", "gouraud", "phong")
 #: trimesh.creation functions a scene may name, with their keyword arguments.
 PRIMITIVES = ("annulus", "box", "capsule", "cone", "cylinder", "icosahedron", "icosphere", "torus", "uv_sphere")
-MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0}
+MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0, "ke": 0.0}
 IMAGE_DEFAULTS = {"width": 256, "height": 256, "background": [0.0, 0.0, 0.0]}
 CAMERA_DEFAULTS = {"eye": [0.0, 0.0, 3.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y": 45.0,
                    "near": 0.01, "far": 100.0, "projection": "perspective", "ortho_height": 2.0}
@@ -106,6 +106,7 @@ def resolve_material(value: Any, where: str, file: dict[str, Any] | None = None,
             override = f" (set {where}.{name} to override it)" if name not in value else ""
             raise InputError(f"{label}: coefficients must be in [0, 1], got {given}{override}")
     resolved["shininess"] = number(sources["shininess"][0], sources["shininess"][1], minimum=0.0)
+    resolved["ke"] = rgb(*sources["ke"])  # an emission: at least 0, and it may exceed 1
     return resolved
 
 

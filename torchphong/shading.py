@@ -19,7 +19,7 @@ from ._numerics import gradients_needed, is_exporting
 from ._tracing import tracing
 from .gbuffer import GBuffer
 from .lights import Lights, check_is_lights
-from .materials import PhongMaterial
+from .materials import MATERIAL_TERMS, PhongMaterial
 from .mesh import MeshBatch, face_normals
 from .raster import Fragments, face_corners, face_values, interpolate
 from .reflection import CONVENTIONS, phong_illumination, uses_position, uses_view
@@ -97,7 +97,6 @@ def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
             raise InputError(f"lights.{name} has batch size {value.shape[0]}, the G-buffer {batch}")
 
 
-MATERIAL_TERMS = ("ka", "kd", "ks")
 
 
 def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
@@ -107,8 +106,9 @@ def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: b
     ``normal`` and ``mask`` always; a material map for each term that some light has *and*
     some material has (``material_terms``): ``ka`` for ambient, ``kd`` diffuse, ``ks`` and
     ``shininess`` specular (not ``shininess`` when it is ``shininess_known`` as a number);
-    ``eye`` for highlights or two-sided shading; ``position`` for those, or for a
-    positional light that does per-point work.
+    ``ke`` when some material emits, whatever the lights; ``eye`` for highlights or
+    two-sided shading; ``position`` for those, or for a positional light that does
+    per-point work.
     """
     emitters = lights.emitters()
     has = lambda term: any(getattr(group, term) is not None for group in emitters)  # noqa: E731
@@ -119,10 +119,11 @@ def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: b
         materials.append("kd")
     if "ks" in material_terms and has("specular"):
         materials += ["ks"] if shininess_known else ["ks", "shininess"]
+    emission = ["ke"] if "ke" in material_terms else []
     view = uses_view(lights, specular="ks" in materials, two_sided=two_sided)
     positions = uses_position(lights, view=view, terms=materials, opengl=convention == "opengl")
     geometry = (["position"] if positions else []) + ["normal", "mask"] + (["eye"] if view else [])
-    return (*geometry, *materials)
+    return (*geometry, *materials, *emission)
 
 
 def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], convention: str = "lecture",
@@ -145,7 +146,7 @@ def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], 
     read = [getattr(gbuffer, name) for name in required if name != "mask"]
     safe = gradients_needed([*read, *lights.tensors()])
     material = PhongMaterial(
-        **{name: _hit(getattr(gbuffer, name), mask, safe) for name in ("ka", "kd", "ks", "shininess")
+        **{name: _hit(getattr(gbuffer, name), mask, safe) for name in ("ka", "kd", "ks", "shininess", "ke")
            if name in required},
         **({"shininess": shininess} if shininess is not None else {}),
     )
@@ -187,8 +188,9 @@ class PhongShading(_Shading):
         convention: ``"lecture"`` or ``"opengl"`` (docs/lighting.md).
         two_sided: flip normals facing away from the eye.
         background: linear RGB of the background, 3 numbers (default black).
-        material_terms: the material terms the scene's materials have (default all); a
-            term left out is not read or computed (see :func:`required_fields`).
+        material_terms: the material terms the scene's materials have (default all:
+            ``ka``, ``kd``, ``ks``, ``ke``); a term left out is not read or computed (see
+            :func:`required_fields`), and a G-buffer without a term's field has none of it.
         specular_power: ``"exact"`` (default) or an approximation named in
             :data:`torchphong.specular_power.ERROR_BOUNDS`.
         shininess: the one shininess of every specular pixel, when known as a number:
@@ -205,6 +207,8 @@ class PhongShading(_Shading):
         >>> shade = PhongShading(Lights(directional=DirectionalLights(torch.tensor([[[0.0, 0, -1]]]),
         ...                                                          diffuse=torch.ones(1, 1, 3))))
         >>> shade.requires
+        ('normal', 'mask', 'kd', 'ke')
+        >>> shade.specialized(material_terms=["kd"]).requires  # a scene that emits no light
         ('normal', 'mask', 'kd')
     """
 
@@ -321,7 +325,7 @@ class _MeshShading(_Shading):
         lighting of a term is linear in its reflectance, so without textures this is the
         plain mode).
         """
-        textured = [term for term in ("kd", "ks") if term in meshes.textures and term in materials]
+        textured = [term for term in ("kd", "ks", "ke") if term in meshes.textures and term in materials]
         images = texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments)
         rgb = None
         for values, term in _term_groups(materials, textured):

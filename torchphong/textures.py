@@ -2,12 +2,15 @@
 
 What a file gives (each a default that the scene's ``material`` keys override):
 
-- OBJ + MTL: ``Ka``, ``Kd``, ``Ks`` and ``Ns`` as ``ka``, ``kd``, ``ks`` and ``shininess``
-  (read at full precision, see :mod:`torchphong.mesh_files`), ``map_Kd`` and ``map_Ks``
-  as ``kd`` and ``ks`` textures.
+- OBJ + MTL: ``Ka``, ``Kd``, ``Ks``, ``Ns`` and ``Ke`` as ``ka``, ``kd``, ``ks``,
+  ``shininess`` and the emission ``ke`` (read at full precision, see
+  :mod:`torchphong.mesh_files`); ``map_Kd``, ``map_Ks`` and ``map_Ke`` as ``kd``, ``ks``
+  and ``ke`` textures.
 - glTF / GLB: ``baseColorFactor`` as ``kd`` (trimesh holds it in 8 bits) and
-  ``baseColorTexture`` as a ``kd`` texture; glTF has no Phong specular term, so ``ks`` and
-  the shininess come from the scene.
+  ``baseColorTexture`` as a ``kd`` texture; ``emissiveFactor`` as ``ke`` and
+  ``emissiveTexture`` as a ``ke`` texture (glTF's default factor is 0: a texture alone
+  emits nothing). glTF has no Phong specular term, so ``ks`` and the shininess come from
+  the scene.
 
 A texture multiplies its own term's factor, in every shading mode (MTL: "multiplied by
 Kd"; glTF: factor times texture). Texture images are sRGB: 8-bit images (palette, grey,
@@ -155,7 +158,8 @@ class TextureCache:
 def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
                   textures: TextureCache) -> tuple[dict, dict]:
     """``(values, textures)`` that a trimesh visual's file gives: material terms
-    (``kd: [r, g, b]``, ``shininess: n``) and textures (``kd: (3, H, W)`` texels).
+    (``kd: [r, g, b]``, ``shininess: n``, ``ke: [r, g, b]``) and textures (``kd: (3, H, W)``
+    texels).
 
     Args:
         mtl: the OBJ's :func:`~torchphong.mesh_files.obj_materials` (empty for other
@@ -169,6 +173,10 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
             values["kd"] = (np.asarray(material.baseColorFactor, dtype=np.float64)[:3] / 255.0).tolist()
         if material.baseColorTexture is not None:
             maps["kd"] = textures.image(material.baseColorTexture, f"{where} (baseColorTexture)")
+        if material.emissiveFactor is not None:
+            values["ke"] = np.asarray(material.emissiveFactor, dtype=np.float64).reshape(3).tolist()
+            if material.emissiveTexture is not None:
+                maps["ke"] = textures.image(material.emissiveTexture, f"{where} (emissiveTexture)")
         return values, maps
     entry = mtl.get(getattr(material, "name", None)) or (next(iter(mtl.values())) if len(mtl) == 1 else None)
     if entry is None:
