@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -385,14 +386,14 @@ def test_a_texture_multiplies_its_term_in_every_mode(tmp_path, shading):
         [f"v {x} {y} {z}\n" for x, y, z in sphere.vertices] + [f"vt {u} {v}\n" for u, v in uv]
         + [f"f {a}/{a} {b}/{b} {c}/{c}\n" for a, b, c in sphere.faces + 1]))
     lights = [{"type": "ambient", "color": 0.2}, {"type": "point", "position": [2, 2, 3], "color": 1}]
-    base = {"ka": [0.5, 0.4, 0.3], "kd": [0.8, 0.7, 0.6], "ks": [0.3, 0.5, 0.7], "shininess": 12}
+    base = {"ka": [0.5, 0.4, 0.3], "kd": [0.8, 0.7, 0.6], "ks": [0.3, 0.5, 0.7], "shininess": 12, "ke": [0.4, 0.2, 1.5]}
 
     def render(mtl_maps: str, **material):
         (tmp_path / "ball.mtl").write_text(f"newmtl mat\n{mtl_maps}")
         scene = scene_file(tmp_path, [{"path": "ball.obj", "material": {**base, **material}}], size=24, lights=lights)
         return tp.render(tp.load_scene(scene), shading=shading, dtype=torch.float64)
 
-    for term, key in (("kd", "map_Kd"), ("ks", "map_Ks")):
+    for term, key in (("kd", "map_Kd"), ("ks", "map_Ks"), ("ke", "map_Ke")):
         textured = render(f"{key} tex.png\n")
         plain = render("", **{term: (np.array(base[term]) * t).tolist()})
         assert plain.abs().max() > 0.1
@@ -400,3 +401,49 @@ def test_a_texture_multiplies_its_term_in_every_mode(tmp_path, shading):
     torch.testing.assert_close(render("map_Kd tex.png\nmap_Ks tex.png\n"),
                                render("", kd=(np.array(base["kd"]) * t).tolist(), ks=(np.array(base["ks"]) * t).tolist()),
                                atol=1e-12, rtol=0)
+
+
+# 9. Non-finite coordinates: an error naming the mesh, never a blank image.
+
+@pytest.mark.parametrize("bad", ["nan", "-NaN", "inf", "-inf", "Infinity"])
+def test_non_finite_obj_coordinates_are_an_error_naming_the_line(tmp_path, capsys, bad):
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\n")
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ.replace("v 1 -1 0", f"v 1 {bad} 0"))
+    scene = scene_file(tmp_path, [{"path": "quad.obj"}])
+    with pytest.raises(tp.InputError, match=r"meshes\[0\]\.path: .*quad\.obj line 3: coordinates must be finite"):
+        tp.load_scene(scene)
+    code, err = render_cli(tmp_path, scene, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "out.png").exists()
+
+
+def test_vertices_that_become_non_finite_are_an_error_naming_the_mesh(tmp_path, capsys):
+    """An OBJ number too large for a float, and a glTF node transform that overflows."""
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\n")
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ.replace("v 1 -1 0", "v 1 1e400 0"))
+    with pytest.raises(tp.InputError, match=r"meshes\[0\]: 1 of its 4 vertices are not finite"):
+        tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}]))
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box(extents=(1e10, 1e10, 1e10)), transform=np.diag([1e300, 1e300, 1e300, 1]))
+    scene.export(tmp_path / "huge.glb")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(tp.InputError, match=r"meshes\[0\]: 8 of its 8 vertices are not finite"):
+            tp.load_scene(scene_file(tmp_path, [{"path": "huge.glb"}]))
+    assert not [w for w in caught if "torchphong" in w.filename]  # numpy's "overflow in matmul" is not the message
+    with pytest.raises(tp.InputError, match="Mesh.vertices must be finite"):
+        tp.Mesh(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, float("nan"), 0]]), torch.tensor([[0, 1, 2]]))
+
+
+# 10. An MTL written on Windows names its files with backslashes.
+
+def test_a_windows_mtl_names_the_files_in_its_folder(tmp_path):
+    (tmp_path / "maps").mkdir()
+    Image.fromarray(np.full((2, 2, 3), [200, 100, 50], np.uint8)).save(tmp_path / "maps" / "wal67ar_small.png")
+    (tmp_path / "quad.obj").write_text(QUAD_OBJ.replace("mtllib quad.mtl", "mtllib .\\quad.mtl"))
+    (tmp_path / "quad.mtl").write_text("newmtl mat\nKd 1 1 1\nmap_Kd .\\maps\\wal67ar_small.png\n")
+    image = tp.render(tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}])))
+    np.testing.assert_allclose(image[0].numpy(), np.broadcast_to(srgb_to_linear([200, 100, 50])[:, None, None],
+                                                                 (3, 4, 4)), atol=1e-6)
+    (tmp_path / "quad.mtl").write_text("newmtl mat\nmap_Kd ..\\outside.png\n")
+    with pytest.raises(tp.InputError, match="outside its folder"):  # confined as any other name
+        tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}]))

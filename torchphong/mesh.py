@@ -28,7 +28,8 @@ from ._weld import weld_within
 from .raster import face_corners
 from .limits import check_limit
 from .materials import MATERIAL_TERMS
-from .mesh_files import absolute_obj_indices, check_gltf_references, decoded_geometry, obj_materials, resolver
+from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
+                         obj_materials, resolver)
 from .textures import TextureCache, file_material, sized_by_torchphong
 
 if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
@@ -143,6 +144,8 @@ class Mesh:
             raise InputError(f"Mesh.vertices must be a floating tensor of shape (V, 3), got {shape_text(vertices)}")
         if not isinstance(faces, Tensor) or faces.is_floating_point() or faces.ndim != 2 or faces.shape[1] != 3:
             raise InputError(f"Mesh.faces must be an integer tensor of shape (F, 3), got {shape_text(faces)}")
+        if not tracing() and not bool(torch.isfinite(vertices).all()):
+            raise InputError("Mesh.vertices must be finite: some coordinates are NaN or infinite")
         if len(faces) and not tracing() and (int(faces.min()) < 0 or int(faces.max()) >= len(vertices)):
             raise InputError(f"Mesh.faces: indices must be in [0, {len(vertices)}) for {len(vertices)} vertices")
         object.__setattr__(self, "normals_given", self.vertex_normals is not None)
@@ -171,7 +174,9 @@ class Mesh:
         if vertex_normals not in NORMAL_SOURCES:
             raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
         transform = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
-        vertices = np.asarray(mesh.vertices, dtype=np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        with np.errstate(invalid="ignore", over="ignore"):  # a non-finite result is an error below
+            vertices = np.asarray(mesh.vertices, dtype=np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        check_finite_vertices(vertices, name)
         faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
         linear = transform[:3, :3]
         if np.linalg.det(linear) < 0:
@@ -196,6 +201,15 @@ class Mesh:
             return Mesh(vertices_t, faces_t, normals_t, colors, uv, values, maps)
         except InputError as error:  # a file's bad face indices, say: name the mesh
             raise InputError(f"{name}: {error}") from None
+
+
+def check_finite_vertices(vertices: np.ndarray, name: str) -> None:
+    """An :class:`InputError` naming mesh ``name`` when some of its ``(V, 3)`` ``vertices``
+    are not finite (a file's NaN or infinite coordinates, or a transform that overflows)."""
+    finite = np.isfinite(vertices).all(axis=1)
+    if not finite.all():
+        raise InputError(f"{name}: {int((~finite).sum())} of its {len(vertices)} vertices are not finite (NaN or "
+                         "infinite coordinates, in the file or after its transforms)")
 
 
 def consistent_winding(mesh: trimesh.Trimesh) -> None:
@@ -225,7 +239,11 @@ def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
     indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`)."""
     import trimesh
 
-    absolute = absolute_obj_indices(path.read_text(errors="replace")) if path.suffix.lower() == ".obj" else None
+    absolute = None
+    if path.suffix.lower() == ".obj":
+        text = path.read_text(errors="replace")
+        check_finite_obj_numbers(text, path, name)
+        absolute = absolute_obj_indices(text)
     with sized_by_torchphong(), decoded_geometry(path, name):
         if absolute is None:
             return trimesh.load(path, process=False, resolver=resolver(path))
@@ -286,6 +304,7 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
         raise InputError(f"{source} holds no triangle mesh")
     check_limit("faces", sum(len(m.faces) for m, _ in parts), f"{source}: faces")
     for mesh in {id(m): m for m, _ in parts}.values():  # a mesh that several nodes show, once
+        check_finite_vertices(np.asarray(mesh.vertices), name)  # before processing drops them
         if vertex_normals == "average" or (vertex_normals == "auto" and not has_file_normals(mesh)):
             mesh.process()
             consistent_winding(mesh)

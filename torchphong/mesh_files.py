@@ -83,9 +83,16 @@ def map_file_name(line: str) -> str:
     return name[1:-1] if len(name) > 1 and name[0] == name[-1] == '"' else name
 
 
+def portable(name: str) -> str:
+    """A file name as a tool on Windows writes it (``.\\textures\\wood.jpg``, as 3ds Max
+    exports it) with forward slashes, so it names the same file here; others unchanged."""
+    return name.replace("\\", "/")
+
+
 def _library_paths(rest: str, obj: Path, where: str) -> list[Path]:
     """The libraries an ``mtllib`` line names: the whole rest of the line when that file
     exists (a name with spaces), else each word (the format allows several)."""
+    rest = portable(rest)
     whole = obj.parent / rest
     names = [whole] if whole.is_file() else [obj.parent / word for word in rest.split()]
     for library in names:
@@ -129,7 +136,7 @@ def _read_library(library: Path, obj: Path, where: str, materials: dict[str, dic
         elif current is None or len(words) < 2:
             continue
         elif key in MTL_MAPS:
-            texture = beside(library.parent / map_file_name(line), obj, where, "texture")
+            texture = beside(library.parent / portable(map_file_name(line)), obj, where, "texture")
             if not texture.is_file():
                 raise InputError(f"{where}.path: {library} line {number} names texture {texture}, "
                                  "which does not exist")
@@ -145,6 +152,21 @@ def _read_library(library: Path, obj: Path, where: str, materials: dict[str, dic
             name = _MTL_VALUES[key]
             # "Ks r [g b]": g and b default to r.
             current["values"][name] = numbers[0] if name == "shininess" else (numbers + numbers[:1] * 2)[:3]
+
+
+#: A vertex, normal or texture coordinate line with a coordinate that is not finite.
+_NON_FINITE = re.compile(r"^[ \t]*v[nt]?[ \t][^#\n]*?\b(nan|inf|infinity)\b", re.I | re.M)
+
+
+def check_finite_obj_numbers(text: str, path: Path, where: str) -> None:
+    """An :class:`InputError` naming the first line of the OBJ ``text`` whose coordinates
+    are not finite (``nan``, ``inf``: trimesh's reader fails on them with a message about
+    unmatched data)."""
+    found = _NON_FINITE.search(text)
+    if found:
+        number = text.count("\n", 0, found.start()) + 1
+        line = text[found.start():].split("\n", 1)[0].strip()
+        raise InputError(f"{where}.path: {path} line {number}: coordinates must be finite numbers, got {line!r}")
 
 
 _RELATIVE_FACE = re.compile(r"^[ \t]*f[ \t][^#\n]*-", re.M)
