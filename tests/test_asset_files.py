@@ -22,6 +22,7 @@ from torchphong.cli import main
 from torchphong.mesh import MeshBatch, load_mesh_file
 from torchphong.mesh_files import absolute_obj_indices, map_file_name
 from torchphong.textures import TextureCache, image_texels, linear_texels
+from torchphong.unread import AssetNotice
 
 from .test_assets import HEAD_ON, QUAD_OBJ, scene_file, srgb_to_linear, write_quad
 
@@ -447,3 +448,107 @@ def test_a_windows_mtl_names_the_files_in_its_folder(tmp_path):
     (tmp_path / "quad.mtl").write_text("newmtl mat\nmap_Kd ..\\outside.png\n")
     with pytest.raises(tp.InputError, match="outside its folder"):  # confined as any other name
         tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}]))
+
+
+# 11. glTF vertex colours beside UVs and a material: COLOR_0 x baseColorFactor x texture.
+
+def _coloured_quad(tmp_path, colours: np.ndarray, *, textured: bool) -> str:
+    """The quad as a .glb with per-vertex ``COLOR_0`` (8-bit RGBA), a base colour factor
+    and, when ``textured``, the uniform texture at UVs."""
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\n", np.full((2, 2, 3), (200, 90, 30), np.uint8))
+    mesh = trimesh.load(tmp_path / "quad.obj", process=False)
+    material = trimesh.visual.material.PBRMaterial(
+        baseColorFactor=[255, 128, 64, 255], baseColorTexture=Image.open(tmp_path / "tex.png") if textured else None)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=mesh.visual.uv, material=material)
+    mesh.visual.vertex_attributes["color"] = colours
+    mesh.export(tmp_path / "quad.glb")
+    return scene_file(tmp_path, [{"path": "quad.glb"}])
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_gltf_vertex_colours_multiply_the_base_colour_and_its_texture(tmp_path, shading):
+    rgba = np.array([[255, 255, 255, 255], [128, 0, 255, 255], [0, 255, 128, 255], [64, 64, 64, 255]], np.uint8)
+    untextured = tp.render(tp.load_scene(_coloured_quad(tmp_path, rgba, textured=False)), shading=shading)
+    textured = tp.render(tp.load_scene(_coloured_quad(tmp_path, rgba, textured=True)), shading=shading)
+    texture = torch.tensor(srgb_to_linear([200, 90, 30]), dtype=torch.float32).view(1, 3, 1, 1)
+    torch.testing.assert_close(textured, untextured * texture, rtol=1e-6, atol=1e-6)
+    uniform = np.tile(rgba[1], (4, 1))
+    image = tp.render(tp.load_scene(_coloured_quad(tmp_path, uniform, textured=True)), shading=shading)
+    expected = rgba[1, :3] / 255 * np.array([1.0, 128 / 255, 64 / 255]) * srgb_to_linear([200, 90, 30])
+    np.testing.assert_allclose(image[0].permute(1, 2, 0).numpy(), np.broadcast_to(expected, (4, 4, 3)), atol=1e-6)
+
+
+# 12. What a file asks for and is not read is said once per file; what it requires and
+# cannot be read is an error naming it.
+
+def _edited_gltf(tmp_path, edit) -> str:
+    """The textured quad as a .gltf (JSON and buffers beside it), its JSON changed by ``edit``."""
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nmap_Kd tex.png\n")
+    mesh = trimesh.load(tmp_path / "quad.obj", process=False)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=mesh.visual.uv, material=trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.open(tmp_path / "tex.png"), baseColorFactor=[255, 255, 255, 255]))
+    files = trimesh.exchange.gltf.export_gltf(mesh)
+    document = json.loads(files.pop("model.gltf"))
+    edit(document)
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    (tmp_path / "quad.gltf").write_text(json.dumps(document))
+    return scene_file(tmp_path, [{"path": "quad.gltf"}])
+
+
+def _notices(scene: str) -> list[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tp.render(tp.load_scene(scene))
+    return [str(w.message) for w in caught if issubclass(w.category, AssetNotice)]
+
+
+def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
+    def ask(document):
+        material = document["materials"][0]
+        material.update(normalTexture={"index": 0}, occlusionTexture={"index": 0}, alphaMode="MASK")
+        material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 1})
+        document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_texture_transform"]
+    notices = _notices(_edited_gltf(tmp_path, ask))
+    assert len(notices) == 1 and "quad.gltf" in notices[0]
+    for said in ("normalTexture", "occlusionTexture", "alpha mode MASK", "metallic-roughness", "texCoord 1",
+                 "KHR_materials_emissive_strength", "KHR_texture_transform"):
+        assert said in notices[0]
+    assert _notices(_edited_gltf(tmp_path, lambda document: None)) == []  # a plain file says nothing
+
+
+@pytest.mark.parametrize("extension", ["EXT_meshopt_compression", "KHR_texture_basisu", "KHR_mesh_quantization",
+                                       "KHR_texture_transform", "EXT_made_up"])
+def test_a_required_extension_that_cannot_be_read_is_an_error_naming_it(tmp_path, capsys, extension):
+    def require(document):
+        document["extensionsUsed"] = document["extensionsRequired"] = [extension]
+    scene = _edited_gltf(tmp_path, require)
+    with pytest.raises(tp.InputError, match=rf"quad\.gltf requires glTF extensions that cannot be read \({extension}: "):
+        tp.load_scene(scene)
+    code, err = render_cli(tmp_path, scene, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and extension in err
+
+
+def test_a_glb_is_checked_as_a_gltf_is(tmp_path):
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\n")
+    glb = trimesh.load(tmp_path / "quad.obj", process=False).export(file_type="glb")
+    length = int.from_bytes(glb[12:16], "little")
+    document = json.loads(glb[20:20 + length])
+    document["extensionsUsed"] = document["extensionsRequired"] = ["EXT_meshopt_compression"]
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    rest = glb[20 + length:]
+    (tmp_path / "quad.glb").write_bytes(b"glTF" + (2).to_bytes(4, "little") + (20 + len(text) + len(rest)).to_bytes(
+        4, "little") + len(text).to_bytes(4, "little") + b"JSON" + text + rest)
+    with pytest.raises(tp.InputError, match="EXT_meshopt_compression: meshopt"):
+        tp.load_scene(scene_file(tmp_path, [{"path": "quad.glb"}]))
+
+
+def test_an_mtl_says_what_it_asks_for_and_is_not_read(tmp_path):
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nmap_Bump -bm 0.5 tex.png\nd 0.5\nmap_Pr tex.png\n")
+    notices = _notices(scene_file(tmp_path, [{"path": "quad.obj"}]))
+    assert len(notices) == 1
+    assert all(said in notices[0] for said in ("bump maps (map_Bump)", "transparency (d 0.5", "map_Pr"))
+    assert "Ni" not in notices[0]
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nTr 0\nillum 2\n")
+    assert _notices(scene_file(tmp_path, [{"path": "quad.obj"}])) == []

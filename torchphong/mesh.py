@@ -30,7 +30,8 @@ from .limits import check_limit
 from .materials import MATERIAL_TERMS
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
                          obj_materials, resolver)
-from .textures import TextureCache, file_material, sized_by_torchphong
+from .textures import TextureCache, file_material, file_vertex_colours, sized_by_torchphong
+from .unread import check_gltf, gltf_document
 
 if TYPE_CHECKING:  # trimesh is imported where a mesh is made: it costs a second of start-up
     import trimesh
@@ -189,10 +190,9 @@ class Mesh:
             normals_t = unit_field(torch.from_numpy(normals).T[None])[0].T
         else:
             normals_t = None  # averaged
-        colors = uv = None
-        if getattr(mesh.visual, "kind", None) == "vertex":
-            colors = torch.from_numpy(np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
+        uv = None
         values, maps = file_material(mesh.visual, mtl or {}, name, textures or TextureCache())
+        colors = file_vertex_colours(mesh.visual, values)
         if getattr(mesh.visual, "uv", None) is not None and len(mesh.visual.uv) == len(vertices):
             uv = torch.from_numpy(np.asarray(mesh.visual.uv, dtype=np.float64)[:, :2].copy())
         else:
@@ -266,8 +266,11 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     """
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
-    if path.suffix.lower() == ".gltf":
-        check_gltf_references(path, name)
+    if path.suffix.lower() in (".gltf", ".glb"):
+        document = gltf_document(path, name)
+        if path.suffix.lower() == ".gltf":
+            check_gltf_references(document, path, name)
+        check_gltf(document, path, name)
     try:
         loaded = _load(path, name)
     except InputError:

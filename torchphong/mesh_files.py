@@ -6,6 +6,8 @@ forms trimesh alone would misread or drop without a word.
   back from the last vertex written *before* the face.
 - glTF: external buffers and images must exist; a compression extension that cannot be
   decoded (Draco without its decoder) is an error, not a mesh of zeros.
+- What a file asks for that is not read is said, or an error where it is required
+  (:mod:`torchphong.unread`).
 - Every file a mesh file names lies in the mesh file's folder tree, unless
   ``TORCHPHONG_ASSETS_ANYWHERE=1``.
 """
@@ -14,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import json
 import logging
 import os
 import re
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ._checks import InputError
+from .unread import mtl_unread, notice
 
 #: Set to 1 to let a mesh file name material libraries and textures outside its own folder tree.
 ANYWHERE = "TORCHPHONG_ASSETS_ANYWHERE"
@@ -112,25 +114,32 @@ def obj_materials(path: Path, where: str) -> dict[str, dict[str, Any]]:
     naming it (trimesh would render the mesh without it).
     """
     materials: dict[str, dict[str, Any]] = {}
+    unread: list[str] = []
     for line in path.read_text(errors="replace").splitlines():
         words = line.split()
         if len(words) < 2 or words[0] != "mtllib":
             continue
         for library in _library_paths(line.split(None, 1)[1].strip(), path, where):
-            _read_library(library, path, where, materials)
+            _read_library(library, path, where, materials, unread)
+    notice(path, where, unread)
     for material in materials.values():
         if material.pop("illum", None) in _NO_HIGHLIGHT:
             material["values"]["ks"] = [0.0, 0.0, 0.0]
     return materials
 
 
-def _read_library(library: Path, obj: Path, where: str, materials: dict[str, dict[str, Any]]) -> None:
+def _read_library(library: Path, obj: Path, where: str, materials: dict[str, dict[str, Any]],
+                  unread: list[str]) -> None:
+    """Read the MTL ``library`` into ``materials``; what it asks for that is not read goes
+    to ``unread``."""
     current = None
     for number, line in enumerate(library.read_text(errors="replace").splitlines(), start=1):
         words = line.split()
         if not words:
             continue
         key = words[0].lower()
+        if mtl_unread(words) is not None:
+            unread.append(mtl_unread(words))
         if key == "newmtl":
             current = materials.setdefault(" ".join(words[1:]), {"values": {}, "maps": {}})
         elif current is None or len(words) < 2:
@@ -195,16 +204,9 @@ def absolute_obj_indices(text: str) -> str | None:
     return "\n".join(lines) + "\n"
 
 
-def check_gltf_references(path: Path, where: str) -> None:
-    """A ``.gltf``'s external buffers and images must exist (a ``.glb`` embeds its own)."""
-    try:
-        document = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{where}.path: cannot read glTF {path} ({error})") from None
-    except RecursionError:
-        raise InputError(f"{where}.path: cannot read glTF {path} (nested too deeply)") from None
-    if not isinstance(document, dict):
-        raise InputError(f"{where}.path: {path} is not a glTF document (its JSON is not an object)")
+def check_gltf_references(document: dict[str, Any], path: Path, where: str) -> None:
+    """A ``.gltf``'s external buffers and images (its JSON ``document``) must exist (a
+    ``.glb`` embeds its own)."""
     for kind in ("buffers", "images"):
         if not isinstance(document.get(kind, []), list):
             raise InputError(f"{where}.path: {path}: glTF {kind!r} must be a list")

@@ -185,6 +185,29 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
     return dict(entry["values"]), maps
 
 
+#: The code value of 1.0 of each integer type a file's vertex colours come in.
+_COLOUR_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
+
+
+def file_vertex_colours(visual: Any, values: dict) -> Tensor | None:
+    """The ``(V, 3)`` vertex colours of a trimesh visual (float64, the ``kd`` of each vertex),
+    or None. A colour-only visual's 8-bit colours, or the colours a file gives beside its
+    UVs or material (glTF's ``COLOR_0``, which trimesh keeps apart as a vertex attribute),
+    times a glTF material's ``baseColorFactor`` (``values["kd"]``, from :func:`file_material`),
+    as glTF multiplies them."""
+    if getattr(visual, "kind", None) == "vertex":
+        return torch.from_numpy(np.asarray(visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
+    attributes = getattr(visual, "vertex_attributes", None)
+    colours = None if attributes is None else attributes.get("color")
+    if colours is None:
+        return None
+    colours = np.asarray(colours)
+    colours = colours.reshape(len(colours), -1)[:, :3].astype(np.float64) / _COLOUR_SCALE.get(colours.dtype, 1.0)
+    if hasattr(getattr(visual, "material", None), "baseColorFactor") and "kd" in values:
+        colours = colours * np.asarray(values["kd"], dtype=np.float64)
+    return torch.from_numpy(np.ascontiguousarray(colours))
+
+
 def sample(texture: Tensor, uv: Tensor) -> Tensor:
     """Bilinear, repeated samples of ``texture`` ``(C, H, W)`` at ``uv`` ``(N, 2)``: ``(C, N)``
     linear values in ``uv``'s dtype (see :func:`linear_texels`).
