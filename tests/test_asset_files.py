@@ -552,3 +552,43 @@ def test_an_mtl_says_what_it_asks_for_and_is_not_read(tmp_path):
     assert "Ni" not in notices[0]
     write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nTr 0\nillum 2\n")
     assert _notices(scene_file(tmp_path, [{"path": "quad.obj"}])) == []
+
+
+# 13. Concave OBJ polygons are ear-clipped, convex ones fanned as before.
+
+def _polygon_obj(points: np.ndarray) -> str:
+    return "".join(f"v {x} {y} 0\n" for x, y in points) + "f " + " ".join(str(i + 1) for i in range(len(points))) + "\n"
+
+
+def _ring(segments: int, outer: float = 1.0, inner: float = 0.6) -> np.ndarray:
+    """A ring as one polygon: the outer circle counter-clockwise, a slit, the inner one back."""
+    angles = np.linspace(0, 2 * np.pi, segments + 1)
+    circle = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    return np.concatenate([outer * circle, inner * circle[::-1]])
+
+
+@pytest.mark.parametrize("points", [_ring(32),  # a 66-gon ring with its slit
+                                    np.array([[0, 0], [2, 0], [2, 2], [1, 0.5], [0, 2]]),  # a notch
+                                    np.array([[0, 0], [1, 0], [1, 1], [0, 1]])[::-1]],  # convex, clockwise
+                         ids=["ring", "notch", "clockwise square"])
+def test_an_obj_polygon_is_triangulated_within_its_outline(tmp_path, points):
+    (tmp_path / "polygon.obj").write_text(_polygon_obj(points))
+    mesh = load_mesh_file(tmp_path / "polygon.obj", vertex_normals="average")[0]
+    corners = mesh.vertices[mesh.faces].numpy()[..., :2]  # (F, 3, 2)
+    (ax, ay), (bx, by) = (corners[:, 1] - corners[:, 0]).T, (corners[:, 2] - corners[:, 0]).T
+    signed = (ax * by - ay * bx) / 2
+    x, y = points[:, 0], points[:, 1]
+    polygon_area = (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() / 2  # the shoelace formula
+    np.testing.assert_allclose(signed.sum(), polygon_area, rtol=1e-9)  # the faces tile the outline exactly
+    drawn = np.abs(signed) > 1e-12  # the ring's slit may leave faces of no area
+    assert (np.sign(signed[drawn]) == np.sign(polygon_area)).all()  # the polygon's winding: its front stays front
+    outline = pytest.importorskip("matplotlib.path").Path(points)
+    assert outline.contains_points(corners.mean(axis=1)[drawn]).all()  # every face inside the outline
+
+
+def test_a_convex_polygon_is_fanned_as_trimesh_fans_it(tmp_path):
+    square = np.array([[0, 0], [1, 0], [1.2, 1], [0, 1], [-0.3, 0.5]])
+    (tmp_path / "square.obj").write_text(_polygon_obj(square))
+    ours = load_mesh_file(tmp_path / "square.obj")[0]
+    theirs = trimesh.load(tmp_path / "square.obj", process=False)
+    assert ours.faces.tolist() == np.asarray(theirs.faces).tolist()

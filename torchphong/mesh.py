@@ -29,7 +29,7 @@ from .raster import face_corners
 from .limits import check_limit
 from .materials import MATERIAL_TERMS
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
-                         obj_materials, resolver)
+                         obj_materials, resolver, triangulated_polygons)
 from .textures import TextureCache, file_material, file_vertex_colours, sized_by_torchphong
 from .unread import check_gltf, gltf_document
 
@@ -236,7 +236,8 @@ def consistent_winding(mesh: trimesh.Trimesh) -> None:
 
 def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
     """trimesh's reading of ``path``, its vertices exactly as written (relative OBJ face
-    indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`)."""
+    indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`,
+    and concave polygons ear-clipped, :func:`~torchphong.mesh_files.triangulated_polygons`)."""
     import trimesh
 
     absolute = None
@@ -244,6 +245,7 @@ def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
         text = path.read_text(errors="replace")
         check_finite_obj_numbers(text, path, name)
         absolute = absolute_obj_indices(text)
+        absolute = triangulated_polygons(text if absolute is None else absolute) or absolute
     with sized_by_torchphong(), decoded_geometry(path, name):
         if absolute is None:
             return trimesh.load(path, process=False, resolver=resolver(path))

@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ._checks import InputError
 from .unread import mtl_unread, notice
 
@@ -202,6 +204,55 @@ def absolute_obj_indices(text: str) -> str | None:
                 "/".join(str(counts[k] + 1 + int(i)) if i.startswith("-") else i for k, i in enumerate(corner.split("/")))
                 for corner in words[1:])
     return "\n".join(lines) + "\n"
+
+
+def _polygon_triangles(points: np.ndarray) -> np.ndarray | None:
+    """The triangles ``(T, 3)`` (corner indices, the polygon's own winding) of a simple
+    polygon ``(n, 3)`` that is not convex, by ear clipping (Mapbox's earcut) in its plane;
+    None for a convex or flat-degenerate one, which a fan triangulates as well."""
+    normal = np.cross(points, np.roll(points, -1, axis=0)).sum(axis=0)  # Newell's: twice the area, along the normal
+    axis = int(np.argmax(np.abs(normal)))
+    if normal[axis] == 0:
+        return None
+    plane = np.delete(points, axis, axis=1)
+    if normal[axis] * (1 if axis != 1 else -1) < 0:  # seen from the normal's side: counter-clockwise
+        plane = plane[:, ::-1]
+    edges = np.roll(plane, -1, axis=0) - plane
+    turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    if (turns >= 0).all():
+        return None
+    import mapbox_earcut
+
+    triangles = mapbox_earcut.triangulate_float64(np.ascontiguousarray(plane), np.array([len(plane)], np.uint32))
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    a, b, c = (plane[triangles[:, k]] for k in range(3))
+    clockwise = ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]) < 0
+    triangles[clockwise] = triangles[clockwise][:, ::-1]
+    return triangles
+
+
+def triangulated_polygons(text: str) -> str | None:
+    """``text``, an OBJ with absolute face indices, with each face of four or more corners
+    that is not convex written as the triangles of its ear clipping (trimesh fans every
+    polygon from its first corner, which fills a concave one's notches: a ring drawn as a
+    disc); None when it has no such face. Convex faces are left as they are."""
+    lines = text.splitlines()
+    polygons = [n for n, line in enumerate(lines) if line[:2] == "f " and len(line.split()) > 4]
+    if not polygons:
+        return None
+    vertices = np.array([[float(x) for x in line.split()[1:4]] for line in lines if line[:2] == "v "], np.float64)
+    changed = False
+    for n in polygons:
+        corners = lines[n].split("#", 1)[0].split()[1:]
+        try:
+            points = vertices[[int(corner.split("/")[0]) - 1 for corner in corners]]
+        except (ValueError, IndexError):  # a bad index: trimesh's reading says what it says of it
+            continue
+        triangles = _polygon_triangles(points)
+        if triangles is not None:
+            lines[n] = "\n".join("f " + " ".join(corners[i] for i in triangle) for triangle in triangles)
+            changed = True
+    return "\n".join(lines) + "\n" if changed else None
 
 
 def check_gltf_references(document: dict[str, Any], path: Path, where: str) -> None:
