@@ -507,18 +507,18 @@ def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
     def ask(document):
         material = document["materials"][0]
         material.update(normalTexture={"index": 0}, occlusionTexture={"index": 0}, alphaMode="MASK")
-        material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 1})
-        document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_texture_transform"]
+        material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2})
+        document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_materials_transmission"]
     notices = _notices(_edited_gltf(tmp_path, ask))
     assert len(notices) == 1 and "quad.gltf" in notices[0]
-    for said in ("normalTexture", "occlusionTexture", "alpha mode MASK", "metallic-roughness", "texCoord 1",
-                 "KHR_materials_emissive_strength", "KHR_texture_transform"):
+    for said in ("normalTexture", "occlusionTexture", "alpha mode MASK", "metallic-roughness", "texCoord 2",
+                 "KHR_materials_emissive_strength", "KHR_materials_transmission"):
         assert said in notices[0]
     assert _notices(_edited_gltf(tmp_path, lambda document: None)) == []  # a plain file says nothing
 
 
 @pytest.mark.parametrize("extension", ["EXT_meshopt_compression", "KHR_texture_basisu", "KHR_mesh_quantization",
-                                       "KHR_texture_transform", "EXT_made_up"])
+                                       "EXT_made_up"])
 def test_a_required_extension_that_cannot_be_read_is_an_error_naming_it(tmp_path, capsys, extension):
     def require(document):
         document["extensionsUsed"] = document["extensionsRequired"] = [extension]
@@ -592,3 +592,59 @@ def test_a_convex_polygon_is_fanned_as_trimesh_fans_it(tmp_path):
     ours = load_mesh_file(tmp_path / "square.obj")[0]
     theirs = trimesh.load(tmp_path / "square.obj", process=False)
     assert ours.faces.tolist() == np.asarray(theirs.faces).tolist()
+
+
+# 14. Texture coordinates as authored: texCoord 1 and KHR_texture_transform.
+
+def _with_accessor(document, name: str, values: np.ndarray, folder) -> int:
+    """A float32 VEC2 accessor of ``values`` in a buffer file of its own; its index."""
+    (folder / f"{name}.bin").write_bytes(values.astype(np.float32).tobytes())
+    document["buffers"].append({"byteLength": values.size * 4, "uri": f"{name}.bin"})
+    document["bufferViews"].append({"buffer": len(document["buffers"]) - 1, "byteLength": values.size * 4})
+    document["accessors"].append({"bufferView": len(document["bufferViews"]) - 1, "componentType": 5126,
+                                  "count": len(values), "type": "VEC2"})
+    return len(document["accessors"]) - 1
+
+
+def _gltf_uv(document) -> np.ndarray:
+    """The quad's UVs as glTF stores them (v down), from the OBJ's."""
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
+    return np.stack([uv[:, 0], 1 - uv[:, 1]], axis=1)
+
+
+def test_a_texture_is_sampled_at_the_set_it_names(tmp_path):
+    def second_set(document):
+        primitive = document["meshes"][0]["primitives"][0]
+        primitive["attributes"]["TEXCOORD_1"] = primitive["attributes"]["TEXCOORD_0"]
+        primitive["attributes"]["TEXCOORD_0"] = _with_accessor(document, "zeros", np.zeros((4, 2)), tmp_path)
+        document["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] = 1
+    expected = tp.render(tp.load_scene(_edited_gltf(tmp_path, lambda document: None)))
+    got = tp.render(tp.load_scene(_edited_gltf(tmp_path, second_set)))
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("transform", [{"offset": [0.25, -0.5]}, {"rotation": 0.7}, {"scale": [2.0, 0.5]},
+                                       {"offset": [0.1, 0.3], "rotation": -1.2, "scale": [1.5, 3.0]}])
+def test_khr_texture_transform_moves_the_uvs_as_the_extension_defines(tmp_path, transform):
+    ox, oy = transform.get("offset", [0, 0])
+    r = transform.get("rotation", 0.0)
+    sx, sy = transform.get("scale", [1, 1])
+
+    def baked(document):  # the extension's formula, written out: T * R * S on (u, v, 1)
+        u, v = _gltf_uv(document).T
+        su, sv = sx * u, sy * v
+        moved = np.stack([np.cos(r) * su + np.sin(r) * sv + ox, -np.sin(r) * su + np.cos(r) * sv + oy], axis=1)
+        document["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"] = _with_accessor(
+            document, "moved", moved, tmp_path)
+
+    def extension(document):
+        document["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["extensions"] = {
+            "KHR_texture_transform": transform}
+        document["extensionsUsed"] = document["extensionsRequired"] = ["KHR_texture_transform"]
+    plain = tp.render(tp.load_scene(_edited_gltf(tmp_path, lambda document: None)), dtype=torch.float64)
+    expected = tp.render(tp.load_scene(_edited_gltf(tmp_path, baked)), dtype=torch.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", AssetNotice)  # read: nothing to say
+        got = tp.render(tp.load_scene(_edited_gltf(tmp_path, extension)), dtype=torch.float64)
+    assert float((expected - plain).abs().max()) > 0.05  # the transform shows
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)  # the baked UVs are float32

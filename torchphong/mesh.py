@@ -25,6 +25,7 @@ from ._numerics import unit_field
 from ._pinned import pinned
 from ._tracing import tracing
 from ._weld import weld_within
+from . import gltf_uv
 from .raster import face_corners
 from .limits import check_limit
 from .materials import MATERIAL_TERMS
@@ -234,11 +235,23 @@ def consistent_winding(mesh: trimesh.Trimesh) -> None:
     mesh.faces = faces
 
 
-def _load(path: Path, name: str) -> trimesh.Trimesh | trimesh.Scene:
+def _load(path: Path, name: str, document: dict[str, Any] | None = None) -> trimesh.Trimesh | trimesh.Scene:
     """trimesh's reading of ``path``, its vertices exactly as written (relative OBJ face
     indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`,
-    and concave polygons ear-clipped, :func:`~torchphong.mesh_files.triangulated_polygons`)."""
+    and concave polygons ear-clipped, :func:`~torchphong.mesh_files.triangulated_polygons`;
+    a glTF's textures at the coordinates they name, :mod:`torchphong.gltf_uv`, from its
+    JSON ``document``)."""
     import trimesh
+
+    if document is not None:
+        coordinates, _ = gltf_uv.material_coordinates(document)
+        if gltf_uv.needs_edit(coordinates):
+            stream = gltf_uv.file_with(gltf_uv.edited(document, coordinates), path)
+            with sized_by_torchphong(), decoded_geometry(path, name):
+                loaded = trimesh.load(stream, file_type=path.suffix.lower()[1:], process=False,
+                                      resolver=resolver(path))
+            gltf_uv.apply(loaded, document, coordinates)
+            return loaded
 
     absolute = None
     if path.suffix.lower() == ".obj":
@@ -268,13 +281,14 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     """
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
+    document = None
     if path.suffix.lower() in (".gltf", ".glb"):
         document = gltf_document(path, name)
         if path.suffix.lower() == ".gltf":
             check_gltf_references(document, path, name)
         check_gltf(document, path, name)
     try:
-        loaded = _load(path, name)
+        loaded = _load(path, name, document)
     except InputError:
         raise
     except Exception as error:  # trimesh raises many kinds for unreadable files

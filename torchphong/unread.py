@@ -3,8 +3,7 @@
 A file that merely *uses* something unread (a normal map, an alpha mode, a glTF extension
 in ``extensionsUsed``, an MTL bump map) is drawn without it, and an :class:`AssetNotice`
 warning names each such thing once per file. A glTF whose ``extensionsRequired`` lists
-one that cannot be honoured (meshopt or quantized geometry, KTX2 textures, texture
-transforms) is an error naming the extension and what would read it: drawing it anyway
+one that cannot be honoured (meshopt or quantized geometry, KTX2 textures) is an error naming the extension and what would read it: drawing it anyway
 would draw something else.
 """
 
@@ -18,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ._checks import InputError
+from .gltf_uv import material_coordinates
 
 
 class AssetNotice(UserWarning):
@@ -25,7 +25,8 @@ class AssetNotice(UserWarning):
 
 
 #: glTF extensions read (trimesh decodes them, and torchphong maps what they give).
-READ_EXTENSIONS = ("KHR_draco_mesh_compression", "EXT_texture_webp", "KHR_materials_pbrSpecularGlossiness")
+READ_EXTENSIONS = ("KHR_draco_mesh_compression", "EXT_texture_webp", "KHR_materials_pbrSpecularGlossiness",
+                   "KHR_texture_transform")
 #: Why a required extension cannot be honoured, and what to do, by extension.
 _CANNOT_HONOUR = {
     "EXT_meshopt_compression": "meshopt-compressed buffers have no decoder here: write the file without "
@@ -33,7 +34,6 @@ _CANNOT_HONOUR = {
     "KHR_mesh_quantization": "quantized geometry is read as unscaled integers: write the file with float "
                              "attributes (for example gltfpack -noq)",
     "KHR_texture_basisu": "KTX2 / Basis Universal textures have no decoder here: convert them to PNG or JPEG",
-    "KHR_texture_transform": "texture transforms are not applied: bake them into the UVs",
 }
 #: glTF material properties torchphong does not read, and how a notice names each.
 _MATERIAL_PARTS = {"normalTexture": "normal maps (normalTexture)",
@@ -101,8 +101,7 @@ def _gltf_unread(document: dict[str, Any]) -> list[str]:
             unread.append("metallic-roughness (the base colour is read as kd; ks and shininess come from the scene)")
         if material.get("alphaMode") in ("MASK", "BLEND"):
             unread.append(f"alpha mode {material['alphaMode']} (drawn opaque)")
-        if any(_texture_set(info) for info in _texture_infos(material)):
-            unread.append("a second texture coordinate set (texCoord 1: sampled at TEXCOORD_0)")
+    unread += material_coordinates(document)[1]
     textures = document.get("textures")
     if any(isinstance(t, dict) and "source" not in t and "EXT_texture_webp" not in (t.get("extensions") or {})
            for t in (textures if isinstance(textures, list) else [])):
@@ -110,18 +109,6 @@ def _gltf_unread(document: dict[str, Any]) -> list[str]:
     unread += [f"glTF extension {name}" for name in _names(document.get("extensionsUsed"))
                if name not in READ_EXTENSIONS]
     return unread
-
-
-def _texture_infos(material: dict[str, Any]) -> list[dict[str, Any]]:
-    """Every texture reference of a glTF material (its own and its metallic-roughness's)."""
-    pbr = material.get("pbrMetallicRoughness")
-    parts = [*material.values(), *(pbr.values() if isinstance(pbr, dict) else ())]
-    return [part for part in parts if isinstance(part, dict) and "index" in part]
-
-
-def _texture_set(info: dict[str, Any]) -> int:
-    texture_set = info.get("texCoord", 0)
-    return texture_set if isinstance(texture_set, int) else 0
 
 
 def mtl_unread(words: list[str]) -> str | None:
