@@ -506,12 +506,12 @@ def _notices(scene: str) -> list[str]:
 def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
     def ask(document):
         material = document["materials"][0]
-        material.update(normalTexture={"index": 0}, occlusionTexture={"index": 0}, alphaMode="MASK")
+        material.update(normalTexture={"index": 0}, occlusionTexture={"index": 0, "strength": 0.5}, alphaMode="MASK")
         material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2})
         document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_materials_transmission"]
     notices = _notices(_edited_gltf(tmp_path, ask))
     assert len(notices) == 1 and "quad.gltf" in notices[0]
-    for said in ("normalTexture", "occlusionTexture", "alpha mode MASK", "metallic-roughness", "texCoord 2",
+    for said in ("normalTexture", "occlusion strength 0.5", "alpha mode MASK", "metallic-roughness", "texCoord 2",
                  "KHR_materials_emissive_strength", "KHR_materials_transmission"):
         assert said in notices[0]
     assert _notices(_edited_gltf(tmp_path, lambda document: None)) == []  # a plain file says nothing
@@ -648,3 +648,38 @@ def test_khr_texture_transform_moves_the_uvs_as_the_extension_defines(tmp_path, 
         got = tp.render(tp.load_scene(_edited_gltf(tmp_path, extension)), dtype=torch.float64)
     assert float((expected - plain).abs().max()) > 0.05  # the transform shows
     torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)  # the baked UVs are float32
+
+
+# 15. Occlusion: a factor on the ambient term (glTF occlusionTexture, MTL map_Ka).
+
+@pytest.mark.parametrize("shading", ["phong", "gouraud", "flat"])
+def test_occlusion_scales_the_ambient_term_alone(tmp_path, shading):
+    red = np.zeros((2, 2, 3), np.uint8)
+    red[..., 0] = 51  # occlusion 0.2, a linear value; green and blue are not occlusion
+    Image.fromarray(red).save(tmp_path / "ao.png")
+
+    def occluded(document):
+        document["images"].append({"uri": "ao.png"})
+        document["textures"].append({"source": len(document["images"]) - 1})
+        document["materials"][0]["occlusionTexture"] = {"index": len(document["textures"]) - 1}
+    lights = [{"type": "ambient", "color": 0.5}, *HEAD_ON]
+
+    def render(edit):
+        scene = json.loads(open(_edited_gltf(tmp_path, edit)).read())
+        scene["meshes"][0]["material"] = {"ka": 1.0}
+        scene["lights"] = lights
+        (tmp_path / "scene.json").write_text(json.dumps(scene))
+        return tp.render(tp.load_scene(tmp_path / "scene.json"), shading=shading, dtype=torch.float64)
+    plain, with_occlusion = render(lambda document: None), render(occluded)
+    torch.testing.assert_close(plain - with_occlusion, torch.full_like(plain, 0.5 * (1 - 0.2)), rtol=0, atol=1e-6)
+
+
+def test_an_mtl_ambient_map_multiplies_ka(tmp_path):
+    write_quad(tmp_path, "newmtl mat\nKa 0.5 1 1\nKd 0 0 0\nmap_Ka tex.png\n", UNIFORM_TEXELS)
+    image = tp.render(tp.load_scene(scene_file(tmp_path, [{"path": "quad.obj"}], lights=[{"type": "ambient",
+                                                                                             "color": 0.5}])))
+    expected = 0.5 * np.array([0.5, 1, 1]) * srgb_to_linear(UNIFORM_TEXELS[0, 0])
+    np.testing.assert_allclose(image[0].permute(1, 2, 0).numpy(), np.broadcast_to(expected, (4, 4, 3)), atol=1e-6)
+
+
+UNIFORM_TEXELS = np.full((2, 2, 3), (200, 90, 30), np.uint8)

@@ -325,7 +325,7 @@ class _MeshShading(_Shading):
         lighting of a term is linear in its reflectance, so without textures this is the
         plain mode).
         """
-        textured = [term for term in ("kd", "ks", "ke") if term in meshes.textures and term in materials]
+        textured = [term for term in MATERIAL_TERMS if term in meshes.textures and term in materials]
         images = texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments)
         rgb = None
         for values, term in _term_groups(materials, textured):

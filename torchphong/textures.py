@@ -4,10 +4,11 @@ What a file gives (each a default that the scene's ``material`` keys override):
 
 - OBJ + MTL: ``Ka``, ``Kd``, ``Ks``, ``Ns`` and ``Ke`` as ``ka``, ``kd``, ``ks``,
   ``shininess`` and the emission ``ke`` (read at full precision, see
-  :mod:`torchphong.mesh_files`); ``map_Kd``, ``map_Ks`` and ``map_Ke`` as ``kd``, ``ks``
-  and ``ke`` textures.
+  :mod:`torchphong.mesh_files`); ``map_Ka``, ``map_Kd``, ``map_Ks`` and ``map_Ke`` as
+  ``ka``, ``kd``, ``ks`` and ``ke`` textures.
 - glTF / GLB: ``baseColorFactor`` as ``kd`` (trimesh holds it in 8 bits) and
-  ``baseColorTexture`` as a ``kd`` texture; ``emissiveFactor`` as ``ke`` and
+  ``baseColorTexture`` as a ``kd`` texture; ``occlusionTexture`` (its red channel, linear
+  values) as a ``ka`` texture, a factor on the ambient term; ``emissiveFactor`` as ``ke`` and
   ``emissiveTexture`` as a ``ke`` texture (glTF's default factor is 0: a texture alone
   emits nothing). glTF has no Phong specular term, so ``ks`` and the shininess come from
   the scene.
@@ -154,6 +155,18 @@ class TextureCache:
             self._decoded[key] = (image, image_texels(image, where, _embedded_bytes(image)))
         return self._decoded[key][1]
 
+    def data_image(self, image: Any, where: str, channel: int | None = None) -> Tensor:
+        """An image that holds data, not colour (an occlusion or a normal map): its texels
+        as linear float32 values in [0, 1], not sRGB-decoded; ``channel`` alone on all three
+        channels when given (glTF's occlusion is the red one)."""
+        key = (id(image), channel)
+        if key not in self._decoded:
+            texels = self.image(image, where)
+            values = texels.float() / _FULL_SCALE[texels.dtype]
+            values = values if channel is None else values[channel:channel + 1].expand(3, -1, -1)
+            self._decoded[key] = (image, values.contiguous())
+        return self._decoded[key][1]
+
 
 def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
                   textures: TextureCache) -> tuple[dict, dict]:
@@ -173,6 +186,8 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
             values["kd"] = (np.asarray(material.baseColorFactor, dtype=np.float64)[:3] / 255.0).tolist()
         if material.baseColorTexture is not None:
             maps["kd"] = textures.image(material.baseColorTexture, f"{where} (baseColorTexture)")
+        if material.occlusionTexture is not None:  # a factor on the ambient term: ka's texture
+            maps["ka"] = textures.data_image(material.occlusionTexture, f"{where} (occlusionTexture)", channel=0)
         if material.emissiveFactor is not None:
             values["ke"] = np.asarray(material.emissiveFactor, dtype=np.float64).reshape(3).tolist()
             if material.emissiveTexture is not None:
