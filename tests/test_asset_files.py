@@ -506,12 +506,13 @@ def _notices(scene: str) -> list[str]:
 def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
     def ask(document):
         material = document["materials"][0]
-        material.update(normalTexture={"index": 0}, occlusionTexture={"index": 0, "strength": 0.5}, alphaMode="MASK")
+        material.update(normalTexture={"index": 0, "scale": 2}, occlusionTexture={"index": 0, "strength": 0.5},
+                        alphaMode="MASK")
         material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2})
         document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_materials_transmission"]
     notices = _notices(_edited_gltf(tmp_path, ask))
     assert len(notices) == 1 and "quad.gltf" in notices[0]
-    for said in ("normalTexture", "occlusion strength 0.5", "alpha mode MASK", "metallic-roughness", "texCoord 2",
+    for said in ("normalTexture scale 2", "occlusionTexture strength 0.5", "alpha mode MASK", "metallic-roughness", "texCoord 2",
                  "KHR_materials_emissive_strength", "KHR_materials_transmission"):
         assert said in notices[0]
     assert _notices(_edited_gltf(tmp_path, lambda document: None)) == []  # a plain file says nothing
@@ -545,10 +546,10 @@ def test_a_glb_is_checked_as_a_gltf_is(tmp_path):
 
 
 def test_an_mtl_says_what_it_asks_for_and_is_not_read(tmp_path):
-    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nmap_Bump -bm 0.5 tex.png\nd 0.5\nmap_Pr tex.png\n")
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nmap_d tex.png\nd 0.5\nmap_Pr tex.png\n")
     notices = _notices(scene_file(tmp_path, [{"path": "quad.obj"}]))
     assert len(notices) == 1
-    assert all(said in notices[0] for said in ("bump maps (map_Bump)", "transparency (d 0.5", "map_Pr"))
+    assert all(said in notices[0] for said in ("alpha maps (map_d)", "transparency (d 0.5", "map_Pr"))
     assert "Ni" not in notices[0]
     write_quad(tmp_path, "newmtl mat\nKd 1 1 1\nNi 1.5\nd 1\nTr 0\nillum 2\n")
     assert _notices(scene_file(tmp_path, [{"path": "quad.obj"}])) == []
@@ -683,3 +684,90 @@ def test_an_mtl_ambient_map_multiplies_ka(tmp_path):
 
 
 UNIFORM_TEXELS = np.full((2, 2, 3), (200, 90, 30), np.uint8)
+
+
+# 16. Normal maps perturb the shading normal in Phong shading.
+
+#: A uniform normal-map texel and the world normal it stands for on the quad (u along +x,
+#: v along +y, normal +z): (2 r - 1, 2 g - 1, 2 b - 1), normalised.
+NORMAL_TEXEL = np.array([200, 90, 220], np.uint8)
+TILTED = (NORMAL_TEXEL / 255 * 2 - 1) / np.linalg.norm(NORMAL_TEXEL / 255 * 2 - 1)
+SIDE_LIGHT = [{"type": "directional", "direction": [-0.3, 0.5, -0.8], "diffuse": 1}]
+
+
+def _normal_mapped_quad(tmp_path, statement: str, uv_obj: str = QUAD_OBJ) -> str:
+    Image.fromarray(np.full((2, 2, 3), NORMAL_TEXEL, np.uint8)).save(tmp_path / "normal.png")
+    (tmp_path / "quad.obj").write_text(uv_obj)
+    (tmp_path / "quad.mtl").write_text(f"newmtl mat\nKd 0.5 0.5 0.5\n{statement}\n")
+    return scene_file(tmp_path, [{"path": "quad.obj"}], lights=SIDE_LIGHT)
+
+
+def _lambert(normal: np.ndarray) -> np.ndarray:
+    to_light = -np.array(SIDE_LIGHT[0]["direction"]) / np.linalg.norm(SIDE_LIGHT[0]["direction"])
+    return np.full(3, 0.5 * max(float(normal @ to_light), 0.0))
+
+
+@pytest.mark.parametrize("statement", ["norm normal.png", "map_Bump normal.png", "bump -bm 1 normal.png"])
+def test_a_normal_map_tilts_the_phong_normal_by_its_texels(tmp_path, statement):
+    image = tp.render(tp.load_scene(_normal_mapped_quad(tmp_path, statement)), dtype=torch.float64)
+    np.testing.assert_allclose(image[0].permute(1, 2, 0).numpy(), np.broadcast_to(_lambert(TILTED), (4, 4, 3)),
+                               atol=1e-6)
+    _, gbuffer = tp.render_with_gbuffer(tp.load_scene(_normal_mapped_quad(tmp_path, statement)), dtype=torch.float64)
+    np.testing.assert_allclose(gbuffer.normal[0, :, 1, 1].numpy(), TILTED, atol=1e-9)  # the G-buffer's normal too
+
+
+@pytest.mark.parametrize("turn", ["rotated", "mirrored"])
+def test_the_tangent_frame_follows_the_uvs(tmp_path, turn):
+    """UVs turned a quarter (u along +y) or mirrored (u along -x): the map's red follows u."""
+    corners = {"rotated": ["0 1", "0 0", "1 0", "1 1"], "mirrored": ["1 0", "0 0", "0 1", "1 1"]}[turn]
+    obj = QUAD_OBJ.split("vt ")[0] + "".join(f"vt {uv}\n" for uv in corners) + "usemtl" + QUAD_OBJ.split("usemtl")[1]
+    x, y, z = TILTED
+    expected = {"rotated": np.array([-y, x, z]), "mirrored": np.array([-x, y, z])}[turn]
+    image = tp.render(tp.load_scene(_normal_mapped_quad(tmp_path, "norm normal.png", obj)), dtype=torch.float64)
+    np.testing.assert_allclose(image[0, :, 1, 1].numpy(), _lambert(expected), atol=1e-6)
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud"])
+def test_the_mesh_modes_leave_a_normal_map_out(tmp_path, shading):
+    mapped = tp.render(tp.load_scene(_normal_mapped_quad(tmp_path, "norm normal.png")), shading=shading)
+    plain = tp.render(tp.load_scene(_normal_mapped_quad(tmp_path, "")), shading=shading)
+    torch.testing.assert_close(mapped, plain, rtol=0, atol=0)
+
+
+def test_a_height_map_named_as_a_bump_map_is_said_and_left_out(tmp_path):
+    Image.fromarray(np.full((2, 2, 3), 128, np.uint8)).save(tmp_path / "height.png")
+    scene = _normal_mapped_quad(tmp_path, "map_Bump height.png")
+    notices = _notices(scene)
+    assert len(notices) == 1 and "height.png" in notices[0] and "bump (height) map" in notices[0]
+    plain = tp.render(tp.load_scene(_normal_mapped_quad(tmp_path, "")))
+    torch.testing.assert_close(tp.render(tp.load_scene(scene)), plain, rtol=0, atol=0)
+
+
+def test_a_gltf_normal_texture_is_read_as_an_mtl_norm_is(tmp_path):
+    def normal_mapped(document):
+        document["images"].append({"uri": "normal.png"})
+        document["textures"].append({"source": len(document["images"]) - 1})
+        document["materials"][0]["normalTexture"] = {"index": len(document["textures"]) - 1}
+    Image.fromarray(np.full((2, 2, 3), NORMAL_TEXEL, np.uint8)).save(tmp_path / "normal.png")
+    scene = json.loads(open(_edited_gltf(tmp_path, normal_mapped)).read())
+    scene["lights"], scene["meshes"][0]["material"] = SIDE_LIGHT, {"kd": 0.5}
+    (tmp_path / "scene.json").write_text(json.dumps(scene))
+    image = tp.render(tp.load_scene(tmp_path / "scene.json"), dtype=torch.float64)
+    # The base colour texture multiplies kd: the same quad without its normal map, lit head on, is kd x texture.
+    plain = json.loads(open(_edited_gltf(tmp_path, lambda document: None)).read())
+    plain["meshes"][0]["material"] = {"kd": 0.5}
+    (tmp_path / "plain.json").write_text(json.dumps(plain))
+    colour = tp.render(tp.load_scene(tmp_path / "plain.json"), dtype=torch.float64)
+    np.testing.assert_allclose(image[0].numpy(), colour[0].numpy() * _lambert(TILTED)[0] / 0.5, atol=1e-6)
+
+
+def test_gradients_flow_through_a_normal_map(tmp_path):
+    _normal_mapped_quad(tmp_path, "norm normal.png")
+    meshes = tp.load_mesh(tmp_path / "quad.obj", dtype=torch.float64)
+    vertices = meshes.vertices.clone().requires_grad_(True)
+    lights = tp.load_lights(SIDE_LIGHT, dtype=torch.float64)
+    camera = tp.Camera.look_at(torch.tensor([[0.3, 0.2, 3.0]], dtype=torch.float64))
+    image = tp.Renderer(lights)(meshes.replace(vertices=vertices), camera, 8, 8)
+    (gradient,) = torch.autograd.grad(image.sum(), vertices)
+    assert torch.isfinite(gradient).all() and gradient.abs().sum() > 0
+

@@ -5,8 +5,8 @@ trimesh loads ``TEXCOORD_0`` as it is. So before it reads a file whose textures 
 more, each primitive of such a material is given the set its textures name as
 ``TEXCOORD_0``, and each material a name that says which it is; after, the transform is
 applied to that material's meshes' UVs and the names are put back. A mesh has one set of
-UVs: its base colour texture's coordinates (else its emissive, else its occlusion
-texture's) are used, and a
+UVs: its base colour texture's coordinates (else its emissive, normal or occlusion
+texture's, in that order) are used, and a
 texture of the same material that asks for others is said in a notice
 (:mod:`torchphong.unread`).
 """
@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 #: The texture references whose coordinates are used, in the order one is chosen.
-SAMPLED = (("pbrMetallicRoughness", "baseColorTexture"), (None, "emissiveTexture"), (None, "occlusionTexture"))
+SAMPLED = (("pbrMetallicRoughness", "baseColorTexture"), (None, "emissiveTexture"), (None, "normalTexture"),
+           (None, "occlusionTexture"))
 #: The name a material carries while trimesh reads the file, before its index.
 _TAG = "torchphong-material-"
 

@@ -29,6 +29,7 @@ from . import gltf_uv
 from .raster import face_corners
 from .limits import check_limit
 from .materials import MATERIAL_TERMS
+from .normal_maps import NORMAL_MAP
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
                          obj_materials, resolver, triangulated_polygons)
 from .textures import TextureCache, file_material, file_vertex_colours, sized_by_torchphong
@@ -119,8 +120,10 @@ class Mesh:
         uv: ``(V, 2)`` texture coordinates, or None.
         material: the material terms the file gives (``kd: [r, g, b]``, ``shininess: n``),
             defaults for the scene's (see :mod:`torchphong.textures`).
-        textures: ``kd``/``ks`` textures ``(3, H, W)``, sampled at ``uv``: integer sRGB
-            texels or floating linear ones (see :func:`~torchphong.textures.linear_texels`).
+        textures: textures ``(3, H, W)`` of the material terms (``ka``, ``kd``, ``ks``,
+            ``ke``) and a ``normal`` map (:mod:`torchphong.normal_maps`), sampled at ``uv``:
+            integer sRGB texels or floating linear ones (see
+            :func:`~torchphong.textures.linear_texels`).
 
     Examples:
         >>> triangle = Mesh(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), torch.tensor([[0, 1, 2]]))
@@ -407,8 +410,9 @@ class MeshBatch:
         uv: ``(V, 2)`` texture coordinates (0 for meshes without), or None when no mesh
             has a texture.
         textures: ``{term: (T textures (3, H_t, W_t), (F,) index of each face's, -1 none)}``
-            for the terms (``kd``, ``ks``, ``ke``) some mesh has a texture of; each multiplies the
-            term's per-vertex factor.
+            for the terms (``ka``, ``kd``, ``ks``, ``ke``) some mesh has a texture of; each
+            multiplies the term's per-vertex factor; and ``normal``, the normal maps of
+            Phong shading (:mod:`torchphong.normal_maps`).
         welded: ``(V,)`` int64, each vertex's representative: the first vertex of its mesh
             at the same rest position. Split copies of a vertex (along a UV seam or a hard
             edge) share one. Averaged normals and antialiased edges use this topology, so
@@ -565,7 +569,7 @@ class MeshBatch:
         materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
         packed_textures = {}
         for name, maps in textures.items():
-            if name not in present:
+            if name not in present and name != NORMAL_MAP:
                 continue  # a texture times a factor of 0 everywhere: nothing to sample
             index = torch.full((face_offset,), -1, dtype=torch.int64)
             for t, first, count in face_texture[name]:

@@ -31,7 +31,8 @@ from .unread import mtl_unread, notice
 #: Set to 1 to let a mesh file name material libraries and textures outside its own folder tree.
 ANYWHERE = "TORCHPHONG_ASSETS_ANYWHERE"
 #: The MTL texture maps read, and the material term each one multiplies.
-MTL_MAPS = {"map_ka": "ka", "map_kd": "kd", "map_ks": "ks", "map_ke": "ke"}
+MTL_MAPS = {"map_ka": "ka", "map_kd": "kd", "map_ks": "ks", "map_ke": "ke", "norm": "normal", "map_bump": "normal",
+            "bump": "normal"}
 _MTL_VALUES = {"ka": "ka", "kd": "kd", "ks": "ks", "ns": "shininess", "ke": "ke"}
 #: MTL map options and how many arguments each takes (``-o``, ``-s``, ``-t``: 1 to 3 numbers).
 _MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1,

@@ -20,7 +20,9 @@ from .camera import Camera
 from .compiled import run_stage
 from .gbuffer import GBuffer
 from .lights import Lights
+from .materials import MATERIAL_TERMS
 from .mesh import MeshBatch, face_normals
+from .normal_maps import NORMAL_MAP, mapped_normals, vertex_tangents
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
 from .relight import shade_in_tiles
 from .shading import FlatShading, GouraudShading, PhongShading, known_shininess
@@ -49,13 +51,15 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
 
     ``normal`` is the interpolated vertex normal renormalised at every pixel (left as
     interpolated without ``unit_normals``, for a consumer that normalises it, as the
-    reflection model does), or with ``face_normal`` the face's geometric normal. A
+    reflection model does), perturbed by a mesh's normal map
+    (:mod:`torchphong.normal_maps`), or with ``face_normal`` the face's geometric normal. A
     reflectance no mesh has is a map of zeros; an emission ``ke`` none has is left out (a
     G-buffer without ``ke`` emits no light). Differentiable with respect to the
     meshes' vertex attributes.
     """
     fields = set(fields)
     dtype = meshes.vertices.dtype
+    normal_mapped = "normal" in fields and not face_normal and NORMAL_MAP in meshes.textures
     covered = fragments.mask.to(dtype)
     # Every per-vertex attribute asked for, interpolated in one pass, then split by channels;
     # a material the same at every vertex (and not learned) is that value on the covered
@@ -66,6 +70,8 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         per_vertex["position"] = meshes.vertices
     if "normal" in fields and not face_normal:
         per_vertex["normal"] = meshes.vertex_normals
+    if normal_mapped:
+        per_vertex["tangent"], per_vertex["bitangent"] = vertex_tangents(meshes.vertices, meshes.faces, meshes.uv)
     for name in ("ka", "kd", "ks", "shininess", "ke"):
         if name in fields:
             values = meshes.materials.get(name)
@@ -81,8 +87,13 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
         out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
-    for name, image in texture_images(meshes.textures, list(out), meshes.uv, meshes.faces, fragments).items():
+    textured = [name for name in out if name in MATERIAL_TERMS]
+    for name, image in texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments).items():
         out[name] = out[name] * image  # the texture times the interpolated factor
+    if normal_mapped:
+        texels = texture_images(meshes.textures, [NORMAL_MAP], meshes.uv, meshes.faces, fragments)[NORMAL_MAP]
+        has_map = face_values((meshes.textures[NORMAL_MAP][1] >= 0).to(dtype)[:, None], fragments) > 0.5
+        out["normal"] = mapped_normals(out["normal"], out.pop("tangent"), out.pop("bitangent"), texels, has_map)
     if "normal" in fields:
         if face_normal:
             out["normal"] = face_values(face_normals(meshes.vertices, meshes.faces), fragments)

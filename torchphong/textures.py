@@ -41,6 +41,7 @@ from ._operators import operator
 from ._tracing import tracing
 from .limits import check_limit
 from .mesh_files import MTL_MAPS
+from .unread import notice
 from .raster import Fragments, covered, fragments_of, interpolate_at, scatter_hits
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -159,9 +160,15 @@ class TextureCache:
         """An image that holds data, not colour (an occlusion or a normal map): its texels
         as linear float32 values in [0, 1], not sRGB-decoded; ``channel`` alone on all three
         channels when given (glTF's occlusion is the red one)."""
-        key = (id(image), channel)
+        return self._as_data((id(image), channel), image, lambda: self.image(image, where), channel)
+
+    def data_file(self, path: Path, where: str) -> Tensor:
+        """:meth:`data_image` of an image file."""
+        return self._as_data((path.resolve(), "data"), None, lambda: self.file(path, where), None)
+
+    def _as_data(self, key: Any, image: Any, texels_of, channel: int | None) -> Tensor:
         if key not in self._decoded:
-            texels = self.image(image, where)
+            texels = texels_of()
             values = texels.float() / _FULL_SCALE[texels.dtype]
             values = values if channel is None else values[channel:channel + 1].expand(3, -1, -1)
             self._decoded[key] = (image, values.contiguous())
@@ -186,6 +193,8 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
             values["kd"] = (np.asarray(material.baseColorFactor, dtype=np.float64)[:3] / 255.0).tolist()
         if material.baseColorTexture is not None:
             maps["kd"] = textures.image(material.baseColorTexture, f"{where} (baseColorTexture)")
+        if material.normalTexture is not None:
+            maps["normal"] = textures.data_image(material.normalTexture, f"{where} (normalTexture)")
         if material.occlusionTexture is not None:  # a factor on the ambient term: ka's texture
             maps["ka"] = textures.data_image(material.occlusionTexture, f"{where} (occlusionTexture)", channel=0)
         if material.emissiveFactor is not None:
@@ -196,8 +205,26 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
     entry = mtl.get(getattr(material, "name", None)) or (next(iter(mtl.values())) if len(mtl) == 1 else None)
     if entry is None:
         return {}, {}
-    maps = {MTL_MAPS[key]: textures.file(path, f"{where} ({key})") for key, path in entry["maps"].items()}
+    maps = {}
+    for key, path in entry["maps"].items():
+        texels = textures.file(path, f"{where} ({key})")
+        if MTL_MAPS[key] != "normal":
+            maps[MTL_MAPS[key]] = texels
+        elif key == "norm" or looks_like_normal_map(texels):  # "bump" names normal maps too
+            maps["normal"] = textures.data_file(path, f"{where} ({key})")
+        else:
+            notice(path, where, [f"a bump (height) map ({key}): only normal maps are read"])
     return dict(entry["values"]), maps
+
+
+def looks_like_normal_map(texels: Tensor) -> bool:
+    """Whether 8- or 16-bit ``texels`` ``(3, H, W)`` hold tangent-space normals rather than
+    heights (grey): coloured, with blue (``+z``, towards the surface's outside) above 0.6
+    and above red and green on average."""
+    scale = _FULL_SCALE[texels.dtype] if not texels.is_floating_point() else 1.0
+    red, green, blue = (float(m) for m in texels.reshape(3, -1).double().mean(dim=1) / scale)
+    coloured = bool((texels[0] != texels[2]).any())
+    return coloured and blue > 0.6 and blue >= max(red, green)
 
 
 #: The code value of 1.0 of each integer type a file's vertex colours come in.

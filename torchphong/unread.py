@@ -36,14 +36,13 @@ _CANNOT_HONOUR = {
     "KHR_texture_basisu": "KTX2 / Basis Universal textures have no decoder here: convert them to PNG or JPEG",
 }
 #: glTF material properties torchphong does not read, and how a notice names each.
-_MATERIAL_PARTS = {"normalTexture": "normal maps (normalTexture)"}
 _METALLIC_ROUGHNESS = ("metallicFactor", "roughnessFactor", "metallicRoughnessTexture")
 #: MTL statements read (lower case), and those that change nothing a Phong render shows
 #: (an index of refraction, a transmission filter; ``d`` and ``Tr`` only when opaque).
-_MTL_READ = ("newmtl", "ka", "kd", "ks", "ns", "ke", "illum", "map_ka", "map_kd", "map_ks", "map_ke")
+_MTL_READ = ("newmtl", "ka", "kd", "ks", "ns", "ke", "illum", "map_ka", "map_kd", "map_ks", "map_ke", "norm",
+             "map_bump", "bump")
 _MTL_HARMLESS = ("ni", "tf")
-_MTL_NAMES = {"map_bump": "bump maps (map_Bump)", "bump": "bump maps (bump)", "norm": "normal maps (norm)",
-              "map_d": "alpha maps (map_d)", "disp": "displacement maps (disp)", "decal": "decals (decal)",
+_MTL_NAMES = {"map_d": "alpha maps (map_d)", "disp": "displacement maps (disp)", "decal": "decals (decal)",
               "refl": "reflection maps (refl)"}
 
 
@@ -94,10 +93,10 @@ def _gltf_unread(document: dict[str, Any]) -> list[str]:
     for material in materials if isinstance(materials, list) else []:
         if not isinstance(material, dict):
             continue
-        unread += [text for key, text in _MATERIAL_PARTS.items() if key in material]
-        occlusion = material.get("occlusionTexture")
-        if isinstance(occlusion, dict) and occlusion.get("strength", 1) != 1:
-            unread.append(f"occlusion strength {occlusion['strength']} (read as 1)")
+        for key, factor in (("occlusionTexture", "strength"), ("normalTexture", "scale")):
+            info = material.get(key)
+            if isinstance(info, dict) and info.get(factor, 1) != 1:
+                unread.append(f"{key} {factor} {info[factor]} (read as 1)")
         pbr = material.get("pbrMetallicRoughness")
         if isinstance(pbr, dict) and any(key in pbr for key in _METALLIC_ROUGHNESS):
             unread.append("metallic-roughness (the base colour is read as kd; ks and shininess come from the scene)")
