@@ -6,6 +6,7 @@ here in a small file, and the one rule by which a texture applies in every mode.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import sys
@@ -508,11 +509,13 @@ def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
         material = document["materials"][0]
         material.update(normalTexture={"index": 0, "scale": 2}, occlusionTexture={"index": 0, "strength": 0.5},
                         alphaMode="MASK")
-        material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2})
+        material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2},
+                                                metallicRoughnessTexture={"index": 0})
         document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_materials_transmission"]
     notices = _notices(_edited_gltf(tmp_path, ask))
     assert len(notices) == 1 and "quad.gltf" in notices[0]
-    for said in ("normalTexture scale 2", "occlusionTexture strength 0.5", "alpha mode MASK", "metallic-roughness", "texCoord 2",
+    for said in ("normalTexture scale 2", "occlusionTexture strength 0.5", "alpha mode MASK",
+                 "metallicRoughnessTexture (its factors are used)", "texCoord 2",
                  "KHR_materials_emissive_strength", "KHR_materials_transmission"):
         assert said in notices[0]
     assert _notices(_edited_gltf(tmp_path, lambda document: None)) == []  # a plain file says nothing
@@ -771,3 +774,66 @@ def test_gradients_flow_through_a_normal_map(tmp_path):
     (gradient,) = torch.autograd.grad(image.sum(), vertices)
     assert torch.isfinite(gradient).all() and gradient.abs().sum() > 0
 
+
+
+# 17. Metallic-roughness as kd, ks and shininess, by the stated approximation.
+
+def test_the_metallic_roughness_approximation_in_closed_form():
+    from torchphong.gltf_material import phong_of_metallic_roughness
+
+    base = [0.8, 0.4, 0.2]
+    dielectric = phong_of_metallic_roughness(base, 0.0, 0.5)
+    np.testing.assert_allclose(dielectric["kd"], base)
+    np.testing.assert_allclose(dielectric["ks"], [0.04] * 3)
+    assert dielectric["shininess"] == pytest.approx(2 / 0.5**4 - 2)  # 30
+    metal = phong_of_metallic_roughness(base, 1.0, 1.0)
+    assert metal["kd"] == [0.0] * 3 and metal["shininess"] == 0.0
+    np.testing.assert_allclose(metal["ks"], base)
+    half = phong_of_metallic_roughness(base, 0.25, 0.6)
+    np.testing.assert_allclose(half["kd"], np.array(base) * 0.75)
+    np.testing.assert_allclose(half["ks"], 0.04 * 0.75 + np.array(base) * 0.25)
+    assert phong_of_metallic_roughness(base, 0.0, 0.0)["shininess"] == 1e4  # a mirror, bounded
+
+
+def _pbr_quad(tmp_path, metallic_roughness: str | None = None, **pbr) -> tp.Scene:
+    def stated(document):
+        document["materials"][0]["pbrMetallicRoughness"].update(baseColorFactor=[0.8, 0.4, 0.2, 1.0], **pbr)
+    path = _edited_gltf(tmp_path, stated)
+    if metallic_roughness is not None:
+        scene = json.loads(open(path).read())
+        scene["meshes"][0]["metallic_roughness"] = metallic_roughness
+        (tmp_path / "scene.json").write_text(json.dumps(scene))
+    return tp.load_scene(tmp_path / "scene.json")
+
+
+def test_a_gltf_states_its_metallic_roughness_and_is_read_by_it(tmp_path):
+    from torchphong.gltf_material import phong_of_metallic_roughness
+
+    base = [0.8, 0.4, 0.2]  # as trimesh keeps it, in 8 bits
+    base = (np.round(np.array(base) * 255) / 255).tolist()
+    material = _pbr_quad(tmp_path, metallicFactor=0.25, roughnessFactor=0.6).meshes[0][1]
+    expected = phong_of_metallic_roughness(base, 0.25, 0.6)
+    for name in ("kd", "ks"):
+        np.testing.assert_allclose(material[name], expected[name], rtol=1e-12)
+    assert material["shininess"] == pytest.approx(expected["shininess"])
+    ignored = _pbr_quad(tmp_path, "ignore", metallicFactor=0.25, roughnessFactor=0.6).meshes[0][1]
+    np.testing.assert_allclose(ignored["kd"], base, rtol=1e-12)
+    assert ignored["ks"] == [0.0] * 3 and ignored["shininess"] == 1.0  # the scene's defaults
+    plain = _pbr_quad(tmp_path).meshes[0][1]  # states neither: a plain colour
+    np.testing.assert_allclose(plain["kd"], base, rtol=1e-12)
+    assert plain["ks"] == [0.0] * 3
+    with pytest.raises(tp.InputError, match="metallic_roughness"):
+        _pbr_quad(tmp_path, "phong")
+
+
+def test_a_metal_textures_its_highlight(tmp_path):
+    """A rough metal (shininess 0: the highlight is ks wherever lit) lit head on reflects its
+    base colour times its texture as a highlight, as the plain reading's diffuse term does."""
+    metal = _pbr_quad(tmp_path, metallicFactor=1.0, roughnessFactor=1.0)
+    mesh = metal.meshes[0][0]
+    assert mesh.textures["ks"] is mesh.textures["kd"] and metal.meshes[0][1]["kd"] == [0.0] * 3
+    highlight = [{"type": "directional", "direction": [0, 0, -1], "specular": 1}]
+    image = tp.render(dataclasses.replace(metal, lights=tp.load_lights(highlight)))
+    plain = tp.render(_pbr_quad(tmp_path, "ignore", metallicFactor=1.0, roughnessFactor=1.0))  # head-on diffuse
+    assert float(plain.max()) > 0.1
+    torch.testing.assert_close(image, plain, rtol=0, atol=1e-6)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._checks import InputError, shape_text
+from ._checks import InputError, check_choice, shape_text
 from ._numerics import unit_field
 from ._pinned import pinned
 from ._tracing import tracing
@@ -28,6 +28,7 @@ from ._weld import weld_within
 from . import gltf_uv
 from .raster import face_corners
 from .limits import check_limit
+from .gltf_material import METALLIC_ROUGHNESS
 from .materials import MATERIAL_TERMS
 from .normal_maps import NORMAL_MAP
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
@@ -165,7 +166,8 @@ class Mesh:
     @staticmethod
     def from_trimesh(mesh: trimesh.Trimesh, *, transform: np.ndarray | None = None,
                      vertex_normals: str = "auto", name: str = "mesh",
-                     mtl: dict[str, dict[str, Any]] | None = None, textures: TextureCache | None = None) -> Mesh:
+                     mtl: dict[str, dict[str, Any]] | None = None, textures: TextureCache | None = None,
+                     metallic_roughness: str = "approximate") -> Mesh:
         """A :class:`Mesh` from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
 
         ``vertex_normals``: ``"auto"`` uses the normals the file carried where it has them
@@ -174,7 +176,8 @@ class Mesh:
         transform reverses the winding, so front faces stay front faces. The visual's
         material, UVs and textures are kept (``mtl``: an OBJ's materials, see
         :func:`~torchphong.mesh_files.obj_materials`; ``textures``: decoded textures to
-        share with other meshes).
+        share with other meshes; ``metallic_roughness``: how a glTF material's is read,
+        :mod:`torchphong.gltf_material`).
         """
         if vertex_normals not in NORMAL_SOURCES:
             raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
@@ -195,7 +198,8 @@ class Mesh:
         else:
             normals_t = None  # averaged
         uv = None
-        values, maps = file_material(mesh.visual, mtl or {}, name, textures or TextureCache())
+        check_choice(f"{name}.metallic_roughness", metallic_roughness, METALLIC_ROUGHNESS)
+        values, maps = file_material(mesh.visual, mtl or {}, name, textures or TextureCache(), metallic_roughness)
         colors = file_vertex_colours(mesh.visual, values)
         if getattr(mesh.visual, "uv", None) is not None and len(mesh.visual.uv) == len(vertices):
             uv = torch.from_numpy(np.asarray(mesh.visual.uv, dtype=np.float64)[:, :2].copy())
@@ -271,7 +275,7 @@ def _load(path: Path, name: str, document: dict[str, Any] | None = None) -> trim
 
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,
                    vertex_normals: str = "auto", name: str = "mesh",
-                   textures: TextureCache | None = None) -> list[Mesh]:
+                   textures: TextureCache | None = None, metallic_roughness: str = "approximate") -> list[Mesh]:
     """Every mesh in a file trimesh can load (a scene's node transforms applied, then ``transform``).
 
     A mesh whose normals come from the file keeps its vertices exactly as written, so the
@@ -280,7 +284,8 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     a normal) and a consistent winding. Materials, UVs and textures come along (see
     :mod:`torchphong.textures`; ``textures`` shares decoded ones between files); a texture
     or material library the file names but that is missing is an error, and so is geometry
-    that cannot be decoded (see :mod:`torchphong.mesh_files`).
+    that cannot be decoded (see :mod:`torchphong.mesh_files`). ``metallic_roughness``: how
+    a glTF's is read (:mod:`torchphong.gltf_material`).
     """
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
@@ -289,7 +294,7 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
         document = gltf_document(path, name)
         if path.suffix.lower() == ".gltf":
             check_gltf_references(document, path, name)
-        check_gltf(document, path, name)
+        check_gltf(document, path, name, metallic_roughness=metallic_roughness)
     try:
         loaded = _load(path, name, document)
     except InputError:
@@ -297,12 +302,13 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{name}.path: cannot load mesh file {path} ({type(error).__name__}: {error})") from None
     return meshes_of_trimesh(loaded, transform=transform, vertex_normals=vertex_normals, name=name, mtl=mtl,
-                             textures=textures, source=f"{name}.path: {path}")
+                             textures=textures, source=f"{name}.path: {path}", metallic_roughness=metallic_roughness)
 
 
 def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.ndarray | None = None,
                       vertex_normals: str = "auto", name: str = "mesh", mtl: dict[str, dict[str, Any]] | None = None,
-                      textures: TextureCache | None = None, source: str = "") -> list[Mesh]:
+                      textures: TextureCache | None = None, source: str = "",
+                      metallic_roughness: str = "approximate") -> list[Mesh]:
     """Every triangle mesh of a trimesh mesh or scene (node transforms applied, then
     ``transform``), as :func:`load_mesh_file` makes them: processed (duplicated vertices
     merged, winding made consistent) where normals are averaged. ``loaded`` is changed by
@@ -333,7 +339,7 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
     outer = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
     textures = TextureCache() if textures is None else textures
     return [Mesh.from_trimesh(m, transform=outer @ t, vertex_normals=vertex_normals, name=name, mtl=mtl,
-                              textures=textures) for m, t in parts]
+                              textures=textures, metallic_roughness=metallic_roughness) for m, t in parts]
 
 
 #: The channels of each per-vertex material term of a :class:`MeshBatch`.

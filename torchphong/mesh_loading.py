@@ -13,6 +13,7 @@ import torch
 
 from ._checks import InputError, check_choice
 from ._json_values import matrix4
+from .gltf_material import METALLIC_ROUGHNESS
 from .mesh import NORMAL_SOURCES, MeshBatch, load_mesh_file, meshes_of_trimesh
 from .scene import resolve_material
 
@@ -23,7 +24,8 @@ if TYPE_CHECKING:
 def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
               material: Mapping[str, Sequence[float] | float] | None = None,
               transform: np.ndarray | Sequence[Sequence[float]] | None = None, vertex_normals: str = "auto",
-              dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> MeshBatch:
+              metallic_roughness: str = "approximate", dtype: torch.dtype = torch.float32,
+              device: torch.device | str | None = None) -> MeshBatch:
     """Every mesh of a file (OBJ with its MTL, glTF/GLB, PLY, STL, ... as trimesh reads them),
     or of a trimesh mesh or scene, as one image's :class:`~torchphong.mesh.MeshBatch`.
 
@@ -39,6 +41,9 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
         material: overrides of the file's material.
         transform: a 4 x 4 matrix (column vectors) applied after the file's own transforms.
         vertex_normals: ``"auto"``, ``"average"`` or ``"file"``.
+        metallic_roughness: ``"approximate"`` (a glTF's metallic-roughness as ``kd``, ``ks``
+            and shininess, :mod:`torchphong.gltf_material`) or ``"ignore"`` (its base
+            colour as ``kd`` alone), as a scene file's mesh key.
         dtype: of the batch's floating fields (float32 by default, as torch's).
         device: where the batch is (default cpu).
 
@@ -54,17 +59,20 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
     import trimesh
 
     check_choice("vertex_normals", vertex_normals, NORMAL_SOURCES)
+    check_choice("metallic_roughness", metallic_roughness, METALLIC_ROUGHNESS)
     overrides = {} if material is None else dict(material) if isinstance(material, Mapping) else material
     resolve_material(overrides, "material")  # checked before any file is read
     matrix = None if transform is None else matrix4(_rows(transform), "transform")
     if isinstance(source, (trimesh.Trimesh, trimesh.Scene)):
-        meshes = meshes_of_trimesh(source.copy(), transform=matrix, vertex_normals=vertex_normals)
+        meshes = meshes_of_trimesh(source.copy(), transform=matrix, vertex_normals=vertex_normals,
+                                   metallic_roughness=metallic_roughness)
         where = "the trimesh object"
     elif isinstance(source, (str, os.PathLike)):
         path = Path(source)
         if not path.is_file():
             raise InputError(f"mesh file {path} does not exist")
-        meshes = load_mesh_file(path, transform=matrix, vertex_normals=vertex_normals, name="mesh")
+        meshes = load_mesh_file(path, transform=matrix, vertex_normals=vertex_normals, name="mesh",
+                                metallic_roughness=metallic_roughness)
         where = str(path)
     else:
         raise InputError(f"load_mesh: expected a path or a trimesh mesh or scene, got {type(source).__name__}")

@@ -18,6 +18,7 @@ from .camera import PROJECTIONS, Camera
 from .lights import Lights
 from .lights_file import parse_lights
 from .limits import check_limit
+from .gltf_material import METALLIC_ROUGHNESS
 from .mesh import NORMAL_SOURCES, Mesh, load_mesh_file
 from .textures import TextureCache
 from .reflection import CONVENTIONS
@@ -33,7 +34,7 @@ MATERIAL_DEFAULTS = {"ka": 0.0, "kd": 1.0, "ks": 0.0, "shininess": 1.0, "ke": 0.
 IMAGE_DEFAULTS = {"width": 256, "height": 256, "background": [0.0, 0.0, 0.0]}
 CAMERA_DEFAULTS = {"eye": [0.0, 0.0, 3.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y": 45.0,
                    "near": 0.01, "far": 100.0, "projection": "perspective", "ortho_height": 2.0}
-_MESH_KEYS = ("path", "primitive", "transform", "material", "vertex_normals")
+_MESH_KEYS = ("path", "primitive", "transform", "material", "vertex_normals", "metallic_roughness")
 
 
 @dataclass(frozen=True)
@@ -155,7 +156,10 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
             path = base / entry["path"]
             if not path.is_file():
                 raise InputError(f"{where}.path: mesh file {path} does not exist")
-            meshes = load_mesh_file(path, transform=transform, vertex_normals=normals, name=where, textures=textures)
+            pbr = _choice(entry.get("metallic_roughness", "approximate"), f"{where}.metallic_roughness",
+                          METALLIC_ROUGHNESS)
+            meshes = load_mesh_file(path, transform=transform, vertex_normals=normals, name=where, textures=textures,
+                                    metallic_roughness=pbr)
         else:
             meshes = [Mesh.from_trimesh(_primitive(entry, where), transform=transform, vertex_normals=normals,
                                         name=where)]

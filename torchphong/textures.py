@@ -6,12 +6,9 @@ What a file gives (each a default that the scene's ``material`` keys override):
   ``shininess`` and the emission ``ke`` (read at full precision, see
   :mod:`torchphong.mesh_files`); ``map_Ka``, ``map_Kd``, ``map_Ks`` and ``map_Ke`` as
   ``ka``, ``kd``, ``ks`` and ``ke`` textures.
-- glTF / GLB: ``baseColorFactor`` as ``kd`` (trimesh holds it in 8 bits) and
-  ``baseColorTexture`` as a ``kd`` texture; ``occlusionTexture`` (its red channel, linear
-  values) as a ``ka`` texture, a factor on the ambient term; ``emissiveFactor`` as ``ke`` and
-  ``emissiveTexture`` as a ``ke`` texture (glTF's default factor is 0: a texture alone
-  emits nothing). glTF has no Phong specular term, so ``ks`` and the shininess come from
-  the scene.
+- glTF / GLB: the base colour, occlusion, normal map, emission and metallic-roughness,
+  as :mod:`torchphong.gltf_material` maps them (glTF's default emissive factor is 0: an
+  emissive texture alone emits nothing).
 
 A texture multiplies its own term's factor, in every shading mode (MTL: "multiplied by
 Kd"; glTF: factor times texture). Texture images are sRGB: 8-bit images (palette, grey,
@@ -40,6 +37,7 @@ from ._checks import InputError
 from ._operators import operator
 from ._tracing import tracing
 from .limits import check_limit
+from .gltf_material import gltf_material
 from .mesh_files import MTL_MAPS
 from .unread import notice
 from .raster import Fragments, covered, fragments_of, interpolate_at, scatter_hits
@@ -175,8 +173,8 @@ class TextureCache:
         return self._decoded[key][1]
 
 
-def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
-                  textures: TextureCache) -> tuple[dict, dict]:
+def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str, textures: TextureCache,
+                  metallic_roughness: str = "approximate") -> tuple[dict, dict]:
     """``(values, textures)`` that a trimesh visual's file gives: material terms
     (``kd: [r, g, b]``, ``shininess: n``, ``ke: [r, g, b]``) and textures (``kd: (3, H, W)``
     texels).
@@ -185,23 +183,12 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str,
         mtl: the OBJ's :func:`~torchphong.mesh_files.obj_materials` (empty for other
             formats); a mesh is matched to its material by name, or to the only one there is.
         textures: where decoded textures are kept for the other meshes that name them.
+        metallic_roughness: how a glTF material's metallic-roughness is read
+            (:mod:`torchphong.gltf_material`).
     """
     material = getattr(visual, "material", None)
     if hasattr(material, "baseColorFactor"):  # glTF's PBR material
-        values, maps = {}, {}
-        if material.baseColorFactor is not None:
-            values["kd"] = (np.asarray(material.baseColorFactor, dtype=np.float64)[:3] / 255.0).tolist()
-        if material.baseColorTexture is not None:
-            maps["kd"] = textures.image(material.baseColorTexture, f"{where} (baseColorTexture)")
-        if material.normalTexture is not None:
-            maps["normal"] = textures.data_image(material.normalTexture, f"{where} (normalTexture)")
-        if material.occlusionTexture is not None:  # a factor on the ambient term: ka's texture
-            maps["ka"] = textures.data_image(material.occlusionTexture, f"{where} (occlusionTexture)", channel=0)
-        if material.emissiveFactor is not None:
-            values["ke"] = np.asarray(material.emissiveFactor, dtype=np.float64).reshape(3).tolist()
-            if material.emissiveTexture is not None:
-                maps["ke"] = textures.image(material.emissiveTexture, f"{where} (emissiveTexture)")
-        return values, maps
+        return gltf_material(material, where, textures, metallic_roughness)
     entry = mtl.get(getattr(material, "name", None)) or (next(iter(mtl.values())) if len(mtl) == 1 else None)
     if entry is None:
         return {}, {}

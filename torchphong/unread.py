@@ -36,7 +36,6 @@ _CANNOT_HONOUR = {
     "KHR_texture_basisu": "KTX2 / Basis Universal textures have no decoder here: convert them to PNG or JPEG",
 }
 #: glTF material properties torchphong does not read, and how a notice names each.
-_METALLIC_ROUGHNESS = ("metallicFactor", "roughnessFactor", "metallicRoughnessTexture")
 #: MTL statements read (lower case), and those that change nothing a Phong render shows
 #: (an index of refraction, a transmission filter; ``d`` and ``Tr`` only when opaque).
 _MTL_READ = ("newmtl", "ka", "kd", "ks", "ns", "ke", "illum", "map_ka", "map_kd", "map_ks", "map_ke", "norm",
@@ -72,22 +71,23 @@ def gltf_document(path: Path, where: str) -> dict[str, Any]:
     return document
 
 
-def check_gltf(document: dict[str, Any], path: Path, where: str) -> None:
+def check_gltf(document: dict[str, Any], path: Path, where: str, *, metallic_roughness: str = "approximate") -> None:
     """An error for an ``extensionsRequired`` entry of the glTF ``document`` (the file at
     ``path``) that cannot be honoured; a notice for everything else it uses and torchphong
-    does not read."""
+    does not read (its metallic-roughness read as ``metallic_roughness`` says,
+    :mod:`torchphong.gltf_material`)."""
     required = [name for name in _names(document.get("extensionsRequired")) if name not in READ_EXTENSIONS]
     if required:
         reasons = "; ".join(f"{name}: {_CANNOT_HONOUR.get(name, 'torchphong cannot read it')}" for name in required)
         raise InputError(f"{where}.path: {path} requires glTF extensions that cannot be read ({reasons})")
-    notice(path, where, _gltf_unread(document))
+    notice(path, where, _gltf_unread(document, metallic_roughness))
 
 
 def _names(value: Any) -> list[str]:
     return [name for name in value if isinstance(name, str)] if isinstance(value, list) else []
 
 
-def _gltf_unread(document: dict[str, Any]) -> list[str]:
+def _gltf_unread(document: dict[str, Any], metallic_roughness: str) -> list[str]:
     unread = []
     materials = document.get("materials")
     for material in materials if isinstance(materials, list) else []:
@@ -98,8 +98,8 @@ def _gltf_unread(document: dict[str, Any]) -> list[str]:
             if isinstance(info, dict) and info.get(factor, 1) != 1:
                 unread.append(f"{key} {factor} {info[factor]} (read as 1)")
         pbr = material.get("pbrMetallicRoughness")
-        if isinstance(pbr, dict) and any(key in pbr for key in _METALLIC_ROUGHNESS):
-            unread.append("metallic-roughness (the base colour is read as kd; ks and shininess come from the scene)")
+        if isinstance(pbr, dict) and "metallicRoughnessTexture" in pbr and metallic_roughness == "approximate":
+            unread.append("metallicRoughnessTexture (its factors are used)")
         if material.get("alphaMode") in ("MASK", "BLEND"):
             unread.append(f"alpha mode {material['alphaMode']} (drawn opaque)")
     unread += material_coordinates(document)[1]
