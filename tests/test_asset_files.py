@@ -508,13 +508,13 @@ def test_a_gltf_says_once_what_it_uses_and_is_not_read(tmp_path):
     def ask(document):
         material = document["materials"][0]
         material.update(normalTexture={"index": 0, "scale": 2}, occlusionTexture={"index": 0, "strength": 0.5},
-                        alphaMode="MASK")
+                        alphaMode="BLEND")
         material["pbrMetallicRoughness"].update(metallicFactor=0.0, baseColorTexture={"index": 0, "texCoord": 2},
                                                 metallicRoughnessTexture={"index": 0})
         document["extensionsUsed"] = ["KHR_materials_emissive_strength", "KHR_materials_transmission"]
     notices = _notices(_edited_gltf(tmp_path, ask))
     assert len(notices) == 1 and "quad.gltf" in notices[0]
-    for said in ("normalTexture scale 2", "occlusionTexture strength 0.5", "alpha mode MASK",
+    for said in ("normalTexture scale 2", "occlusionTexture strength 0.5", "alpha mode BLEND",
                  "metallicRoughnessTexture (its factors are used)", "texCoord 2",
                  "KHR_materials_emissive_strength", "KHR_materials_transmission"):
         assert said in notices[0]
@@ -837,3 +837,50 @@ def test_a_metal_textures_its_highlight(tmp_path):
     plain = tp.render(_pbr_quad(tmp_path, "ignore", metallicFactor=1.0, roughnessFactor=1.0))  # head-on diffuse
     assert float(plain.max()) > 0.1
     torch.testing.assert_close(image, plain, rtol=0, atol=1e-6)
+
+
+# 18. Alpha-tested cut-outs (glTF alphaMode MASK): what lies behind shows.
+
+def _cut_out_scene(tmp_path, **material) -> str:
+    """A textured quad (its texture's left column transparent) in front of a plain red one."""
+    rgba = np.zeros((2, 2, 4), np.uint8)
+    rgba[..., :3] = 200
+    rgba[:, 1, 3] = 255  # the right column opaque, the left one transparent
+    write_quad(tmp_path, "newmtl mat\nKd 1 1 1\n")
+    front = trimesh.load(tmp_path / "quad.obj", process=False)
+    front.visual = trimesh.visual.TextureVisuals(uv=front.visual.uv, material=trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(rgba, "RGBA"), **material))
+    back = trimesh.load(tmp_path / "quad.obj", process=False)
+    back.apply_translation([0, 0, -0.5])
+    back.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+        baseColorFactor=[255, 0, 0, 255]))
+    scene = trimesh.Scene()
+    scene.add_geometry(front, geom_name="front")
+    scene.add_geometry(back, geom_name="back")
+    scene.export(tmp_path / "cut.glb")
+    return scene_file(tmp_path, [{"path": "cut.glb"}])
+
+
+@pytest.mark.parametrize("shading", ["phong", "gouraud", "flat"])
+def test_a_masked_texture_cuts_its_surface_out(tmp_path, shading):
+    scene = tp.load_scene(_cut_out_scene(tmp_path, alphaMode="MASK", alphaCutoff=0.5))
+    image = tp.render(scene, shading=shading)[0].permute(1, 2, 0).numpy()
+    # Bilinear alpha at the 4 pixel centres of a row: 0.25, 0.25, 0.75, 0.75 (the texture repeats).
+    np.testing.assert_allclose(image[:, :2], np.broadcast_to([1.0, 0.0, 0.0], (4, 2, 3)), atol=1e-6)  # the red quad
+    front = srgb_to_linear([200, 200, 200])
+    np.testing.assert_allclose(image[:, 2:], np.broadcast_to(front, (4, 2, 3)), atol=1e-6)
+    opaque = tp.render(tp.load_scene(_cut_out_scene(tmp_path)), shading=shading)[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(opaque, np.broadcast_to(front, (4, 4, 3)), atol=1e-6)  # alphaMode OPAQUE: drawn
+
+
+def test_a_cut_out_over_nothing_is_background_in_the_gbuffer(tmp_path):
+    def masked(document):
+        document["materials"][0].update(alphaMode="MASK", alphaCutoff=0.3)
+        document["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = [1, 1, 1, 0.25]
+    _, gbuffer = tp.render_with_gbuffer(tp.load_scene(_edited_gltf(tmp_path, masked)))
+    assert float(gbuffer.mask.sum()) == 0 and bool((gbuffer.face_id == -1).all())  # alpha 0.25 < 0.3: not there
+    def kept(document):
+        masked(document)
+        document["materials"][0]["alphaCutoff"] = 0.2
+    _, gbuffer = tp.render_with_gbuffer(tp.load_scene(_edited_gltf(tmp_path, kept)))
+    assert float(gbuffer.mask.sum()) == 16

@@ -1,6 +1,7 @@
 """A glTF material as the Phong model's terms (docs/rendering.md has the table).
 
-- ``baseColorFactor`` x ``COLOR_0`` x ``baseColorTexture`` is the base colour; the
+- ``baseColorFactor`` x ``COLOR_0`` x ``baseColorTexture`` is the base colour (its alpha,
+  for ``alphaMode: "MASK"``, is alpha-tested at ``alphaCutoff``: :mod:`torchphong.alpha`); the
   ``occlusionTexture`` a factor on the ambient term (``ka``'s texture); the
   ``normalTexture`` a normal map; ``emissiveFactor`` x ``emissiveTexture`` the emission
   ``ke``.
@@ -71,6 +72,13 @@ def gltf_material(material: Any, where: str, textures: TextureCache,
         values.update(phong_of_metallic_roughness(base, metallic, roughness))
         if "kd" in maps and metallic >= 1.0:
             maps["ks"] = maps["kd"]
+    if material.alphaMode == "MASK":  # an alpha test (torchphong.alpha)
+        values["alpha_cutoff"] = 0.5 if material.alphaCutoff is None else float(material.alphaCutoff)
+        values["alpha"] = 1.0 if material.baseColorFactor is None else float(material.baseColorFactor[3]) / 255.0
+        if material.baseColorTexture is not None:
+            alpha = textures.alpha_image(material.baseColorTexture, f"{where} (baseColorTexture)")
+            if alpha is not None:
+                maps["alpha"] = alpha
     if material.normalTexture is not None:
         maps["normal"] = textures.data_image(material.normalTexture, f"{where} (normalTexture)")
     if material.occlusionTexture is not None:  # a factor on the ambient term: ka's texture

@@ -343,7 +343,7 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
 
 
 #: The channels of each per-vertex material term of a :class:`MeshBatch`.
-MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1, "ke": 3}
+MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1, "ke": 3, "alpha": 1, "alpha_cutoff": 1}
 
 
 def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: str, floating: bool,
@@ -411,7 +411,9 @@ class MeshBatch:
         faces: ``(F, 3)`` int64 indices into the packed vertices, counter-clockwise = front.
         vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
         materials: per-vertex ``ka``, ``kd``, ``ks``, the emission ``ke`` ``(V, 3)`` and
-            ``shininess`` ``(V, 1)``; a term no mesh has is absent from the dict.
+            ``shininess`` ``(V, 1)``, and for alpha-tested meshes ``alpha`` and
+            ``alpha_cutoff`` ``(V, 1)`` (:mod:`torchphong.alpha`); a term no mesh has is
+            absent from the dict.
         batch_size: ``B``.
         uv: ``(V, 2)`` texture coordinates (0 for meshes without), or None when no mesh
             has a texture.
@@ -557,7 +559,8 @@ class MeshBatch:
                 vertex_batch.append(torch.full((count,), b, dtype=torch.int64))
                 face_batch.append(torch.full((len(mesh.faces),), b, dtype=torch.int64))
                 for name in per_vertex:
-                    value = torch.as_tensor(material.get(name, mesh.material.get(name, 0.0)), dtype=torch.float64)
+                    default = 1.0 if name == "alpha" else 0.0  # no alpha test (a cutoff of 0): opaque
+                    value = torch.as_tensor(material.get(name, mesh.material.get(name, default)), dtype=torch.float64)
                     if name == "kd" and mesh.vertex_colors is not None:
                         column = mesh.vertex_colors
                     else:
@@ -572,6 +575,10 @@ class MeshBatch:
                              torch.zeros(0, dtype=torch.int64), {}, len(images))
         if "ks" in present:
             present.add("shininess")
+        if "alpha_cutoff" in present:  # an alpha test (torchphong.alpha), with every vertex's alpha
+            present.add("alpha")
+        else:
+            present.discard("alpha")
         materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
         packed_textures = {}
         for name, maps in textures.items():

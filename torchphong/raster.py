@@ -36,6 +36,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
+from typing import Protocol
 
 import torch
 from torch import Tensor
@@ -518,10 +519,11 @@ _compiled_triangle_planes = compile_lazily(_triangle_planes, dynamic=True)
 
 
 def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
-               near: Tensor, far: Tensor, chunk_pixels: int) -> None:
+               near: Tensor, far: Tensor, chunk_pixels: int, discard: Discard | None = None) -> None:
     """Steps 3-5 for the triangles ``chosen`` ``(S,)``: the centres on each row of pixels
     they span, in chunks of about ``chunk_pixels``, min-reduced into ``key`` ``(B*H*W,)``
-    (and counted into ``coverage``)."""
+    (and counted into ``coverage``); fragments that ``discard`` says fail their alpha test
+    take no part in the depth test."""
     device = key.device
     planes = tris.planes.reshape(-1, 15)
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
@@ -552,11 +554,37 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         rows = (row_tri, row_y, row_start, row_of)
         frag_key, px = row_keys(planes, tri_near, tri_far, *rows)
         pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
+        if discard is not None:
+            frag_key = _alpha_tested(tris, discard, frag_key, row_tri.index_select(0, row_of), pixel, height, width)
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
             unclipped = torch.full_like(tri_near, torch.inf)
             inside = _row_keys(planes, -unclipped, unclipped, *rows)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
+
+
+class Discard(Protocol):
+    """An alpha test (:class:`torchphong.alpha.AlphaTest`): ``tested``, ``(F,)`` boolean, the
+    faces that have one; called with faces ``(N,)`` and barycentrics ``(3, N)``, which of
+    those fragments fail it (boolean ``(N,)``)."""
+
+    tested: Tensor
+
+    def __call__(self, face: Tensor, bary: Tensor) -> Tensor: ...
+
+
+def _alpha_tested(tris: _Triangles, discard: Discard, frag_key: Tensor, tri: Tensor, pixel: Tensor, height: int,
+                  width: int) -> Tensor:
+    """``frag_key`` ``(N,)`` with the fragments of triangles ``tri`` at flat pixels ``pixel``
+    that fail their face's alpha test set to :data:`NEVER` (no part in the depth test)."""
+    face = tris.source.index_select(0, tri)
+    candidates = torch.nonzero(discard.tested.index_select(0, face) & (frag_key != NEVER)).squeeze(1)
+    if not len(candidates):
+        return frag_key
+    tri, pixel = tri.index_select(0, candidates), pixel.index_select(0, candidates)
+    bary = torch.stack(_winner_bary(tris, tri, pixel, height, width))
+    failed = candidates[discard(face.index_select(0, candidates), bary)]
+    return frag_key.index_fill(0, failed, NEVER)
 
 
 def _box_cells(box: Tensor) -> Tensor:
@@ -657,6 +685,7 @@ def rasterize(
     chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
     count_coverage: bool = False,
     dtype: torch.dtype | None = None,
+    discard: Discard | None = None,
 ) -> Fragments:
     """Rasterize packed triangles into ``batch_size`` images of ``height x width``.
 
@@ -674,6 +703,9 @@ def rasterize(
             the fill rule: a closed mesh culled to its front faces covers each centre once).
         dtype: of the fragments' ``bary`` and ``depth`` (None: ``verts_clip``'s). The
             barycentrics are computed in float64; the depth is the depth test's, float32.
+        discard: an alpha test (:class:`Discard`): the fragments that fail it take no part
+            in the depth test, so what lies behind them shows. Eager, on rows of pixels
+            (traced, a graph break).
 
     Returns:
         :class:`Fragments`.
@@ -683,6 +715,8 @@ def rasterize(
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
     device = verts_clip.device
     nearest = _RASTERIZE if tracing() else nearest_fragments  # (torchphong._operators)
+    if discard is not None:  # the test is Python's to call: eagerly (traced, a graph break)
+        nearest = partial(torch.compiler.disable(_nearest) if tracing() else _nearest, discard=discard)
     face, bary, depth, coverage = nearest(
         verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
         far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage)
@@ -707,6 +741,15 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
     follow from its arguments, however many triangles cover however many pixels.
     """
+    return _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width, cull_backfaces,
+                    chunk_pixels, count_coverage)
+
+
+def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
+             batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int, count_coverage: bool,
+             discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
+    left out of the depth test (all drawn on rows then)."""
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
@@ -720,10 +763,11 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
         tiled = _box_cells(tris.box) >= TILED_MIN_PIXELS
         tiled &= _box_cells(tris.box // TILE) <= chunk_pixels
-        if count_coverage or not bool(tiled.any()) or not kernel_compiles("raster.tiles"):
+        if count_coverage or discard is not None or not bool(tiled.any()) or not kernel_compiles("raster.tiles"):
             tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
-        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage if count_coverage else None, **options)
+        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage if count_coverage else None, **options,
+                   discard=discard)
         if bool(tiled.any()):
             _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
 

@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from ._checks import check_choice
 from ._numerics import unit_field
 from ._tracing import tracing
+from .alpha import alpha_test
 from .antialias import antialias
 from .camera import Camera
 from .compiled import run_stage
@@ -37,12 +38,14 @@ GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "ke", "ma
 def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
                      chunk_pixels: int = DEFAULT_CHUNK_PIXELS, count_coverage: bool = False) -> Fragments:
     """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``
-    (or every image by a single camera)."""
+    (or every image by a single camera), its alpha-tested surfaces cut out
+    (:mod:`torchphong.alpha`)."""
     camera = camera.for_images(meshes.batch_size)
     clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
     return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
                      width=width, near=camera.near, far=camera.far, cull_backfaces=cull_backfaces,
-                     chunk_pixels=chunk_pixels, count_coverage=count_coverage, dtype=meshes.vertices.dtype)
+                     chunk_pixels=chunk_pixels, count_coverage=count_coverage, dtype=meshes.vertices.dtype,
+                     discard=alpha_test(meshes))
 
 
 def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Camera, fields: Iterable[str], *,

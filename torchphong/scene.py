@@ -108,6 +108,9 @@ def resolve_material(value: Any, where: str, file: dict[str, Any] | None = None,
             raise InputError(f"{label}: coefficients must be in [0, 1], got {given}{override}")
     resolved["shininess"] = number(sources["shininess"][0], sources["shininess"][1], minimum=0.0)
     resolved["ke"] = rgb(*sources["ke"])  # an emission: at least 0, and it may exceed 1
+    for name in ("alpha", "alpha_cutoff"):  # a file's alpha test (torchphong.alpha)
+        if file and name in file:
+            resolved[name] = file[name]
     return resolved
 
 

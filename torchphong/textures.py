@@ -160,6 +160,23 @@ class TextureCache:
         channels when given (glTF's occlusion is the red one)."""
         return self._as_data((id(image), channel), image, lambda: self.image(image, where), channel)
 
+    def alpha_image(self, image: Any, where: str) -> Tensor | None:
+        """The alpha of an image's texels as linear float32 values in [0, 1] on all three
+        channels, or None when the image has no alpha (every texel opaque)."""
+        key = (id(image), "alpha")
+        if key not in self._decoded:
+            check_limit("texture_pixels", image.width * image.height, f"{where}: texture")
+            sixteen = _png16(_embedded_bytes(image))
+            if sixteen is not None and sixteen.ndim == 3 and sixteen.shape[2] == 4:
+                alpha = sixteen[..., 3].astype(np.float32) / 65535.0
+            elif image.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in image.info:
+                alpha = np.asarray(image.convert("RGBA"))[..., 3].astype(np.float32) / 255.0
+            else:
+                alpha = None
+            values = None if alpha is None else torch.from_numpy(np.ascontiguousarray(alpha))[None].expand(3, -1, -1)
+            self._decoded[key] = (image, None if values is None else values.contiguous())
+        return self._decoded[key][1]
+
     def data_file(self, path: Path, where: str) -> Tensor:
         """:meth:`data_image` of an image file."""
         return self._as_data((path.resolve(), "data"), None, lambda: self.file(path, where), None)

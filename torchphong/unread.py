@@ -100,8 +100,8 @@ def _gltf_unread(document: dict[str, Any], metallic_roughness: str) -> list[str]
         pbr = material.get("pbrMetallicRoughness")
         if isinstance(pbr, dict) and "metallicRoughnessTexture" in pbr and metallic_roughness == "approximate":
             unread.append("metallicRoughnessTexture (its factors are used)")
-        if material.get("alphaMode") in ("MASK", "BLEND"):
-            unread.append(f"alpha mode {material['alphaMode']} (drawn opaque)")
+        if material.get("alphaMode") == "BLEND":
+            unread.append("alpha mode BLEND (drawn opaque)")
     unread += material_coordinates(document)[1]
     textures = document.get("textures")
     if any(isinstance(t, dict) and "source" not in t and "EXT_texture_webp" not in (t.get("extensions") or {})
