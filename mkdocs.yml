@@ -6,9 +6,30 @@ strict: true
 
 theme:
   name: material
+  # The system fonts: a page makes no request outside the site (it may be read offline).
+  font: false
+  # Light or dark as the system prefers, with a toggle.
+  palette:
+    - media: "(prefers-color-scheme)"
+      toggle:
+        icon: material/brightness-auto
+        name: Switch to light mode
+    - media: "(prefers-color-scheme: light)"
+      scheme: default
+      toggle:
+        icon: material/brightness-7
+        name: Switch to dark mode
+    - media: "(prefers-color-scheme: dark)"
+      scheme: slate
+      toggle:
+        icon: material/brightness-4
+        name: Switch to the system preference
   features:
     - navigation.sections
     - content.code.copy
+
+extra_css:
+  - stylesheets/extra.css
 
 markdown_extensions:
   - admonition
@@ -21,7 +42,9 @@ markdown_extensions:
       generic: true
 
 plugins:
-  - search
+  # Words split at dots and camel case too, so that searching InputError finds tp.InputError.
+  - search:
+      separator: '[\s\-,:!=\[\]()"/]+|\.(?!\d)|&[lg]t;|(?!\b)(?=[A-Z][a-z])'
   - mkdocstrings:
       handlers:
         python:

@@ -121,4 +121,12 @@ def test_the_site_builds_strictly(tmp_path):
     done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
                           cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert (tmp_path / "site" / "api" / "index.html").is_file()
+    site = tmp_path / "site"
+    assert (site / "api" / "index.html").is_file()
+    pages = {path.relative_to(site): path.read_text() for path in site.rglob("*.html")}
+    external = re.compile(r'<(?:script|link)\b[^>]*\b(?:src|href)="(?:https?:)?//')  # fonts, scripts, styles
+    assert not [page for page, html in pages.items() if external.search(html)], "a page requests outside the site"
+    assert not [page for page, html in pages.items() if re.search(r"/(?:work|tmp|home|root)/", html)]  # no machine's paths
+    separator = json.loads((site / "search" / "search_index.json").read_text())["config"]["separator"]
+    # Search finds a qualified name by its last part: a query is split as the pages are.
+    assert re.split(separator, "tp.InputError")[1:] == re.split(separator, "InputError")
