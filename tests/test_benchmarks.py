@@ -59,6 +59,7 @@ PRINTS = {
     "benchmark_startup": ["| `import torchphong` / `import torch` |", "imported by `import torchphong` among"],
     "benchmark_textures": ["| this tree |", "three 64x64 textures"],
     "benchmark_throughput": ["| 16x16 | npy | no |", "Where a default job's time goes", "| reading and checking |"],
+    "benchmark_loops": ["| `tp.render`, 80 faces |", "| `tp.relight`, 4 lights |", "default: ready after"],
     "benchmark_antialias": ["| sphere (silhouette) |", "| antialiasing, forward |", "difference per pixel",
                             "| torchphong antialiased ms |"],
 }

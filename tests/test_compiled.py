@@ -390,6 +390,34 @@ def test_a_background_compilation_is_for_the_callers_threads(calls, monkeypatch)
         torch.set_num_threads(before)
 
 
+def test_calls_share_the_cores_with_a_background_compilation(calls, monkeypatch):
+    """While a compilation is under way, calls compute with one torch thread fewer, count
+    their work for the caller's own thread count, and run no compiled code (built for the
+    caller's count, its guards would not hold); after it, the caller's count is back."""
+    before = torch.get_num_threads()
+    monkeypatch.setattr(compiled, "_queue", compiled.queue.Queue())
+    try:
+        torch.set_num_threads(2)
+        key = compiled._kernel_key("k")
+        monkeypatch.setattr(compiled, "_compiled_configurations", {key})
+        with compiled.sharing_cores():  # nothing compiling: nothing changes
+            assert torch.get_num_threads() == 2 and compiled.kernel_compiles("k")
+        compiled._queue.put("a compilation under way")
+        with compiled.sharing_cores():
+            assert torch.get_num_threads() == 1
+            assert compiled._thread_state()[2] == 2 and compiled._kernel_key("k") == key
+            assert not compiled.kernel_compiles("k")
+            with compiled._callers_threads():  # what a compiled call asked for runs with
+                assert torch.get_num_threads() == 2
+            assert torch.get_num_threads() == 1
+        compiled._queue.get()
+        compiled._queue.task_done()  # the compilation done: the caller's count again
+        with compiled.sharing_cores():
+            assert torch.get_num_threads() == 2 and compiled.kernel_compiles("k")
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("layout", ["channels last", "broadcast along a row"])
 def test_a_background_compilation_serves_frames_laid_out_as_its_own_without_recompiling(calls, monkeypatch, layout):
     """Compiled code is specialised to its inputs' layout: the 2 x 2 example a stage is

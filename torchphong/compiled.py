@@ -16,7 +16,9 @@ compiles unless
   ``tp.render``), a configuration of the shading stage that has shaded
   :data:`BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
   have held :data:`BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
-  while the calls go on eagerly, and calls run compiled once it is ready: no call waits for a compiler;
+  while the calls go on eagerly (with one torch thread fewer, :func:`sharing_cores`, so
+  that the compiler has a core), and calls run compiled once it is ready: no call waits
+  for a compiler;
 
 and never when gradients are wanted (a training pipeline compiles its own graph, through
 which torchphong traces: see the training page of the docs), nor with
@@ -51,6 +53,7 @@ from ._tracing import tracing
 from ._checks import InputError
 from ._layout import contiguous_strides
 from ._numerics import gradients_needed
+from ._threads import torch_threads
 from .gbuffer import GBuffer
 
 #: Pixel-lights (``B * H * W * L``) from which a call or job compiles by default: where the
@@ -62,9 +65,9 @@ COMPILE_MIN_WORK = 1 << 28
 #: 512x512 with 4 lights, a second or two of eager work.
 BACKGROUND_MIN_WORK = 1 << 25
 #: Elements that the rasterizer's kernels' inputs have held, over their calls, before they
-#: are compiled in the background (and the shading stages called from then on): about 22
-#: frames of a 20k-face mesh at 512x512, a few seconds of eager work.
-BACKGROUND_MIN_ELEMENTS = 1 << 26
+#: are compiled in the background (and the shading stages called from then on): about 11
+#: frames of a 20k-face mesh at 512x512, a second or two of eager work.
+BACKGROUND_MIN_ELEMENTS = 1 << 25
 #: Distinct configurations compiled per process (dynamo's cache entries for the stage).
 MAX_CONFIGURATIONS = 64
 
@@ -128,8 +131,42 @@ def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
 
 def _thread_state() -> tuple[bool, bool, int]:
     """``(inference mode, grad mode, torch's threads)`` of this thread, as compiled code is
-    specialised to them (inductor's loops are built for a number of threads)."""
-    return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), torch.get_num_threads()
+    specialised to them (inductor's loops are built for a number of threads); the threads
+    the caller set, within :func:`sharing_cores`."""
+    threads = getattr(_sharing, "threads", None) or torch.get_num_threads()
+    return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), threads
+
+
+_sharing = threading.local()
+
+
+def sharing_cores() -> contextlib.AbstractContextManager:
+    """A context within which, while a background compilation runs, this thread computes
+    eagerly with one torch thread fewer, so that the compiler has a core of its own: beside
+    eager frames on every core it takes about twice as long. Compiled code is built for the
+    caller's own thread count, which :func:`_thread_state` still reports, and is not run
+    meanwhile (its guards would not hold) unless asked for, with the caller's threads
+    (:func:`_callers_threads`). Traced, or with nothing compiling, it does nothing."""
+    if tracing() or _queue.unfinished_tasks == 0 or getattr(_sharing, "threads", None):
+        return contextlib.nullcontext()
+    threads = torch.get_num_threads()
+    return contextlib.nullcontext() if threads < 2 else _one_thread_fewer(threads)
+
+
+@contextlib.contextmanager
+def _one_thread_fewer(threads: int) -> Iterator[None]:
+    _sharing.threads = threads
+    try:
+        with torch_threads(threads - 1):
+            yield
+    finally:
+        _sharing.threads = None
+
+
+def _callers_threads() -> contextlib.AbstractContextManager:
+    """A context with the caller's own thread count, where :func:`sharing_cores` lowered it."""
+    threads = getattr(_sharing, "threads", None)
+    return torch_threads(threads) if threads else contextlib.nullcontext()
 
 
 def light_count(stage: torch.nn.Module) -> int:
@@ -302,6 +339,8 @@ def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
     scene: inductor cannot lower some kernels for size 0) and the compiler has not failed."""
     setting = _setting()
     tensors = [arg for arg in args if isinstance(arg, Tensor)]
+    if getattr(_sharing, "threads", None):  # a thread count the compiled code is not built for
+        return False
     return setting != "0" and _compile_failure is None and (
         setting == "1" or _kernel_key(name) in _compiled_configurations) and not gradients_needed(tensors) \
         and all(t.numel() for t in tensors)
@@ -368,13 +407,14 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     if tracing():  # inside a caller's compiled function: its graph takes the stage in
         return stage(gbuffer)
     if compile is None:
-        compile = _want_compiled(stage, gbuffer, work)
+        compile = _want_compiled(stage, gbuffer, work) and not getattr(_sharing, "threads", None)
     if not compile or _compile_failure is not None:  # a compiler that failed is not tried again
         return eager()
     key = configuration(stage, gbuffer)
     _notice("the shading stage for this configuration", key)
     try:
-        result = _shade_compiled(stage, gbuffer)
+        with _callers_threads():
+            result = _shade_compiled(stage, gbuffer)
     except InputError:
         raise
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, once, loudly

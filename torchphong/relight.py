@@ -18,7 +18,7 @@ from ._checks import InputError
 from ._layout import in_memory_order
 from ._numerics import step
 from ._tracing import tracing
-from .compiled import run_stage
+from .compiled import run_stage, sharing_cores
 from .gbuffer import GBuffer
 from .lights import Lights
 from .shading import PhongShading, check_lights_fit
@@ -132,4 +132,5 @@ def relight(
     if tracing():  # inside a user's compiled function: no looks at the data
         return shading(gbuffer)
     shading, gbuffer = specialize(shading, gbuffer)
-    return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))
+    with sharing_cores():
+        return run_stage(shading, gbuffer, compile=compile, eager=lambda: shade_in_tiles(shading, gbuffer, tile_pixels))

@@ -18,7 +18,7 @@ from ._tracing import tracing
 from .alpha import alpha_test
 from .antialias import antialias
 from .camera import Camera
-from .compiled import run_stage
+from .compiled import run_stage, sharing_cores
 from .gbuffer import GBuffer
 from .lights import Lights
 from .materials import MATERIAL_TERMS
@@ -191,7 +191,8 @@ class Renderer(nn.Module):
     def forward(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Tensor:
         """The ``(B, 3, H, W)`` image of ``meshes`` seen by ``camera`` (one per image, or one for all)."""
         camera = camera.for_images(meshes.batch_size)
-        return self.image(self.fragments(meshes, camera, height, width), meshes, camera)
+        with sharing_cores():
+            return self.image(self.fragments(meshes, camera, height, width), meshes, camera)
 
     def with_gbuffer(self, meshes: MeshBatch, camera: Camera, height: int, width: int,
                      fields: Iterable[str] = GBUFFER_FIELDS) -> tuple[Tensor, GBuffer]:

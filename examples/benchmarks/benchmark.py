@@ -82,6 +82,12 @@ RUNS: dict[str, Run] = {
         "`torch.compile(fullgraph=True)`: the first compilation with an empty and a warm inductor cache, graph "
         "breaks, recompilations, and the step's time against eager in the same run, at two sizes.", [],
         ["--sizes", "32", "--views", "2", "--steps", "1"]),
+    "benchmark_loops": Run(
+        "Loops of calls", "`tp.render` (a 20k-face mesh) and `tp.relight` (4 lights) at 512x512 called frame "
+        "after frame by default, as a user's own loop calls them, against eager and `TORCHPHONG_COMPILE=1`: "
+        "when the background compilation makes the calls as fast as compiled ones, and the longest call.",
+        ["--seconds", "60"], ["--seconds", "1", "--baseline", "0.5", "--size", "16", "--subdivisions", "1",
+                              "--no-compile"]),
     "benchmark_host_syncs": Run(
         "Host syncs", "The operations of a render that would make a GPU wait for the host (`nonzero`, `unique`, "
         "`item()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, forward and "
