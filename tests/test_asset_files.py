@@ -610,10 +610,8 @@ def _with_accessor(document, name: str, values: np.ndarray, folder) -> int:
     return len(document["accessors"]) - 1
 
 
-def _gltf_uv(document) -> np.ndarray:
-    """The quad's UVs as glTF stores them (v down), from the OBJ's."""
-    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
-    return np.stack([uv[:, 0], 1 - uv[:, 1]], axis=1)
+#: The quad's UVs as glTF stores them (v down), from the OBJ's.
+QUAD_GLTF_UV = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float64)
 
 
 def test_a_texture_is_sampled_at_the_set_it_names(tmp_path):
@@ -635,7 +633,7 @@ def test_khr_texture_transform_moves_the_uvs_as_the_extension_defines(tmp_path, 
     sx, sy = transform.get("scale", [1, 1])
 
     def baked(document):  # the extension's formula, written out: T * R * S on (u, v, 1)
-        u, v = _gltf_uv(document).T
+        u, v = QUAD_GLTF_UV.T
         su, sv = sx * u, sy * v
         moved = np.stack([np.cos(r) * su + np.sin(r) * sv + ox, -np.sin(r) * su + np.cos(r) * sv + oy], axis=1)
         document["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"] = _with_accessor(
@@ -773,7 +771,18 @@ def test_gradients_flow_through_a_normal_map(tmp_path):
     image = tp.Renderer(lights)(meshes.replace(vertices=vertices), camera, 8, 8)
     (gradient,) = torch.autograd.grad(image.sum(), vertices)
     assert torch.isfinite(gradient).all() and gradient.abs().sum() > 0
+    # The frame and the map's normal, against finite differences (float64).
+    from torchphong.normal_maps import mapped_normals, vertex_tangents
 
+    uv = meshes.uv.detach().double().clone().requires_grad_(True)
+    texels = torch.rand(1, 3, 2, 2, dtype=torch.float64, requires_grad=True)
+
+    def frame(vertices, uv, texels):
+        tangent, bitangent = vertex_tangents(vertices, meshes.faces, uv)
+        pixel = lambda values: values[:2].T.reshape(1, 3, 1, 2).expand(1, 3, 2, 2)  # noqa: E731
+        normal = pixel(meshes.vertex_normals.detach().double() + 0.1 * vertices)
+        return mapped_normals(normal, pixel(tangent), pixel(bitangent), texels, torch.ones(1, 1, 2, 2, dtype=torch.bool))
+    assert torch.autograd.gradcheck(frame, (vertices.detach().clone().requires_grad_(True), uv, texels))
 
 
 # 17. Metallic-roughness as kd, ks and shininess, by the stated approximation.

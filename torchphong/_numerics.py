@@ -172,6 +172,12 @@ def unit_field(field: Tensor) -> Tensor:
     return unit(Vectors.of(field), safe_gradients=gradients_needed([field])).tensor()
 
 
+def unit_rows(rows: Tensor) -> Tensor:
+    """:func:`unit_field` of ``(N, 3)`` rows (vertex normals, tangents): each row a unit
+    vector, zero-length ones 0."""
+    return unit_field(rows.T[None])[0].T
+
+
 def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:
     """``1 - a.b`` for unit vectors, as half the squared chord ``|a - b|^2 / 2``.
 

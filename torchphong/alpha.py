@@ -13,10 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import torch
 from torch import Tensor
 
-from .raster import face_corners
 from .textures import sample_textures
 
 if TYPE_CHECKING:
@@ -60,6 +58,6 @@ def alpha_test(meshes: MeshBatch) -> AlphaTest | None:
     """The alpha test of ``meshes``, or None when none of them is alpha-tested."""
     if CUTOFF not in meshes.materials:
         return None
-    cutoff = face_corners(meshes.materials[CUTOFF][:, 0], meshes.faces)[:, 0].detach()
+    cutoff = meshes.materials[CUTOFF][:, 0].index_select(0, meshes.faces[:, 0]).detach()  # one per mesh
     return AlphaTest(cutoff > 0, cutoff, meshes.materials[ALPHA][:, 0].detach(), meshes.faces,
                      None if meshes.uv is None else meshes.uv.detach(), meshes.textures.get(ALPHA))

@@ -133,11 +133,16 @@ def _thread_state() -> tuple[bool, bool, int]:
     """``(inference mode, grad mode, torch's threads)`` of this thread, as compiled code is
     specialised to them (inductor's loops are built for a number of threads); the threads
     the caller set, within :func:`sharing_cores`."""
-    threads = getattr(_sharing, "threads", None) or torch.get_num_threads()
-    return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), threads
+    return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), _lowered_from() or torch.get_num_threads()
 
 
+#: Per thread, ``threads``: the caller's own count while :func:`sharing_cores` lowers it.
 _sharing = threading.local()
+
+
+def _lowered_from() -> int | None:
+    """The caller's own thread count while :func:`sharing_cores` computes with one fewer, else None."""
+    return getattr(_sharing, "threads", None)
 
 
 def sharing_cores() -> contextlib.AbstractContextManager:
@@ -147,7 +152,7 @@ def sharing_cores() -> contextlib.AbstractContextManager:
     caller's own thread count, which :func:`_thread_state` still reports, and is not run
     meanwhile (its guards would not hold) unless asked for, with the caller's threads
     (:func:`_callers_threads`). Traced, or with nothing compiling, it does nothing."""
-    if tracing() or _queue.unfinished_tasks == 0 or getattr(_sharing, "threads", None):
+    if tracing() or _queue.unfinished_tasks == 0 or _lowered_from():
         return contextlib.nullcontext()
     threads = torch.get_num_threads()
     return contextlib.nullcontext() if threads < 2 else _one_thread_fewer(threads)
@@ -165,7 +170,7 @@ def _one_thread_fewer(threads: int) -> Iterator[None]:
 
 def _callers_threads() -> contextlib.AbstractContextManager:
     """A context with the caller's own thread count, where :func:`sharing_cores` lowered it."""
-    threads = getattr(_sharing, "threads", None)
+    threads = _lowered_from()
     return torch_threads(threads) if threads else contextlib.nullcontext()
 
 
@@ -339,7 +344,7 @@ def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
     scene: inductor cannot lower some kernels for size 0) and the compiler has not failed."""
     setting = _setting()
     tensors = [arg for arg in args if isinstance(arg, Tensor)]
-    if getattr(_sharing, "threads", None):  # a thread count the compiled code is not built for
+    if _lowered_from():  # a thread count the compiled code is not built for
         return False
     return setting != "0" and _compile_failure is None and (
         setting == "1" or _kernel_key(name) in _compiled_configurations) and not gradients_needed(tensors) \
@@ -407,7 +412,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     if tracing():  # inside a caller's compiled function: its graph takes the stage in
         return stage(gbuffer)
     if compile is None:
-        compile = _want_compiled(stage, gbuffer, work) and not getattr(_sharing, "threads", None)
+        compile = _want_compiled(stage, gbuffer, work) and not _lowered_from()
     if not compile or _compile_failure is not None:  # a compiler that failed is not tried again
         return eager()
     key = configuration(stage, gbuffer)

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, shape_text
-from ._numerics import unit_field
+from ._numerics import unit_rows
 from ._pinned import pinned
 from ._tracing import tracing
 from ._weld import weld_within
@@ -54,7 +54,7 @@ def face_normals(vertices: Tensor, faces: Tensor) -> Tensor:
     """Unit geometric normals ``(F, 3)`` (counter-clockwise = front); 0 for degenerate faces."""
     corners = face_corners(vertices, faces)
     cross = torch.linalg.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], dim=-1)
-    return unit_field(cross.T[None])[0].T
+    return unit_rows(cross)
 
 
 def average_vertex_normals(vertices: Tensor, faces: Tensor, welded: Tensor | None = None) -> Tensor:
@@ -72,7 +72,7 @@ def average_vertex_normals(vertices: Tensor, faces: Tensor, welded: Tensor | Non
         welded = weld_within(vertices.detach())
     corners = welded[faces.reshape(-1)]
     summed = vertices.new_zeros(len(vertices), 3).index_add_(0, corners, normals.repeat_interleave(3, dim=0))
-    return unit_field(summed[welded].T[None])[0].T
+    return unit_rows(summed[welded])
 
 
 def vertex_frames(vertices: Tensor, faces: Tensor) -> Tensor:
@@ -91,7 +91,7 @@ def vertex_frames(vertices: Tensor, faces: Tensor) -> Tensor:
     first = torch.where(used, first, torch.zeros_like(first))
     onward = corners[first - first % 3 + (first + 1) % 3] if len(corners) else first
     edge = vertices[onward] - vertices
-    tangent = unit_field((edge - (edge * normal).sum(dim=1, keepdim=True) * normal).T[None])[0].T
+    tangent = unit_rows(edge - (edge * normal).sum(dim=1, keepdim=True) * normal)
     frame = torch.stack([tangent, torch.linalg.cross(normal, tangent, dim=1), normal], dim=1)
     return frame * used[:, None, None]
 
@@ -105,7 +105,7 @@ def carried_normals(normals: Tensor, rest_vertices: Tensor, vertices: Tensor, fa
     rest, now = vertex_frames(rest_vertices, faces), vertex_frames(vertices, faces)
     carried = (now.transpose(1, 2) @ (rest @ normals.unsqueeze(2))).squeeze(2)
     defined = (rest != 0).any(dim=2).all(dim=1) & (now != 0).any(dim=2).all(dim=1)
-    return torch.where(defined[:, None], unit_field(carried.T[None])[0].T, now[:, 2])
+    return torch.where(defined[:, None], unit_rows(carried), now[:, 2])
 
 
 @dataclass(frozen=True)
@@ -194,7 +194,7 @@ class Mesh:
             raise InputError(f"{name}: vertex_normals is 'file' but the mesh file has no vertex normals")
         if vertex_normals != "average" and has_file_normals(mesh):
             normals = np.asarray(mesh.vertex_normals, dtype=np.float64) @ np.linalg.inv(linear)
-            normals_t = unit_field(torch.from_numpy(normals).T[None])[0].T
+            normals_t = unit_rows(torch.from_numpy(normals))
         else:
             normals_t = None  # averaged
         uv = None
@@ -250,27 +250,24 @@ def _load(path: Path, name: str, document: dict[str, Any] | None = None) -> trim
     JSON ``document``)."""
     import trimesh
 
+    source, file_type, edited = path, None, None  # edited: the glTF's coordinates, where trimesh misreads them
     if document is not None:
         coordinates, _ = gltf_uv.material_coordinates(document)
         if gltf_uv.needs_edit(coordinates):
-            stream = gltf_uv.file_with(gltf_uv.edited(document, coordinates), path)
-            with sized_by_torchphong(), decoded_geometry(path, name):
-                loaded = trimesh.load(stream, file_type=path.suffix.lower()[1:], process=False,
-                                      resolver=resolver(path))
-            gltf_uv.apply(loaded, document, coordinates)
-            return loaded
-
-    absolute = None
-    if path.suffix.lower() == ".obj":
+            edited = coordinates
+            source, file_type = gltf_uv.file_with(gltf_uv.edited(document, coordinates), path), path.suffix.lower()[1:]
+    elif path.suffix.lower() == ".obj":
         text = path.read_text(errors="replace")
         check_finite_obj_numbers(text, path, name)
         absolute = absolute_obj_indices(text)
         absolute = triangulated_polygons(text if absolute is None else absolute) or absolute
+        if absolute is not None:
+            source, file_type = trimesh.util.wrap_as_stream(absolute.encode()), "obj"
     with sized_by_torchphong(), decoded_geometry(path, name):
-        if absolute is None:
-            return trimesh.load(path, process=False, resolver=resolver(path))
-        return trimesh.load(trimesh.util.wrap_as_stream(absolute.encode()), file_type="obj", process=False,
-                            resolver=resolver(path))
+        loaded = trimesh.load(source, file_type=file_type, process=False, resolver=resolver(path))
+    if edited is not None:
+        gltf_uv.apply(loaded, document, edited)
+    return loaded
 
 
 def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = None,

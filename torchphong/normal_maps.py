@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._numerics import unit_field
+from ._numerics import unit_field, unit_rows
 from .raster import face_corners
 
 #: The mesh batch's texture key of normal maps (beside the material terms' textures).
@@ -34,8 +34,8 @@ def vertex_tangents(vertices: Tensor, faces: Tensor, uv: Tensor) -> tuple[Tensor
     has_area = det != 0
     inverse = has_area / torch.where(has_area, det, torch.ones_like(det))
     area = torch.linalg.vector_norm(torch.cross(e1, e2, dim=1), dim=1, keepdim=True)
-    per_face = [unit_field(((e1 * d2[:, 1:] - e2 * d1[:, 1:]) * inverse).T[None])[0].T * area,
-                unit_field(((e2 * d1[:, :1] - e1 * d2[:, :1]) * inverse).T[None])[0].T * area]
+    per_face = [unit_rows((e1 * d2[:, 1:] - e2 * d1[:, 1:]) * inverse) * area,
+                unit_rows((e2 * d1[:, :1] - e1 * d2[:, :1]) * inverse) * area]
     corners = faces.reshape(-1)
     return tuple(vertices.new_zeros(vertices.shape).index_add(0, corners, direction[:, None].expand(-1, 3, -1)
                                                               .reshape(-1, 3)) for direction in per_face)

@@ -19,7 +19,7 @@ from .alpha import alpha_test
 from .antialias import antialias
 from .camera import Camera
 from .compiled import run_stage, sharing_cores
-from .gbuffer import GBuffer
+from .gbuffer import MATERIAL_FIELDS, GBuffer
 from .lights import Lights
 from .materials import MATERIAL_TERMS
 from .mesh import MeshBatch, face_normals
@@ -75,7 +75,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         per_vertex["normal"] = meshes.vertex_normals
     if normal_mapped:
         per_vertex["tangent"], per_vertex["bitangent"] = vertex_tangents(meshes.vertices, meshes.faces, meshes.uv)
-    for name in ("ka", "kd", "ks", "shininess", "ke"):
+    for name in MATERIAL_FIELDS:
         if name in fields:
             values = meshes.materials.get(name)
             if values is None and name == "ke":

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from ._checks import InputError, check_choice
 from ._numerics import gradients_needed, is_exporting
 from ._tracing import tracing
-from .gbuffer import GBuffer
+from .gbuffer import MATERIAL_FIELDS, GBuffer
 from .lights import Lights, check_is_lights
 from .materials import MATERIAL_TERMS, PhongMaterial
 from .mesh import MeshBatch, face_normals
@@ -97,8 +97,6 @@ def check_lights_fit(lights: Lights, gbuffer: GBuffer) -> None:
             raise InputError(f"lights.{name} has batch size {value.shape[0]}, the G-buffer {batch}")
 
 
-
-
 def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
                     material_terms: Sequence[str] = MATERIAL_TERMS, shininess_known: bool = False) -> tuple[str, ...]:
     """The G-buffer fields shading under ``lights`` reads: exactly an exported model's inputs.
@@ -146,8 +144,7 @@ def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], 
     read = [getattr(gbuffer, name) for name in required if name != "mask"]
     safe = gradients_needed([*read, *lights.tensors()])
     material = PhongMaterial(
-        **{name: _hit(getattr(gbuffer, name), mask, safe) for name in ("ka", "kd", "ks", "shininess", "ke")
-           if name in required},
+        **{name: _hit(getattr(gbuffer, name), mask, safe) for name in MATERIAL_FIELDS if name in required},
         **({"shininess": shininess} if shininess is not None else {}),
     )
     rgb = phong_illumination(
