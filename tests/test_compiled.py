@@ -12,6 +12,7 @@ import torch
 
 import torchphong as tp
 from torchphong import compiled
+from torchphong._threads import torch_threads
 from torchphong.relight import specialize
 
 LIGHTS = [{"type": "point", "position": [1, 2, 3], "color": 1}, {"type": "directional", "direction": [0, 0, -1],
@@ -275,7 +276,7 @@ def test_one_frame_in_many_chunks_runs_the_row_kernel_as_one_decision(calls, mon
 
 
 def test_a_background_compilation_really_compiles_and_serves_every_size(monkeypatch):
-    """Inductor, in the compiler thread, on a 2 x 2 copy: calls of other sizes and lights then
+    """Inductor, in the compiler thread, on a corner of the frame: calls of other sizes and lights then
     run compiled, within compiled-vs-eager rounding of eager shading; a call in another grad
     mode is another configuration, eager until it has its own compiled code."""
     monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
@@ -299,6 +300,42 @@ def test_a_background_compilation_really_compiles_and_serves_every_size(monkeypa
     with torch.inference_mode():
         key = compiled.configuration(specialize(tp.PhongShading(lights), _gbuffer(8))[0], _gbuffer(8))
         assert key not in compiled._compiled_configurations
+
+
+@pytest.mark.parametrize("batch, height, width", [(1, 512, 512), (3, 40, 700), (1, 60, 50), (2, 1, 3)])
+@pytest.mark.parametrize("threads", [1, 2, 16])
+def test_the_background_example_holds_enough_pixels_for_every_thread(batch, height, width, threads):
+    """compile_example: a top-left corner of every field (the eye whole) with at least
+    PARALLEL_MIN_PIXELS per thread, or the whole frame where it holds fewer, and at least 2 x 2."""
+    frame = tp.GBuffer.cat([tp.sphere_gbuffer(height=height, width=width, dtype=torch.float32)] * batch)
+    with torch_threads(threads):
+        example = compiled.compile_example(frame)
+    _, _, rows, columns = example.mask.shape
+    assert (rows, columns) == (min(height, max(rows, 2)), min(width, max(columns, 2)))
+    assert batch * rows * columns >= min(compiled.PARALLEL_MIN_PIXELS * threads, batch * height * width)
+    for name, value in example.fields().items():
+        whole = getattr(frame, name)
+        expected = whole if name == "eye" else whole[:, :, :rows, :columns]
+        torch.testing.assert_close(value, expected, rtol=0, atol=0)
+        assert value.is_contiguous()
+
+
+def test_loops_compiled_on_the_background_example_are_parallel():
+    """inductor builds a loop serial for every size when its example holds too few elements
+    per thread: on the example, a pixel loop is built for torch's threads (on a 2 x 2 corner it
+    would not be)."""
+    import torch._inductor.config
+    from torch._inductor.utils import run_and_get_code
+
+    frame = tp.sphere_gbuffer(height=256, width=256, dtype=torch.float32)
+    doubled = torch.compile(lambda mask: mask * 2, dynamic=True)
+    with torch_threads(2), torch.no_grad(), torch._inductor.config.patch(fx_graph_cache=False):  # its own code
+        example = compiled.compile_example(frame).mask
+        _, (code,) = run_and_get_code(doubled, example)
+        torch._dynamo.reset()
+        _, (corner_code,) = run_and_get_code(doubled, frame.mask[:, :, :2, :2].contiguous())
+    assert "omp parallel" in code
+    assert "omp parallel" not in corner_code
 
 
 def test_a_process_that_exits_while_compiling_ends_cleanly(tmp_path):
@@ -388,6 +425,33 @@ def test_a_background_compilation_is_for_the_callers_threads(calls, monkeypatch)
         assert ran == [1, 2] and compiled.kernel_compiles("k")
     finally:
         torch.set_num_threads(before)
+
+
+def test_a_compilation_keeps_its_threads_while_the_caller_changes_its_own(monkeypatch):
+    """A compiler thread's count is its own even where the caller sets another before the
+    compiler first asks (torch sets a thread's count, on its first use, to the count last set
+    anywhere): else compiled code and its guards are built for the caller's lowered count, and
+    the caller's first compiled call compiles again, in the caller's thread."""
+    asked, changed, seen = threading.Event(), threading.Event(), []
+
+    def compile_once():
+        asked.set()
+        changed.wait()
+        seen.append(torch.get_num_threads())
+
+    monkeypatch.setattr(compiled, "_queue", compiled.queue.Queue())
+    monkeypatch.setattr(compiled, "_compiled_configurations", set())
+    compiled._queue.put("the job")  # _compile_one marks it done
+    compiler = threading.Thread(target=compiled._compile_one, args=(("test",), "a test", compile_once,
+                                                                    (False, False, 2)))
+    with torch_threads(2):
+        compiler.start()
+        asked.wait()
+        with torch_threads(1):
+            changed.set()
+            compiler.join()
+    assert seen == [2]
+    assert ("test",) in compiled._compiled_configurations
 
 
 def test_calls_share_the_cores_with_a_background_compilation(calls, monkeypatch):

@@ -38,6 +38,7 @@ import atexit
 import contextlib
 import ctypes
 import functools
+import math
 import os
 import queue
 import sys
@@ -68,6 +69,9 @@ BACKGROUND_MIN_WORK = 1 << 25
 #: are compiled in the background (and the shading stages called from then on): about 11
 #: frames of a 20k-face mesh at 512x512, a second or two of eager work.
 BACKGROUND_MIN_ELEMENTS = 1 << 25
+#: Pixels per thread from which inductor builds a loop parallel: twice its
+#: ``cpp.min_chunk_size`` of 4096 elements, with room for loops over fewer than every pixel.
+PARALLEL_MIN_PIXELS = 2 * 4096
 #: Distinct configurations compiled per process (dynamo's cache entries for the stage).
 MAX_CONFIGURATIONS = 64
 
@@ -201,17 +205,25 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
         return work >= COMPILE_MIN_WORK
     _seen[key] = _seen.get(key, 0) + gbuffer.mask.numel() * max(1, light_count(stage))
     if _seen[key] >= BACKGROUND_MIN_WORK or _seen.get(_KERNELS, 0) >= BACKGROUND_MIN_ELEMENTS:  # a render's: with its kernels
-        example = small_example(gbuffer)
+        example = compile_example(gbuffer)
         in_background(key, "the shading stage for this configuration", lambda: _shade_compiled(stage, example))
     return False
 
 
-def small_example(gbuffer: GBuffer) -> GBuffer:
-    """A copy of at most 2 x 2 pixels of ``gbuffer`` (each field's top-left corner, laid out
-    as every compiled call's fields are: :func:`dense`), to compile on without holding its
-    pixels: compiled shapes are dynamic, and 2 is the smallest size that torch.compile does
-    not specialise."""
-    return gbuffer.replace(**{name: _dense_copy(value if name == "eye" else value[:, :, :2, :2])
+def compile_example(gbuffer: GBuffer) -> GBuffer:
+    """A copy of the top-left corner of ``gbuffer``'s fields, to compile on without holding
+    its pixels (laid out as every compiled call's fields are: :func:`dense`). Compiled
+    shapes are dynamic, but inductor builds its loops for the example's sizes: a loop over
+    fewer than :data:`PARALLEL_MIN_PIXELS` per thread is built serial, and stays serial
+    for every size; so the corner holds enough pixels for every thread (all of them in a
+    smaller frame, as a call compiled on the frame itself would), and at least 2 x 2
+    (1 is the size torch.compile specialises)."""
+    batch, _, height, width = gbuffer.mask.shape
+    pixels = PARALLEL_MIN_PIXELS * (_lowered_from() or torch.get_num_threads())
+    rows = min(height, max(2, math.isqrt(-(-pixels // batch) - 1) + 1))  # about square: a ceiling's root
+    columns = min(width, max(2, -(-pixels // (batch * rows))))
+    rows = min(height, max(2, -(-pixels // (batch * columns))))  # more rows where the frame is narrow
+    return gbuffer.replace(**{name: _dense_copy(value if name == "eye" else value[:, :, :rows, :columns])
                               for name, value in gbuffer.fields().items()})
 
 
@@ -278,7 +290,11 @@ def _compile_one(key: tuple, what: str, compile_once: Callable[[], object], stat
     inference, grad, threads = state
     try:
         if _compile_failure is None and not _closing:
-            torch.set_num_threads(threads)  # this thread's own setting (OpenMP's is per thread)
+            # This thread's own count (OpenMP's is per thread). torch sets a thread's count, on its
+            # first use, to the count last set in any thread (a caller's, lowered by sharing_cores,
+            # say): that happens first, so that ours holds.
+            torch.get_num_threads()
+            torch.set_num_threads(threads)
             with torch.inference_mode(inference), torch.set_grad_enabled(grad), _short_gil_turns(), \
                     _tracing_in_this_thread():
                 compile_once()
@@ -432,5 +448,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
 def _shade_compiled(stage: torch.nn.Module, gbuffer: GBuffer) -> Tensor:
     import torch._dynamo  # only here: compiling is what needs it
 
-    with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS):
+    # A shared shininess is a float that the compiled code specialises to (its exact fast
+    # paths); specialised from the start, it costs no second trace.
+    with torch._dynamo.config.patch(cache_size_limit=MAX_CONFIGURATIONS, specialize_float=True):
         return _compiled_shade(stage, dense(gbuffer))
