@@ -5,8 +5,9 @@ once the calls have done enough work) against eager and ``TORCHPHONG_COMPILE=1``
     python examples/benchmarks/benchmark_loops.py [--seconds 60] [--size 512] [--subdivisions 5]
 
 Each loop runs in fresh processes, in this order: ``TORCHPHONG_COMPILE=1`` (its first call
-compiles; then ``--baseline`` seconds of calls), the default for ``--seconds``, and
-``TORCHPHONG_COMPILE=0`` for ``--baseline`` seconds. inductor's cache is the machine's own,
+compiles; then ``--baseline`` seconds of calls), the default for ``--seconds``,
+``TORCHPHONG_COMPILE=0`` for ``--baseline`` seconds, and ``TORCHPHONG_COMPILE=1`` again
+(the compiled time is the median of both runs' calls after their first). inductor's cache is the machine's own,
 as a user's later sessions find it (the compiled process has just filled it). The render
 loop draws an icosphere of ``--subdivisions`` (20,480 faces at 5) at ``--size`` squared,
 Phong, one point light; the relight loop shades a sphere's G-buffer of that size under 4
@@ -103,6 +104,8 @@ def main(argv: list[str] | None = None) -> None:
         compiled_calls = None if args.no_compile else run(loop, "1", args.baseline, args.size, args.subdivisions)
         default = run(loop, None, args.seconds, args.size, args.subdivisions)
         eager = median([d for _, d in run(loop, "0", args.baseline, args.size, args.subdivisions)])
+        if compiled_calls is not None:  # again after the default run: a shared machine's speed drifts
+            compiled_calls += run(loop, "1", args.baseline, args.size, args.subdivisions)[1:]
         compiled = eager if compiled_calls is None else median([d for _, d in compiled_calls[1:]])
         ready = ready_after(default, compiled, args.seconds)
         after = [d for t, d in default if ready is not None and t >= ready]
