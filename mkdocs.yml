@@ -55,6 +55,8 @@ plugins:
             show_root_heading: true
             members_order: source
             heading_level: 2
+            # [`Name`][] links to the object Name means where the docstring is (its module, its imports).
+            scoped_crossrefs: true
 
 nav:
   - Getting started: index.md

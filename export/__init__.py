@@ -1,10 +1,10 @@
-"""torchphong.export: the ONNX model of the shading stage (docs/onnx.md).
+"""torchphong.export: the ONNX model of the shading stage ([docs/onnx.md](onnx.md)).
 
 Shipped as ``torchphong.export`` (see ``package-dir`` in pyproject.toml).
 
-- :mod:`torchphong.export.shading_model`: :class:`ShadingModel`, the shading stage over
+- `torchphong.export.shading_model`: [`ShadingModel`][export.ShadingModel], the shading stage over
   plain tensors (static or dynamic lights).
-- :mod:`torchphong.export.export_shading`: :func:`export_shading` (pinned exporter and
+- `torchphong.export.export_shading`: `export_shading` (pinned exporter and
   opset, dynamic batch/height/width, metadata) and the onnxruntime check.
 """
 

@@ -2,7 +2,7 @@
 
 The exporter and opset are pinned: ``torch.onnx.export(..., dynamo=True)`` (the
 torch.export-based exporter, the default and the maintained one in torch 2.13; the
-TorchScript exporter is deprecated) at opset :data:`OPSET`, the newest opset that
+TorchScript exporter is deprecated) at opset [`OPSET`][], the newest opset that
 onnxruntime 1.17 and later run completely. Batch, height and width are dynamic.
 """
 
@@ -35,13 +35,13 @@ CHECK_TOLERANCE = 1e-4
 
 
 def _model_lights(lights: Lights) -> Lights:
-    """``lights`` as constants of a model (a copy, :meth:`~torchphong.lights.Lights.fixed`:
+    """``lights`` as constants of a model (a copy, [`fixed`][torchphong.lights.Lights.fixed]:
     no zero attenuation terms in the graph), in float32 when float32 holds their positions
     exactly.
 
     The model's maths runs in float32, which every light field is cast to where it is used,
     except that float64 positions add a low-order term per light to each offset (see
-    :func:`torchphong.lights.offset_to`). A scene's usual positions (``[1, 2, 3]``,
+    `torchphong.lights.offset_to`). A scene's usual positions (``[1, 2, 3]``,
     ``-4.5``) have none, and then the graph need not add zeros.
     """
     positions = [group.position for group in (lights.point, lights.spot) if group is not None]
@@ -103,7 +103,7 @@ def _metadata(scene: Scene, model: ShadingModel, dtype: torch.dtype) -> dict[str
 def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: bool = False,
                    dtype: torch.dtype = torch.float32) -> ShadingModel:
     """Write the ONNX model of ``scene``'s shading stage to ``path`` (atomically); return the
-    exported :class:`ShadingModel`.
+    exported [`ShadingModel`][export.shading_model.ShadingModel].
 
     ``dtype`` float16 gives a model with float16 G-buffer inputs and output (its
     arithmetic runs in float32, as the PyTorch stage's does); lights inputs stay float32.

@@ -1,7 +1,8 @@
 """The exportable shading stage: plain tensors in (named as the G-buffer), ``rgb`` out.
 
-:class:`ShadingModel` wraps a scene's :class:`~torchphong.shading.PhongShading` so that
-``torch.onnx.export`` sees one tensor argument per input the scene needs (docs/onnx.md), in the order of :attr:`ShadingModel.input_names`. With ``dynamic_lights`` the light
+[`ShadingModel`][] wraps a scene's [`PhongShading`][torchphong.shading.PhongShading] so that
+``torch.onnx.export`` sees one tensor argument per input the scene needs ([docs/onnx.md](onnx.md)), in the
+order of `ShadingModel.input_names`. With ``dynamic_lights`` the light
 fields become inputs too (``KIND_FIELD``, ``B x L x 3`` or ``B x L``), so one model relights
 with any lights of the same kinds and counts.
 """
@@ -47,7 +48,7 @@ class ShadingModel(nn.Module):
     """``forward(*inputs) -> rgb``: a scene's shading stage over plain tensors.
 
     Args:
-        shading: the scene's :class:`~torchphong.shading.PhongShading`.
+        shading: the scene's [`PhongShading`][torchphong.shading.PhongShading].
         dynamic_lights: take the light fields as inputs (after the G-buffer inputs).
     """
 

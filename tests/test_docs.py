@@ -13,6 +13,7 @@ import os
 import re
 import subprocess
 import sys
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,6 +128,25 @@ def test_the_site_builds_strictly(tmp_path):
     external = re.compile(r'<(?:script|link)\b[^>]*\b(?:src|href)="(?:https?:)?//')  # fonts, scripts, styles
     assert not [page for page, html in pages.items() if external.search(html)], "a page requests outside the site"
     assert not [page for page, html in pages.items() if re.search(r"/(?:work|tmp|home|root)/", html)]  # no machine's paths
+    text = {page: re.sub(r"<[^>]+>", "", html) for page, html in pages.items()}  # what a reader sees
+    raw_roles = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj|math):(?=\S)")
+    assert not [page for page, words in text.items() if raw_roles.search(words)], "a Sphinx role shown as written"
+    unresolved = re.compile(r"\]\[(?:[A-Za-z_][\w.]*)?\]")  # a cross-reference that found no object
+    assert not [(page, m.group(0)) for page, words in text.items() for m in unresolved.finditer(words)]
+    assert pages[Path("api/index.html")].count('class="doc doc-heading"') > 100  # the API page was rendered
+    assert pages[Path("api/index.html")].count('class="autorefs autorefs-internal"') >= 50  # and links
+    api_text = text[Path("api/index.html")]
+    assert len(re.findall(r"docs/[\w-]+\.md", api_text)) == pages[Path("api/index.html")].count(">docs/")  # links
+    primary = [line.split()[0] for line in _inventory(site / "objects.inv") if line.split()[2] == "1"]
+    for name in tp.__all__:  # each public name has one entry: its own, not its module's
+        entries = [entry for entry in primary if entry.split(".")[-1] == name and entry.count(".") <= 2]
+        assert len(entries) == 1, (name, entries)
     separator = json.loads((site / "search" / "search_index.json").read_text())["config"]["separator"]
     # Search finds a qualified name by its last part: a query is split as the pages are.
     assert re.split(separator, "tp.InputError")[1:] == re.split(separator, "InputError")
+
+
+def _inventory(path: Path) -> list[str]:
+    """The object lines of a Sphinx inventory (``objects.inv``): ``name domain:role priority uri name``."""
+    header_and_body = path.read_bytes().split(b"\n", 4)
+    return zlib.decompress(header_and_body[4]).decode().splitlines()

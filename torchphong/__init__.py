@@ -1,11 +1,14 @@
 """torchphong: classic lighting (ambient, point, spot and distant lights, the Phong reflection
 model) as batched, differentiable, exportable PyTorch modules over G-buffers.
 
-The stable entry points are :func:`load_scene`, :func:`render`, :func:`load_gbuffer`,
-:func:`load_lights` and :func:`relight` (docs/api.md); meshes from Python are
-:func:`load_mesh` (or :class:`MeshBatch`), :class:`Camera` and :class:`Renderer`; the building blocks are the
-light groups, :class:`PhongMaterial`, :func:`phong_illumination` (the one lighting
-formula), the rasterizer (:mod:`torchphong.raster`) and the three shading modes.
+The stable entry points are [`load_scene`][torchphong.load_scene],
+[`render`][torchphong.render.render], [`load_gbuffer`][torchphong.load_gbuffer],
+[`load_lights`][] and [`relight`][torchphong.relight.relight] ([docs/api.md](api.md)); meshes from Python are
+[`load_mesh`][torchphong.load_mesh] (or [`MeshBatch`][torchphong.MeshBatch]),
+[`Camera`][torchphong.Camera] and [`Renderer`][torchphong.Renderer]; the building blocks are the
+light groups, [`PhongMaterial`][torchphong.PhongMaterial],
+[`phong_illumination`][torchphong.phong_illumination] (the one lighting
+formula), the rasterizer ([`torchphong.raster`][torchphong.raster]) and the three shading modes.
 """
 
 from ._checks import InputError

@@ -9,7 +9,7 @@ frees (at most 32 MiB on 64-bit). A process that has never freed a block that la
 takes it again, page by page, in the next: about 1,100 page faults per 128x128 frame of
 a 1.3k-face sphere, ~1 ms of its ~8 ms (measured).
 
-:func:`settle_malloc_thresholds` frees one block of nearly that maximum once per process,
+`settle_malloc_thresholds` frees one block of nearly that maximum once per process,
 which moves glibc's thresholds where any process that has freed a large tensor already
 has them: blocks up to 32 MiB come from the heap, and up to 64 MiB freed at its top is
 kept for reuse. It sets no option (glibc's adaptive rule stays on) and touches no page
@@ -37,7 +37,7 @@ def _is_glibc() -> bool:
 
 @functools.cache
 def settle_malloc_thresholds() -> bool:
-    """Once per process, on glibc: ``malloc`` and ``free`` one :data:`PRIMING_BYTES` block
+    """Once per process, on glibc: ``malloc`` and ``free`` one `PRIMING_BYTES` block
     (see the module docstring). Returns whether it did."""
     if not _is_glibc():
         return False

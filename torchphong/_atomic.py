@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ._checks import InputError
 
-#: Marks the temporary files; :func:`remove_stale_partials` looks for it.
+#: Marks the temporary files; `remove_stale_partials` looks for it.
 PARTIAL = ".partial"
 
 

@@ -1,4 +1,4 @@
-"""The one validation style of torchphong: raise :class:`InputError` naming what is wrong."""
+"""The one validation style of torchphong: raise [`InputError`][] naming what is wrong."""
 
 from __future__ import annotations
 

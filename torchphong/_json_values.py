@@ -89,7 +89,7 @@ def vector3(value: Any, where: str, *, minimum: float | None = None, nonzero: bo
 
 
 def rgb(value: Any, where: str) -> list[float]:
-    """A non-negative RGB triple of at most :data:`LARGEST_INTENSITY`; a single number stands
+    """A non-negative RGB triple of at most `LARGEST_INTENSITY`; a single number stands
     for all three channels."""
     if isinstance(value, list):
         return vector3(value, where, minimum=0.0, largest=LARGEST_INTENSITY)

@@ -4,7 +4,7 @@ A field read from a G-buffer file is a view of the file's ``H x W x C`` arrays, 
 H, W)`` with channels last in memory. Elementwise work follows any layout at full speed,
 but a reduction over all elements of a permuted view steps through memory out of order
 (about 4x slower for three channels). And compiled code is specialised to its inputs'
-strides (see :func:`torchphong.compiled.dense`).
+strides (see `torchphong.compiled.dense`).
 """
 
 from __future__ import annotations

@@ -56,7 +56,7 @@ def step(x: Tensor) -> Tensor:
     An arithmetic mask, ``ceil(clamp(x * 2^k, 0, 1))``: ``2^k``, the largest finite power of
     two, lifts even the smallest subnormal above 0, and ``ceil`` takes it to 1. Three
     elementwise passes, where a comparison and a conversion cost ~2x more in eager mode
-    (boolean tensors are not vectorised, see :func:`gradients_needed`). In an exported graph
+    (boolean tensors are not vectorised, see `gradients_needed`). In an exported graph
     it is the comparison and a ``Cast``: two passes, which onnxruntime runs in ~0.6x the
     time of the three (and ``Sign`` costs it ~8x a ``Mul``). Multiply only finite values by
     it (``inf * 0`` is NaN).
@@ -100,8 +100,8 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     ``F.normalize`` would give ~1e12 gradients and ``v / v.norm()`` NaN.
 
     Args:
-        v: vectors at points, :math:`(B, 3, *S)` as :class:`~torchphong.vectors.Vectors`.
-        safe_gradients: False for the fast form (see :func:`gradients_needed`): the squared
+        v: vectors at points, `(B, 3, *S)` as [`Vectors`][torchphong.vectors.Vectors].
+        safe_gradients: False for the fast form (see `gradients_needed`): the squared
             length is clamped at ``finfo.tiny`` instead, so a zero vector still gives exact
             zeros (a vector shorter than ``sqrt(tiny)`` is not exactly zeroed).
 
@@ -110,7 +110,7 @@ def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors
     ``Rsqrt``: it was ``Sqrt`` and ``Reciprocal``).
 
     Returns:
-        ``(unit, length, length_sq)``: vectors and :math:`(B, 1, *S)`, :math:`(B, 1, *S)`.
+        ``(unit, length, length_sq)``: vectors and `(B, 1, *S)`, `(B, 1, *S)`.
 
     Examples:
         >>> u, d, d2 = unit_and_length(Vectors.of(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]]).T[None]))
@@ -141,7 +141,7 @@ def unit_direction(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
     underflows (below ~1.1e-19), and both forms agree on every non-zero vector; zero vectors
     map to 0. For normals read from files, which may have any length.
 
-    Exported graphs leave the scaling out (:func:`unit` alone): in onnxruntime its nine
+    Exported graphs leave the scaling out (`unit` alone): in onnxruntime its nine
     passes cost ~9 % of a 4-light frame, for normals between 1.1e-19 and 1.8e19 long only.
     """
     if is_exporting():
@@ -159,7 +159,7 @@ def unit_direction(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
 
 
 def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
-    """Unit vectors, zero-length vectors mapped to 0 (see :func:`unit_and_length`; the fast
+    """Unit vectors, zero-length vectors mapped to 0 (see `unit_and_length`; the fast
     form computes no length beside them)."""
     if not safe_gradients:
         return _over_clamped_length(v, v.dot(v))[0]
@@ -168,12 +168,12 @@ def unit(v: Vectors, *, safe_gradients: bool = True) -> Vectors:
 
 def unit_field(field: Tensor) -> Tensor:
     """Unit vectors along dim 1 of a ``(B, 3, *S)`` tensor, zero-length ones mapped to 0
-    (in the fast form when ``field`` needs no gradient, see :func:`gradients_needed`)."""
+    (in the fast form when ``field`` needs no gradient, see `gradients_needed`)."""
     return unit(Vectors.of(field), safe_gradients=gradients_needed([field])).tensor()
 
 
 def unit_rows(rows: Tensor) -> Tensor:
-    """:func:`unit_field` of ``(N, 3)`` rows (vertex normals, tangents): each row a unit
+    """`unit_field` of ``(N, 3)`` rows (vertex normals, tangents): each row a unit
     vector, zero-length ones 0."""
     return unit_field(rows.T[None])[0].T
 
@@ -187,14 +187,14 @@ def one_minus_cosine(a: Vectors, b: Vectors) -> Tensor:
     ``sqrt(2 alpha) * 1e-7``.
 
     Returns:
-        :math:`(B, 1, *S)`, in [0, 2].
+        `(B, 1, *S)`, in [0, 2].
     """
     chord = a - b
     return 0.5 * chord.dot(chord)
 
 
 #: Powers up to this many times the square root of the smallest normal number are 0 (see
-#: :func:`exp_of_log_power`): a margin for ``exp``'s rounding at that bound.
+#: `exp_of_log_power`): a margin for ``exp``'s rounding at that bound.
 SUBNORMAL_MARGIN = 1.0 + 2.0**-6
 
 
@@ -226,15 +226,15 @@ def power_of_cosine(one_minus_cos: Tensor, exponent: Tensor | float, *, safe_gra
     the largest finite one). For ``cos <= 0`` the result is 0, or 1 for a zero exponent.
 
     Args:
-        one_minus_cos: ``1 - cos`` (see :func:`one_minus_cosine`), any shape.
+        one_minus_cos: ``1 - cos`` (see `one_minus_cosine`), any shape.
         exponent: broadcastable to it, ``>= 0`` (a tensor or a number).
-        safe_gradients: False for the fast form (see :func:`gradients_needed`): ``log1p``
+        safe_gradients: False for the fast form (see `gradients_needed`): ``log1p``
             of ``-1`` is let through, its ``-inf`` clamped to the dtype's lowest finite
             value so that ``0^0`` is ``exp(0 * lowest) = 1``, without a select (which
             costs an exported graph nine nodes and eager mode several passes).
 
     Either way a power below the square root of the dtype's smallest normal number is 0,
-    so that none is ever subnormal (:func:`exp_of_log_power`).
+    so that none is ever subnormal (`exp_of_log_power`).
 
     Examples:
         >>> power_of_cosine(torch.tensor([1.0, 1.0, 0.5, 0.0]), torch.tensor([0.0, 2.0, 2.0, 1e6])).tolist()

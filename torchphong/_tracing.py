@@ -13,7 +13,7 @@ import threading
 import torch
 
 #: The thread id of torchphong's background compilation while one runs (set by
-#: :mod:`torchphong.compiled`), else None.
+#: `torchphong.compiled`), else None.
 background_compiler: int | None = None
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-#: An odd 64-bit multiplier (the golden ratio's, as a signed int64) for :func:`row_keys`.
+#: An odd 64-bit multiplier (the golden ratio's, as a signed int64) for `row_keys`.
 _MIX = -7046029254386353131
 
 
@@ -26,7 +26,7 @@ def row_keys(points: Tensor) -> Tensor:
 
 def weld(points: Tensor) -> Tensor:
     """``(N,)`` for each row of ``points`` ``(N, C)``, the index of the first row equal to it:
-    rows hashed to one integer (:func:`row_keys`; ``torch.unique`` of rows is slow), the hash
+    rows hashed to one integer (`row_keys`; ``torch.unique`` of rows is slow), the hash
     checked, and rows compared in full where two distinct rows share one."""
     first = _first_of_each(torch.unique(row_keys(points), return_inverse=True)[1])
     if bool((points == points[first]).all()):
@@ -43,7 +43,7 @@ def _first_of_each(ids: Tensor) -> Tensor:
 
 
 def weld_within(points: Tensor, groups: Tensor | None = None) -> Tensor:
-    """:func:`weld` of ``points`` ``(N, C)``, rows of different ``groups`` ``(N,)`` (images,
+    """`weld` of ``points`` ``(N, C)``, rows of different ``groups`` ``(N,)`` (images,
     say) never joined."""
     if groups is None or not len(points):
         return weld(points)

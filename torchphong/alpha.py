@@ -26,7 +26,7 @@ ALPHA, CUTOFF = "alpha", "alpha_cutoff"
 
 @dataclass(frozen=True)
 class AlphaTest:
-    """The alpha test of a mesh batch's faces (a :class:`~torchphong.raster.Discard`).
+    """The alpha test of a mesh batch's faces (a `Discard`).
 
     Attributes:
         tested: ``(F,)`` boolean, the faces of alpha-tested materials.

@@ -7,11 +7,11 @@ Hard rasterization gives every pixel one triangle, so coverage has no gradient. 
 at every pair of neighbouring pixels (horizontal and vertical) that show different
 triangles, the segment between their centres is followed from the nearer one's triangle
 (the other may be background) through the triangles it crosses (at most
-:data:`MAX_STEPS`) to the first *silhouette* edge (an edge with no neighbour across it
+`MAX_STEPS`) to the first *silhouette* edge (an edge with no neighbour across it
 in the same mesh, or a neighbour facing the other way on screen); a pair whose segment
 crosses none is left alone (two triangles of one surface, say). At the crossing, ``t``
 of the way from one centre to the other (in ``[0, 1]`` up to the rasterizer's snapping:
-:data:`END_SLACK`), the pixel on the far side of
+`END_SLACK`), the pixel on the far side of
 the midpoint takes a share ``|t - 1/2|`` of the other's colour. Each edge is antialiased
 across the axis it is closer to perpendicular to: a steep edge by horizontal pairs, a
 flat one by vertical pairs. The edge's position, a function of its corners' screen
@@ -40,7 +40,7 @@ _EDGES = tuple(((i + 1) % 3, (i + 2) % 3) for i in range(3))
 
 def screen_corners(clip: Tensor, faces: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
     """Each face's corners in pixel coordinates, as the rasterizer places them
-    (:func:`~torchphong.raster.pixel_coordinates`): ``x, y`` ``(F, 3)``, and ``(F,)``
+    (`pixel_coordinates`): ``x, y`` ``(F, 3)``, and ``(F,)``
     whether every corner is in front of the eye (``w > 0``)."""
     corners = face_corners(clip, faces)  # (F, 3, 4)
     w = corners[..., 3]
@@ -74,7 +74,7 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     """``(F, 3)``: the face across edge ``e`` of each face where exactly one other face shares
     it, corners welded so that split vertices still meet; -1 for a boundary edge, or one
     that more than two faces share. ``welded`` ``(V,)`` is each vertex's representative (a
-    mesh's own topology, :attr:`~torchphong.mesh.MeshBatch.welded`); without it, vertices
+    mesh's own topology, `welded`); without it, vertices
     are welded by clip position.
 
     It is worked out once for the last ``faces`` (and ``welded``) seen, compared by value so
@@ -106,15 +106,15 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     return neighbour
 
 
-#: :func:`edge_neighbours`' last answer: a copy of the ``faces`` it is for, each vertex's
+#: `edge_neighbours`' last answer: a copy of the ``faces`` it is for, each vertex's
 #: welded representative (``weld``) and the neighbours.
 _NEIGHBOURS: dict = {}
 
 
 def silhouettes(neighbour: Tensor, winding: Tensor) -> Tensor:
     """``(F, 3)`` bool: whether edge ``e`` of each face is a silhouette on screen: it has no
-    single neighbour (:func:`edge_neighbours`), or the neighbour is wound the other way
-    (``winding``: :func:`facing`)."""
+    single neighbour (`edge_neighbours`), or the neighbour is wound the other way
+    (``winding``: `facing`)."""
     return (neighbour < 0) | (winding[neighbour.clamp(min=0)] != winding[:, None])
 
 
@@ -130,7 +130,7 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
 
     Args:
-        planes: ``(F, 3, 3)`` edge planes (:func:`edge_planes`).
+        planes: ``(F, 3, 3)`` edge planes (`edge_planes`).
         onward: ``(F * 3,)`` the face across each edge ``3 * face + edge`` that the walk goes on
             to; -1 for a silhouette edge, -2 where the walk stops (a face behind the eye).
         triangle: ``(K,)`` the face each segment starts in.
@@ -192,12 +192,12 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, 
 
     Args:
         image: ``(B, C, H, W)``, the hard image of ``fragments`` (any shading: your own too).
-        fragments: the rasterization of ``faces`` (:func:`~torchphong.raster.rasterize`).
+        fragments: the rasterization of ``faces`` ([`rasterize`][torchphong.raster.rasterize]).
         clip: ``(V, 4)`` clip coordinates of the vertices, as rasterized; gradients reach
             whatever they were computed from (vertex positions, camera matrices).
         faces: ``(F, 3)`` int64 vertex indices, as rasterized.
         welded: ``(V,)`` each vertex's representative, whose faces meet across their edges
-            (:attr:`~torchphong.mesh.MeshBatch.welded`); None welds by clip position.
+            (`welded`); None welds by clip position.
 
     Returns:
         ``(B, C, H, W)``, differentiable with respect to ``image`` and ``clip``.
@@ -228,21 +228,21 @@ def outline_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     """The pixel pairs whose segment crosses an outline, and the edge it crosses, without
     gradient: ``(front, other, crossed)`` ``(K,)`` each, the flat pixel indices of each
     pair's nearer and other pixel, and the edge ``3 * face + edge`` it is antialiased
-    across (:func:`_listed_crossings`' arguments)."""
+    across (`_listed_crossings`' arguments)."""
     return _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)[1:]
 
 
 def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
                       neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`outline_crossings`, and first each pair's index among every pair (the ``B * H *
+    """`outline_crossings`, and first each pair's index among every pair (the ``B * H *
     (W - 1)`` horizontal ones, then the vertical ones): ``(pair, front, other, crossed)``.
 
     Args:
         face_id, depth: the fragments' ``(B, 1, H, W)``.
-        planes: ``(F, 3, 3)`` the faces' edge planes (:func:`edge_planes`); x, y: ``(F, 3)``
+        planes: ``(F, 3, 3)`` the faces' edge planes (`edge_planes`); x, y: ``(F, 3)``
             their corners on the screen; in_front: ``(F,)`` whether each is in front of the
-            eye (:func:`screen_corners`); neighbour: ``(F, 3)`` (:func:`edge_neighbours`);
-            winding: ``(F,)`` (:func:`facing`).
+            eye (`screen_corners`); neighbour: ``(F, 3)`` (`edge_neighbours`);
+            winding: ``(F,)`` (`facing`).
     """
     silhouette = silhouettes(neighbour, winding)
     batch, _, height, width = face_id.shape
@@ -295,8 +295,8 @@ def _blend(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed:
 
 def _crossing_shares(image: Tensor, planes: Tensor, front: Tensor, other: Tensor,
                      crossed: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """What :func:`_blend` computes per pair before it adds: ``(ends, at_a, at_b, ratio,
-    share, difference)``, the segments (:func:`_ends`, ``(K, 3, 2)``), the plane of the edge
+    """What `_blend` computes per pair before it adds: ``(ends, at_a, at_b, ratio,
+    share, difference)``, the segments (`_ends`, ``(K, 3, 2)``), the plane of the edge
     each crosses at its two ends and where along the segment it crosses (``(K,)`` each), the
     share ``(K, 1)`` (> 0: the edge lies in the other pixel's half) and the colour difference
     ``(K, C)`` of the front and other pixels."""
@@ -324,7 +324,7 @@ def _added_at_pixels(flat: Tensor, pixel: Tensor, values: Tensor) -> Tensor:
 
 def _every_pair(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
                 neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`outline_crossings` at every pixel pair, ``P = B * H * (W - 1) + B * (H - 1) *
+    """`outline_crossings` at every pixel pair, ``P = B * H * (W - 1) + B * (H - 1) *
     W`` of them (the operator ``torchphong::outline_crossings``): ``(P,)`` each, ``crossed``
     -1 (and pixel 0 twice) where a pair crosses no outline."""
     pair, *crossing = _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
@@ -347,7 +347,7 @@ def _every_pair_shapes(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor
 
 
 def _blend_every_pair(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed: Tensor) -> Tensor:
-    """:func:`_blend` of the pairs among ``front, other, crossed`` ``(P,)`` that cross an edge
+    """`_blend` of the pairs among ``front, other, crossed`` ``(P,)`` that cross an edge
     (``crossed`` -1 for the others): the operator ``torchphong::blend_outlines``."""
     return _blend(image, planes, *_crossing_pairs(front, other, crossed))
 
@@ -360,9 +360,9 @@ def _crossing_pairs(front: Tensor, other: Tensor, crossed: Tensor) -> tuple[Tens
 
 def _blend_gradients(grad: Tensor, image: Tensor, planes: Tensor, front: Tensor, other: Tensor,
                      crossed: Tensor) -> tuple[Tensor, Tensor]:
-    """The gradients of :func:`_blend_every_pair` with respect to ``image`` and ``planes``,
+    """The gradients of `_blend_every_pair` with respect to ``image`` and ``planes``,
     given ``grad`` ``(B, C, H, W)`` of its output (the operator
-    ``torchphong::blend_outlines_backward``): the chain rule through :func:`_blend`, step by
+    ``torchphong::blend_outlines_backward``): the chain rule through `_blend`, step by
     step backwards, as autograd takes it eagerly."""
     front, other, crossed = _crossing_pairs(front, other, crossed)
     ends, at_a, at_b, ratio, share, difference = _crossing_shares(image, planes, front, other, crossed)
@@ -394,7 +394,7 @@ def _neighbour_shapes(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Ten
 
 
 def _neighbours_copied(clip: Tensor, faces: Tensor, welded: Tensor | None) -> Tensor:
-    """:func:`edge_neighbours`, a copy (an operator's output is its own)."""
+    """`edge_neighbours`, a copy (an operator's output is its own)."""
     return edge_neighbours(clip, faces, welded).clone()
 
 

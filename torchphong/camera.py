@@ -1,4 +1,4 @@
-"""Pinhole cameras (docs/concepts.md).
+"""Pinhole cameras ([docs/concepts.md](concepts.md)).
 
 Frames: ``world`` is right-handed; ``view`` is the camera's frame, OpenGL style: the camera
 sits at the origin looking down ``-z``, ``+y`` up, ``+x`` right. Matrices are named
@@ -163,7 +163,7 @@ class Camera:
         projection: str = "perspective",
         ortho_height: float = 2.0,
     ) -> Camera:
-        """Cameras from the scene file's camera keys (docs/concepts.md): one (``B = 1``) for
+        """Cameras from the scene file's camera keys ([docs/concepts.md](concepts.md)): one (``B = 1``) for
         an ``eye`` ``(3,)``, or ``N`` for eyes ``(N, 3)``; ``target`` and ``up`` are ``(3,)``
         or ``(N, 3)`` too, and ``fov_y`` (degrees) a number or ``(N,)``, all broadcast
         together. ``aspect`` is width / height (1, a square image, by default, as in

@@ -7,29 +7,29 @@ compiles unless
 
 - you ask: ``TORCHPHONG_COMPILE=1`` (every stage and kernel, from the first call), or
   ``compile=True`` (``tp.relight``); or
-- a job is big enough to pay it back: at least :data:`COMPILE_MIN_WORK` pixel-lights
+- a job is big enough to pay it back: at least `COMPILE_MIN_WORK` pixel-lights
   (``B * H * W * L``) over the whole job, where the caller says how much is coming
   (``torchphong relight`` does) — about 250 frames of 512x512 with 4 lights; the job's
   first frame then waits for the compilation, and every frame of it is compiled, so its
   outputs are the same bytes however it is split or resumed; or
 - calls keep coming: in a loop of calls that say nothing of what is coming (``tp.relight``,
   ``tp.render``), a configuration of the shading stage that has shaded
-  :data:`BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
-  have held :data:`BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
-  while the calls go on eagerly (with one torch thread fewer, :func:`sharing_cores`, so
+  `BACKGROUND_MIN_WORK` pixel-lights, or the rasterizer's kernels once their inputs
+  have held `BACKGROUND_MIN_ELEMENTS` in all, is compiled in a background thread
+  while the calls go on eagerly (with one torch thread fewer, `sharing_cores`, so
   that the compiler has a core), and calls run compiled once it is ready: no call waits
   for a compiler;
 
 and never when gradients are wanted (a training pipeline compiles its own graph, through
 which torchphong traces: see the training page of the docs), nor with
 ``TORCHPHONG_COMPILE=0``. A configuration compiled once stays compiled for the process.
-Each first compilation says so, once, with a :class:`CompileNotice` warning, before it
+Each first compilation says so, once, with a [`CompileNotice`][] warning, before it
 starts. A compiler that fails (no C++ compiler, say) warns once and everything runs
 eagerly from then on. Compiled code is shared by every stage of the same configuration
 (light kinds and counts, convention, fields read, dtype, device, and the calling thread's
 grad mode and torch thread count, which compiled code is built for): light *values* are
 inputs, so new lights or variants recompile nothing, and shapes are dynamic. Compiled and
-eager shading agree to rounding (docs/numerics.md); the rasterizer's kernels agree bitwise.
+eager shading agree to rounding ([docs/numerics.md](numerics.md)); the rasterizer's kernels agree bitwise.
 """
 
 from __future__ import annotations
@@ -79,9 +79,9 @@ _compiled_configurations: set[tuple] = set()
 _announced: set[tuple] = set()
 _compile_failure: str | None = None
 #: Work seen per configuration of the shading stage (pixel-lights) and by the rasterizer's
-#: kernels together (their inputs' elements, under :data:`_KERNELS`), towards a background compilation.
+#: kernels together (their inputs' elements, under `_KERNELS`), towards a background compilation.
 _seen: dict[tuple, int] = {}
-#: The key under which :data:`_seen` counts every kernel's calls.
+#: The key under which `_seen` counts every kernel's calls.
 _KERNELS = ("kernels",)
 #: The background compilations asked for, by configuration or kernel: what each compiles.
 _background: dict[tuple, str] = {}
@@ -124,7 +124,7 @@ _compiled_shade = compile_lazily(_shade, fullgraph=True, dynamic=True)
 def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
     """What compiled code depends on (not the values): the stage's settings and light
     structure, the G-buffer's fields, dtypes and devices, and the calling thread's state
-    (compiled code is specialised to them; every compiled call's fields are :func:`dense`)."""
+    (compiled code is specialised to them; every compiled call's fields are `dense`)."""
     lights = tuple((name, tuple(buffer is None for buffer in group._buffers.values()), group.count)
                    for name, group in stage.lights.named_children())
     fields = tuple((name, value.dtype, value.device.type) for name, value in vars(gbuffer).items()
@@ -136,16 +136,16 @@ def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
 def _thread_state() -> tuple[bool, bool, int]:
     """``(inference mode, grad mode, torch's threads)`` of this thread, as compiled code is
     specialised to them (inductor's loops are built for a number of threads); the threads
-    the caller set, within :func:`sharing_cores`."""
+    the caller set, within `sharing_cores`."""
     return torch.is_inference_mode_enabled(), torch.is_grad_enabled(), _lowered_from() or torch.get_num_threads()
 
 
-#: Per thread, ``threads``: the caller's own count while :func:`sharing_cores` lowers it.
+#: Per thread, ``threads``: the caller's own count while `sharing_cores` lowers it.
 _sharing = threading.local()
 
 
 def _lowered_from() -> int | None:
-    """The caller's own thread count while :func:`sharing_cores` computes with one fewer, else None."""
+    """The caller's own thread count while `sharing_cores` computes with one fewer, else None."""
     return getattr(_sharing, "threads", None)
 
 
@@ -153,9 +153,9 @@ def sharing_cores() -> contextlib.AbstractContextManager:
     """A context within which, while a background compilation runs, this thread computes
     eagerly with one torch thread fewer, so that the compiler has a core of its own: beside
     eager frames on every core it takes about twice as long. Compiled code is built for the
-    caller's own thread count, which :func:`_thread_state` still reports, and is not run
+    caller's own thread count, which `_thread_state` still reports, and is not run
     meanwhile (its guards would not hold) unless asked for, with the caller's threads
-    (:func:`_callers_threads`). Traced, or with nothing compiling, it does nothing."""
+    (`_callers_threads`). Traced, or with nothing compiling, it does nothing."""
     if tracing() or _queue.unfinished_tasks == 0 or _lowered_from():
         return contextlib.nullcontext()
     threads = torch.get_num_threads()
@@ -173,7 +173,7 @@ def _one_thread_fewer(threads: int) -> Iterator[None]:
 
 
 def _callers_threads() -> contextlib.AbstractContextManager:
-    """A context with the caller's own thread count, where :func:`sharing_cores` lowered it."""
+    """A context with the caller's own thread count, where `sharing_cores` lowered it."""
     threads = _lowered_from()
     return torch_threads(threads) if threads else contextlib.nullcontext()
 
@@ -212,9 +212,9 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
 
 def compile_example(gbuffer: GBuffer) -> GBuffer:
     """A copy of the top-left corner of ``gbuffer``'s fields, to compile on without holding
-    its pixels (laid out as every compiled call's fields are: :func:`dense`). Compiled
+    its pixels (laid out as every compiled call's fields are: `dense`). Compiled
     shapes are dynamic, but inductor builds its loops for the example's sizes: a loop over
-    fewer than :data:`PARALLEL_MIN_PIXELS` per thread is built serial, and stays serial
+    fewer than `PARALLEL_MIN_PIXELS` per thread is built serial, and stays serial
     for every size; so the corner holds enough pixels for every thread (all of them in a
     smaller frame, as a call compiled on the frame itself would), and at least 2 x 2
     (1 is the size torch.compile specialises)."""
@@ -268,7 +268,7 @@ class _Abandoned(BaseException):
 def _finish_at_exit() -> None:
     """At exit: the queued compilations are dropped, and the one under way is given up where
     it next runs Python (a compiler left running as the interpreter ends aborts the process,
-    and a program should not wait for a compilation it will never use): :class:`_Abandoned`
+    and a program should not wait for a compilation it will never use): `_Abandoned`
     is raised in the compiler thread until it ends."""
     global _closing
     _closing = True
@@ -326,7 +326,7 @@ COMPILING_SWITCH_INTERVAL = 1e-4
 @contextlib.contextmanager
 def _short_gil_turns() -> Iterator[None]:
     """Within (a background compilation: one at a time, in the compiler thread), threads take
-    the interpreter lock in turns of :data:`COMPILING_SWITCH_INTERVAL`."""
+    the interpreter lock in turns of `COMPILING_SWITCH_INTERVAL`."""
     interval = sys.getswitchinterval()
     sys.setswitchinterval(COMPILING_SWITCH_INTERVAL)
     try:
@@ -337,7 +337,7 @@ def _short_gil_turns() -> Iterator[None]:
 
 @contextlib.contextmanager
 def _tracing_in_this_thread() -> Iterator[None]:
-    """Within, torch's compiling flag counts for this thread only (:mod:`torchphong._tracing`)."""
+    """Within, torch's compiling flag counts for this thread only (`torchphong._tracing`)."""
     _tracing.background_compiler = threading.get_ident()
     try:
         yield
@@ -354,7 +354,7 @@ def _failed(what: str, error: Exception) -> None:
 
 
 def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
-    """Whether :func:`run_kernel` runs kernel ``name`` compiled for this call: with
+    """Whether `run_kernel` runs kernel ``name`` compiled for this call: with
     ``TORCHPHONG_COMPILE=1``, or once its background compilation is ready (not with
     ``TORCHPHONG_COMPILE=0``), when none of ``args`` needs gradients or is empty (an empty
     scene: inductor cannot lower some kernels for size 0) and the compiler has not failed."""
@@ -369,7 +369,7 @@ def kernel_compiles(name: str, *, args: tuple = ()) -> bool:
 
 def count_kernel_call(name: str, compiled: Callable, args: tuple) -> None:
     """One eager call of kernel ``name``, towards compiling the renderer's kernels in the
-    background: once all of them together have been given :data:`BACKGROUND_MIN_ELEMENTS`,
+    background: once all of them together have been given `BACKGROUND_MIN_ELEMENTS`,
     each is compiled (``compiled(*args)``, queued in the order they are called) from its next
     call on, so a frame's kernels are ready about together. Not with ``TORCHPHONG_COMPILE=0``,
     nor for calls that need gradients (which do not count)."""
@@ -403,7 +403,7 @@ def run_compiled(name: str, eager: Callable, compiled: Callable, *args):
 
 def run_kernel(name: str, eager: Callable, compiled: Callable, *args):
     """``eager(*args)``, or ``compiled(*args)`` (the same values, under ``torch.compile``,
-    dynamic shapes, without gradients) where :func:`kernel_compiles`: a part of the
+    dynamic shapes, without gradients) where `kernel_compiles`: a part of the
     rasterizer, say. Traced (a caller's ``torch.compile``), the function ``compiled`` was
     made from: the caller's graph takes it in."""
     if tracing():
@@ -419,7 +419,7 @@ def run_stage(stage: torch.nn.Module, gbuffer: GBuffer, *, eager: Callable[[], T
     """``stage(gbuffer)``, compiled or by calling ``eager()`` (the same result).
 
     Args:
-        stage: a shading module taking a :class:`GBuffer`.
+        stage: a shading module taking a [`GBuffer`][torchphong.gbuffer.GBuffer].
         eager: how to run it eagerly (for example in tiles).
         compile: True or False to choose; None for the default policy (module docstring).
         work: the pixel-lights this stage will shade in all (a job's total), for the

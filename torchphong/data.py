@@ -1,8 +1,8 @@
 """DataLoader-ready G-buffers: a Dataset over frames on disk, and batching.
 
-``torch.utils.data.default_collate`` batches :class:`~torchphong.gbuffer.GBuffer` and
-:class:`~torchphong.lights.Lights` items (this module registers them with it), so a
-``DataLoader`` over :class:`GBufferDataset`, or over a user's own dataset of G-buffers and
+``torch.utils.data.default_collate`` batches [`GBuffer`][] and
+[`Lights`][torchphong.lights.Lights] items (this module registers them with it), so a
+``DataLoader`` over [`GBufferDataset`][], or over a user's own dataset of G-buffers and
 lights, needs no ``collate_fn``: a batch of ``N`` items is one ``GBuffer`` of ``B = N``
 frames and one ``Lights`` whose element ``b`` lights frame ``b``.
 """
@@ -38,8 +38,9 @@ default_collate_fn_map[Lights] = _collate_lights
 
 
 def collate(batch: Sequence[Any]) -> Any:
-    """``torch.utils.data.default_collate``, which batches G-buffers (:meth:`GBuffer.cat`) and
-    lights (:meth:`Lights.cat`) like tensors, inside tuples, lists and dicts too.
+    """``torch.utils.data.default_collate``, which batches G-buffers
+    ([`GBuffer.cat`][torchphong.gbuffer.GBuffer.cat]) and
+    lights ([`Lights.cat`][torchphong.lights.Lights.cat]) like tensors, inside tuples, lists and dicts too.
 
     Examples:
         >>> from torchphong import load_lights, sphere_gbuffer
@@ -58,12 +59,12 @@ class GBufferDataset(Dataset):
 
     Args:
         sources: files, or folders whose ``.npz`` and ``.exr`` files are taken in name order.
-        lights: None (items are G-buffers); one :class:`~torchphong.lights.Lights` for every
-            frame; or :class:`~torchphong.random_lights.RandomLights`, whose ``count``
+        lights: None (items are G-buffers); one [`Lights`][torchphong.lights.Lights] for every
+            frame; or [`RandomLights`][torchphong.random_lights.RandomLights], whose ``count``
             variants per frame make ``count`` items of it. Variant ``k`` of frame
             ``name.npz`` is the one ``torchphong relight --random-lights`` draws for it
             with the same seed.
-        mapping: the channel mapping of EXR files (see :mod:`torchphong.exr_gbuffer`).
+        mapping: the channel mapping of EXR files (see `torchphong.exr_gbuffer`).
         dtype: cast the G-buffers' floating fields to it (None keeps float32, as stored).
 
     Items are ``GBuffer`` (fields ``(1, C, H, W)``) or ``(GBuffer, Lights)``; batch them

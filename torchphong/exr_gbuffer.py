@@ -3,12 +3,12 @@
 A frame's passes are found by name. Each channel name splits at its last dot into a layer
 and a component (``ViewLayer.Normal.X`` -> layer ``ViewLayer.Normal``, component ``X``);
 a pass is the layer's last segment, compared without case (``Normal``). Defaults
-(:data:`DEFAULT_PASSES`) cover Blender (``Position``, ``Normal``, ``DiffCol``,
+(`DEFAULT_PASSES`) cover Blender (``Position``, ``Normal``, ``DiffCol``,
 ``GlossCol``, ``Depth``), Arnold (``P``, ``N``, ``diffuse_albedo``, ``Z``), V-Ray
 (``VRayWorldPositions``, ``VRayNormals``, ``VRayDiffuseFilter``) and plain names
 (``position``, ``normal``, ``albedo``, ``mask``; ``Emit``, ``emission`` or
 ``VRaySelfIllumination`` as the emission ``ke``). A mapping file names channels exactly
-where the defaults do not fit, and says what the defaults cannot know (:class:`ChannelMapping`)::
+where the defaults do not fit, and says what the defaults cannot know (`ChannelMapping`)::
 
     {"channels": {"position": ["P.X", "P.Y", "P.Z"], "kd": ["albedo.R", "albedo.G", "albedo.B"],
                   "mask": "A"},
@@ -18,7 +18,7 @@ where the defaults do not fit, and says what the defaults cannot know (:class:`C
      "normal_encoding": "signed"}
 
 - ``position`` and ``normal`` are required; ``ka``/``kd``/``ks``/``shininess`` default as in
-  an ``.npz`` (docs/gbuffer-file.md); ``ke`` and ``depth`` are read when present.
+  an ``.npz`` ([docs/gbuffer-file.md](gbuffer-file.md)); ``ke`` and ``depth`` are read when present.
 - ``mask``: a ``mask``/``alpha`` pass, else the ``A`` of the colour layer (``A``,
   ``Combined.A``, ``RGBA.A``), else the pixels with a non-zero normal; a pixel is covered
   where it is above ``mask_threshold`` (default 0.5).
@@ -93,7 +93,7 @@ def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
 
 
 def parse_mapping(document: Any, where: str = "mapping") -> ChannelMapping:
-    """A :class:`ChannelMapping` from a parsed mapping JSON, every error naming the key."""
+    """A `ChannelMapping` from a parsed mapping JSON, every error naming the key."""
     check_object(document, where, allowed=_MAPPING_KEYS)
     channels = {}
     for name, value in check_object(document.get("channels", {}), f"{where}.channels",
@@ -265,11 +265,11 @@ def inspect_exr(path: str | os.PathLike, mapping: ChannelMapping | None = None) 
 
 def load_exr_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None, *,
                      fields: Collection[str] | None = None):
-    """Read an EXR G-buffer as a :class:`~torchphong.gbuffer.GBuffer` of ``(1, C, H, W)`` float32
+    """Read an EXR G-buffer as a [`GBuffer`][torchphong.gbuffer.GBuffer] of ``(1, C, H, W)`` float32
     fields (world space; material maps defaulting as for an ``.npz``), worked in float32.
 
     Args:
-        fields: the fields to read, as :func:`~torchphong.gbuffer.load_gbuffer` takes them
+        fields: the fields to read, as [`load_gbuffer`][torchphong.gbuffer.load_gbuffer] takes them
             (``mask`` and ``eye`` always); None reads every field.
     """
     from .gbuffer import CHANNELS, MATERIAL_DEFAULTS, GBuffer, check_frame_values

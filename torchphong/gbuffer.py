@@ -1,7 +1,7 @@
 """The G-buffer: per-pixel surface samples, the contract between rasterizer and shading.
 
 In Python every image-like field is ``B x C x H x W`` (PyTorch/kornia); on disk a file
-holds one frame as ``H x W x C`` arrays (docs/gbuffer-file.md). A field that was not
+holds one frame as ``H x W x C`` arrays ([docs/gbuffer-file.md](gbuffer-file.md)). A field that was not
 produced (or is not needed) is None.
 """
 
@@ -58,7 +58,8 @@ MATERIAL_FIELDS = ("ka", "kd", "ks", "shininess", "ke")
 
 
 def check_gbuffer_shapes(gbuffer: GBuffer) -> None:
-    """An :class:`InputError` naming the field of ``gbuffer`` that is not a tensor of the
+    """An [`InputError`][torchphong._checks.InputError] naming the field of ``gbuffer`` that is not
+    a tensor of the
     shape its name asks for, channels first (``(B, C, H, W)``, material maps ``C`` = 3 or
     1; ``eye`` ``(B, 3)``, ``B`` or 1), or not of the others' ``B``, ``H`` and ``W``, or
     the wrong kind (``face_id`` integer, the others floating; ``mask`` may be boolean)."""
@@ -158,7 +159,7 @@ class GBuffer:
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None, *,
            non_blocking: bool = False) -> GBuffer:
         """Move to ``device`` and cast floating fields to ``dtype`` (``face_id`` stays int64);
-        ``non_blocking`` as for :meth:`torch.Tensor.to` (asynchronous from pinned memory).
+        ``non_blocking`` as for `torch.Tensor.to` (asynchronous from pinned memory).
 
         Casting to a narrower dtype saturates instead of overflowing: float16 cannot hold a
         shininess of 1e5, which becomes 65504 rather than inf.
@@ -184,7 +185,7 @@ class GBuffer:
         so the spec is a list in field order, not a ``GBuffer``.
 
         The example G-buffer must be at least 2 along each dynamic axis (torch.export
-        specialises sizes 0 and 1): :meth:`cat` two frames for a dynamic batch.
+        specialises sizes 0 and 1): [`cat`][torchphong.gbuffer.GBuffer.cat] two frames for a dynamic batch.
 
         Examples:
             >>> from torchphong import PhongShading, load_lights, sphere_gbuffer
@@ -272,7 +273,7 @@ def _array_headers(path: Path) -> dict[str, _NpyMember]:
 
 
 def _read_arrays(path: Path, members: dict[str, _NpyMember]) -> dict[str, np.ndarray]:
-    """The arrays ``members`` (checked by :func:`inspect_gbuffer`) of the ``.npz`` at ``path``,
+    """The arrays ``members`` (checked by `inspect_gbuffer`) of the ``.npz`` at ``path``,
     by name, in native byte order, each a view of memory of its own."""
     with zipfile.ZipFile(path) as archive, open(path, "rb", buffering=0) as raw:
         return {name: _npy_array(_member_bytes(archive, raw, member.info), member) for name, member in members.items()}
@@ -317,7 +318,7 @@ def _npy_array(data: bytearray, member: _NpyMember) -> np.ndarray:
 
 
 def _existing(path: str | os.PathLike) -> Path:
-    """``path``, or an :class:`InputError` when no file is there."""
+    """``path``, or an [`InputError`][torchphong._checks.InputError] when no file is there."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: G-buffer file does not exist")
@@ -327,7 +328,7 @@ def _existing(path: str | os.PathLike) -> Path:
 def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None) -> tuple[int, int]:
     """Check a G-buffer file's arrays without loading them; return its ``(height, width)``.
 
-    An ``.exr`` is checked against its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
+    An ``.exr`` is checked against its channel ``mapping`` (see `torchphong.exr_gbuffer`).
 
     Raises:
         InputError: naming the file and the missing or malformed array.
@@ -339,7 +340,7 @@ def inspect_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = No
 
 
 def _inspect_npz(path: Path) -> tuple[tuple[int, int], dict[str, _NpyMember]]:
-    """:func:`inspect_gbuffer` of an ``.npz``: its ``(height, width)``, and its arrays' headers."""
+    """`inspect_gbuffer` of an ``.npz``: its ``(height, width)``, and its arrays' headers."""
     try:
         headers = _array_headers(path)
     except (OSError, zipfile.BadZipFile, ValueError, EOFError, zlib.error) as error:
@@ -400,17 +401,17 @@ def check_frame_values(gbuffer: GBuffer, path: str | os.PathLike) -> GBuffer:
 
 def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None, *,
                  fields: Collection[str] | None = None) -> GBuffer:
-    """Read a G-buffer ``.npz`` (docs/gbuffer-file.md) as ``(1, C, H, W)`` tensors: views of
+    """Read a G-buffer ``.npz`` ([docs/gbuffer-file.md](gbuffer-file.md)) as ``(1, C, H, W)`` tensors: views of
     the file's ``H x W x C`` arrays, so channels last in memory (no copy but the read).
 
     Unknown arrays are ignored. Missing material maps take the scene defaults
     (``ka = 0``, ``kd = 1``, ``ks = 0``, ``shininess = 1``), and a frame without ``ke``
     emits no light; ``position``, ``normal``, ``mask`` and ``eye`` are required. A multi-channel ``.exr`` as other renderers write
-    it is read through its channel ``mapping`` (see :mod:`torchphong.exr_gbuffer`).
+    it is read through its channel ``mapping`` (see `torchphong.exr_gbuffer`).
 
     Args:
         fields: the fields to read (``mask`` and ``eye`` always are), for example a shading
-            stage's :attr:`~torchphong.shading.PhongShading.requires`; the others are None.
+            stage's [`requires`][torchphong.shading.PhongShading.requires]; the others are None.
             None reads every field.
 
     Raises:

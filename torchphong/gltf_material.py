@@ -1,7 +1,7 @@
-"""A glTF material as the Phong model's terms (docs/rendering.md has the table).
+"""A glTF material as the Phong model's terms ([docs/rendering.md](rendering.md) has the table).
 
 - ``baseColorFactor`` x ``COLOR_0`` x ``baseColorTexture`` is the base colour (its alpha,
-  for ``alphaMode: "MASK"``, is alpha-tested at ``alphaCutoff``: :mod:`torchphong.alpha`); the
+  for ``alphaMode: "MASK"``, is alpha-tested at ``alphaCutoff``: `torchphong.alpha`); the
   ``occlusionTexture`` a factor on the ambient term (``ka``'s texture); the
   ``normalTexture`` a normal map; ``emissiveFactor`` x ``emissiveTexture`` the emission
   ``ke``.
@@ -57,7 +57,7 @@ def states_metallic_roughness(material: Any) -> bool:
 
 def gltf_material(material: Any, where: str, textures: TextureCache,
                   metallic_roughness: str = "approximate") -> tuple[dict, dict]:
-    """``(values, textures)`` of a trimesh ``PBRMaterial``, as :func:`~torchphong.textures.file_material`
+    """``(values, textures)`` of a trimesh ``PBRMaterial``, as `file_material`
     gives them."""
     values, maps = {}, {}
     base = [1.0, 1.0, 1.0]

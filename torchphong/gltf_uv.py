@@ -8,7 +8,7 @@ applied to that material's meshes' UVs and the names are put back. A mesh has on
 UVs: its base colour texture's coordinates (else its emissive, normal or occlusion
 texture's, in that order) are used, and a
 texture of the same material that asks for others is said in a notice
-(:mod:`torchphong.unread`).
+(`torchphong.unread`).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def coordinates_of(info: dict[str, Any]) -> TextureCoordinates:
 
 
 def _references(material: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
-    """The sampled texture references of a glTF material, by name, in :data:`SAMPLED` order."""
+    """The sampled texture references of a glTF material, by name, in `SAMPLED` order."""
     found = []
     for parent, key in SAMPLED:
         holder = material.get(parent) if parent else material
@@ -68,7 +68,7 @@ def _references(material: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
 
 
 def material_coordinates(document: dict[str, Any]) -> tuple[list[TextureCoordinates], list[str]]:
-    """Each material's :class:`TextureCoordinates` (set 0, untransformed, when it has no
+    """Each material's `TextureCoordinates` (set 0, untransformed, when it has no
     texture), and what its other textures ask for that is not used."""
     chosen, unused = [], []
     materials = document.get("materials")
@@ -95,7 +95,7 @@ def needs_edit(coordinates: list[TextureCoordinates]) -> bool:
 
 
 def edited(document: dict[str, Any], coordinates: list[TextureCoordinates]) -> dict[str, Any]:
-    """``document`` with each material named by its index (:data:`_TAG`) and each primitive of
+    """``document`` with each material named by its index (`_TAG`) and each primitive of
     a material sampled at set 1 given its ``TEXCOORD_1`` as ``TEXCOORD_0``."""
     document = copy.deepcopy(document)
     for index, material in enumerate(document["materials"]):
@@ -124,7 +124,7 @@ def file_with(document: dict[str, Any], path: Path) -> io.BytesIO:
 
 
 def apply(loaded: Any, document: dict[str, Any], coordinates: list[TextureCoordinates]) -> None:
-    """Transform the UVs of every mesh of ``loaded`` (read from :func:`edited`) by its
+    """Transform the UVs of every mesh of ``loaded`` (read from `edited`) by its
     material's transform, and give each material its name in ``document`` back."""
     import trimesh
 

@@ -3,7 +3,7 @@
 On a GPU, an operation whose output size or value the host must know before it can go on
 (``nonzero``, ``unique``, ``Tensor.item()``, ``bool(tensor)``, boolean indexing, ...)
 stops the host until the device has caught up, and breaks a ``torch.compile`` graph.
-:class:`HostSyncs` counts them as they are dispatched, on any device, so the count of a
+[`HostSyncs`][] counts them as they are dispatched, on any device, so the count of a
 CPU run is what a GPU run would wait for.
 
 Examples:
@@ -40,7 +40,7 @@ def _boolean_indices(args: tuple) -> bool:
 
 class HostSyncs(TorchDispatchMode):
     """Within, counts every dispatched operation that would synchronise a GPU with the host
-    (:data:`SYNCING_OPS`, boolean indexing, and ``repeat_interleave`` of a tensor of repeats
+    (`SYNCING_OPS`, boolean indexing, and ``repeat_interleave`` of a tensor of repeats
     without ``output_size``).
 
     Attributes:

@@ -1,6 +1,6 @@
 """Writing images: ``.npy`` (float32 linear), ``.png`` (8-bit sRGB), ``.exr`` (linear half).
 
-Every writer is atomic (see :mod:`torchphong._atomic`). Arrays on disk are ``H x W x C``.
+Every writer is atomic (see `torchphong._atomic`). Arrays on disk are ``H x W x C``.
 """
 
 from __future__ import annotations

@@ -2,14 +2,15 @@
 
 A group holds ``L`` lights of one kind for each of ``B`` batch elements (``B = 1``
 broadcasts over the batch), so each sample can have its own lights and a scene mixes any
-kinds and counts through :class:`Lights`. Fields are buffers; :meth:`LightGroup.learn`
+kinds and counts through [`Lights`][]. Fields are buffers; `LightGroup.learn`
 turns chosen ones into ``nn.Parameter`` s. An intensity that a group does not have is
 ``None``, and the reflection model then does no work for it (no zero tensors).
 
-Every emitting group answers one question, :meth:`incident`: for light ``k`` and points
+Every emitting group answers one question,
+`incident`: for light ``k`` and points
 ``(B, 3, *S)``, the unit direction *towards* the light and the scalar ``att * spot`` factor
 (``None`` for directional lights, which have neither). Vectors at points are
-:class:`~torchphong.vectors.Vectors` (see there for why).
+[`Vectors`][torchphong.vectors.Vectors] (see there for why).
 """
 
 from __future__ import annotations
@@ -39,13 +40,13 @@ def per_point(values: Tensor, like: Tensor | Vectors) -> Tensor:
 
 
 def vector_per_point(values: Tensor, like: Tensor | Vectors) -> Vectors:
-    """``(B, 3)`` -> :class:`~torchphong.vectors.Vectors` that broadcast over ``like``'s points
+    """``(B, 3)`` -> [`Vectors`][torchphong.vectors.Vectors] that broadcast over ``like``'s points
     (sliced per component, which an exported graph folds into constants for static lights)."""
     return Vectors(*(per_point(values[:, i : i + 1], like) for i in range(3)))
 
 
 def offset_to(position: Tensor, points: Vectors) -> Vectors:
-    """``position - points``: from each point to a position :math:`(B, 3)`, in ``points``' dtype.
+    """``position - points``: from each point to a position `(B, 3)`, in ``points``' dtype.
 
     When ``position`` is more precise than the points (float64 lights, float32 G-buffer),
     it is split into ``hi + lo`` in the points' dtype and the offset taken as
@@ -54,11 +55,11 @@ def offset_to(position: Tensor, points: Vectors) -> Vectors:
     float32 light position alone would be off by ~10 %.
 
     Args:
-        position: :math:`(B, 3)`.
-        points: :math:`(B, 3, *S)`.
+        position: `(B, 3)`.
+        points: `(B, 3, *S)`.
 
     Returns:
-        :math:`(B, 3, *S)`.
+        `(B, 3, *S)`.
     """
     high = position.to(points.dtype)
     offset = vector_per_point(high, points) - points
@@ -75,15 +76,16 @@ def attenuation(distance: Tensor, distance_sq: Tensor, coefficients: Tensor, *,
     the surface (``d = 0``) under the inverse-square law gives a huge but finite factor.
 
     Args:
-        distance: ``d``, shape :math:`(B, 1, *S)`.
+        distance: ``d``, shape `(B, 1, *S)`.
         distance_sq: ``d^2``, same shape (passed in because the caller has it already).
-        coefficients: ``[a, b, c]``, shape :math:`(B, 3)`.
+        coefficients: ``[a, b, c]``, shape `(B, 3)`.
         known: the same coefficients as numbers, when they are fixed (see
-            :meth:`Lights.fixed`): a term with a zero coefficient is then not computed, nor
+            [`Lights.fixed`][torchphong.lights.Lights.fixed]): a term with a zero coefficient is
+            then not computed, nor
             a product by 1, nor the clamp when ``a`` alone keeps the denominator above it,
             and with ``b = c = 0`` the factor is one number. The sum is taken in the same
             order, so the values are the same.
-        safe_gradients: False for the fast form (see :func:`~torchphong._numerics.gradients_needed`);
+        safe_gradients: False for the fast form (see `gradients_needed`);
             True keeps the gradient finite down to the smallest denominators.
 
     Examples:
@@ -120,14 +122,14 @@ def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff:
     """The lecture's spotlight cone: ``max(-l . s, 0)^e`` within the cutoff angle, else 0.
 
     Args:
-        to_light: unit vectors ``l`` from the points to the light, :math:`(B, 3, *S)`.
+        to_light: unit vectors ``l`` from the points to the light, `(B, 3, *S)`.
         axis: the unit spot axis ``s``, broadcastable to ``to_light``.
-        exponent: ``e >= 0``, broadcastable to :math:`(B, 1, *S)` (``0^0 = 1``).
+        exponent: ``e >= 0``, broadcastable to `(B, 1, *S)` (``0^0 = 1``).
         cos_cutoff: cosine of the cutoff angle, broadcastable likewise.
-        safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
+        safe_gradients: see `gradients_needed`.
 
     Returns:
-        :math:`(B, 1, *S)`.
+        `(B, 1, *S)`.
 
     Examples:
         >>> s = Vectors.of(torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1))
@@ -142,7 +144,7 @@ def spot_falloff(to_light: Vectors, axis: Vectors, exponent: Tensor, cos_cutoff:
 
 
 def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -> Tensor:
-    """``attenuation``, or :data:`LECTURE_ATTENUATION` for every light of ``position`` :math:`(B, L, 3)`."""
+    """``attenuation``, or `LECTURE_ATTENUATION` for every light of ``position`` `(B, L, 3)`."""
     if attenuation is not None:
         return attenuation
     position = torch.as_tensor(position)
@@ -153,7 +155,8 @@ def _inverse_square_unless_given(attenuation: Tensor | None, position: Tensor) -
 
 
 def check_is_lights(value: object, where: str = "lights") -> None:
-    """An :class:`InputError` unless ``value`` is a :class:`Lights` (a list of light objects
+    """An [`InputError`][torchphong._checks.InputError] unless ``value`` is a [`Lights`][] (a list
+    of light objects
     or a lights file is not: ``tp.load_lights`` makes one of either)."""
     if not isinstance(value, Lights):
         hint = " (tp.load_lights makes Lights of a list of light objects, or of a lights file)" \
@@ -170,7 +173,7 @@ class LightGroup(nn.Module):
 
     Every field is checked here: its shape (naming the field and its shape), that the
     fields agree on ``L`` and on ``B`` (1 broadcasts). A group of emitters with no
-    intensity at all warns (:class:`NoIntensityWarning`).
+    intensity at all warns ([`NoIntensityWarning`][]).
     """
 
     #: Fields of shape ``(B, L, 3)`` (or ``(B, L)`` for names in ``_scalar_fields``).
@@ -249,7 +252,7 @@ class AmbientLights(LightGroup):
     """Uniform ambient illumination (the lecture's ambient light source).
 
     Args:
-        color: intensities, :math:`(B, L, 3)`.
+        color: intensities, `(B, L, 3)`.
 
     Examples:
         >>> AmbientLights(torch.full((1, 2, 3), 0.1)).total().shape
@@ -262,7 +265,7 @@ class AmbientLights(LightGroup):
         super().__init__(color=color)
 
     def total(self) -> Tensor:
-        """The summed ambient intensity ``A``, :math:`(B, 3)`."""
+        """The summed ambient intensity ``A``, `(B, 3)`."""
         return self.color.sum(dim=1)
 
 
@@ -270,8 +273,8 @@ class DirectionalLights(LightGroup):
     """Distant lights: a direction of travel, no position, no attenuation.
 
     Args:
-        direction: the way the light travels (need not be unit length), :math:`(B, L, 3)`.
-        ambient: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        direction: the way the light travels (need not be unit length), `(B, L, 3)`.
+        ambient: RGB intensities `(B, L, 3)`, or None when absent.
         diffuse: likewise.
         specular: likewise.
     """
@@ -290,7 +293,7 @@ class DirectionalLights(LightGroup):
         super().__init__(direction=direction, ambient=ambient, diffuse=diffuse, specular=specular)
 
     def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, None]:
-        """``(to_light, None)``: ``to_light = -normalize(direction_k)``, :math:`(B, 3, 1, ...)`."""
+        """``(to_light, None)``: ``to_light = -normalize(direction_k)``, `(B, 3, 1, ...)`."""
         return -unit(vector_per_point(self.direction[:, k], points), safe_gradients=safe_gradients), None
 
 
@@ -298,11 +301,11 @@ class PointLights(LightGroup):
     """Omnidirectional lights at ``position`` with ``1 / (a + b d + c d^2)`` attenuation.
 
     Args:
-        position: world-space positions, :math:`(B, L, 3)`.
-        ambient: RGB intensities :math:`(B, L, 3)`, or None when absent.
+        position: world-space positions, `(B, L, 3)`.
+        ambient: RGB intensities `(B, L, 3)`, or None when absent.
         diffuse: likewise.
         specular: likewise.
-        attenuation: ``[a, b, c]`` per light, :math:`(B, L, 3)`.
+        attenuation: ``[a, b, c]`` per light, `(B, L, 3)`.
 
     Examples:
         >>> light = PointLights(torch.tensor([[[0.0, 0.0, 2.0]]]), diffuse=torch.ones(1, 1, 3),
@@ -314,7 +317,8 @@ class PointLights(LightGroup):
 
     _fields = ("position", "attenuation", "ambient", "diffuse", "specular")
     _optional_fields = ("ambient", "diffuse", "specular")
-    #: Every light's ``(a, b, c)`` as numbers when the group is :meth:`fixed`, else None.
+    #: Every light's ``(a, b, c)`` as numbers when the group is
+    #: [`fixed`][torchphong.lights.PointLights.fixed], else None.
     known_attenuation: tuple[tuple[float, float, float], ...] | None = None
 
     def __init__(
@@ -336,7 +340,7 @@ class PointLights(LightGroup):
 
     def fixed(self) -> PointLights:
         """A copy that knows its attenuation coefficients as numbers (the same buffers), so
-        that :func:`attenuation` leaves out zero terms; itself when some field is learned
+        that [`attenuation`][] leaves out zero terms; itself when some field is learned
         or the coefficients differ across the batch."""
         learned = any(t.requires_grad for t in (*self.buffers(), *self.parameters()))
         if learned or not bool((self.attenuation == self.attenuation[:1]).all()):
@@ -346,7 +350,7 @@ class PointLights(LightGroup):
         return copy
 
     def _towards(self, points: Vectors, k: int, safe_gradients: bool) -> tuple[Vectors, Tensor]:
-        """Unit vectors to light ``k`` :math:`(B, 3, *S)` and the attenuation :math:`(B, 1, *S)`."""
+        """Unit vectors to light ``k`` `(B, 3, *S)` and the attenuation `(B, 1, *S)`."""
         to_light, distance, distance_sq = unit_and_length(offset_to(self.position[:, k], points),
                                                           safe_gradients=safe_gradients)
         known = None if self.known_attenuation is None else self.known_attenuation[k]
@@ -354,7 +358,7 @@ class PointLights(LightGroup):
                                      safe_gradients=safe_gradients)
 
     def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
-        """``(to_light, att)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
+        """``(to_light, att)`` for light ``k``: `(B, 3, *S)` and `(B, 1, *S)`."""
         return self._towards(points, k, safe_gradients)
 
 
@@ -362,14 +366,14 @@ class SpotLights(PointLights):
     """Point lights restricted to a cone: ``max(-l . s, 0)^e`` inside ``cutoff`` degrees, else 0.
 
     Args:
-        position: as :class:`PointLights`.
-        direction: the spot axis ``s`` (need not be unit length), :math:`(B, L, 3)`.
-        cutoff: half-angle of the cone in degrees, in [0, 90], :math:`(B, L)`.
-        exponent: ``e >= 0``, :math:`(B, L)`; zeros when None.
-        ambient: as :class:`PointLights`.
-        diffuse: as :class:`PointLights`.
-        specular: as :class:`PointLights`.
-        attenuation: as :class:`PointLights`.
+        position: as [`PointLights`][].
+        direction: the spot axis ``s`` (need not be unit length), `(B, L, 3)`.
+        cutoff: half-angle of the cone in degrees, in [0, 90], `(B, L)`.
+        exponent: ``e >= 0``, `(B, L)`; zeros when None.
+        ambient: as [`PointLights`][].
+        diffuse: as [`PointLights`][].
+        specular: as [`PointLights`][].
+        attenuation: as [`PointLights`][].
     """
 
     _fields = PointLights._fields + ("direction", "cutoff", "exponent")
@@ -404,7 +408,7 @@ class SpotLights(PointLights):
         )
 
     def incident(self, points: Vectors, k: int, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor]:
-        """``(to_light, att * spot)`` for light ``k``: :math:`(B, 3, *S)` and :math:`(B, 1, *S)`."""
+        """``(to_light, att * spot)`` for light ``k``: `(B, 3, *S)` and `(B, 1, *S)`."""
         to_light, att = self._towards(points, k, safe_gradients)
         axis = unit(vector_per_point(self.direction[:, k], points))
         cos_cutoff = torch.cos(self.cutoff[:, k : k + 1] * (math.pi / 180.0))
@@ -415,7 +419,7 @@ class SpotLights(PointLights):
         return to_light, att * falloff
 
 
-#: The light kinds of :class:`Lights`, in order.
+#: The light kinds of [`Lights`][], in order.
 KINDS = ("ambient", "directional", "point", "spot")
 
 
@@ -423,10 +427,10 @@ class Lights(nn.Module):
     """The lights of one scene variant, one optional group per kind.
 
     Args:
-        ambient: the :class:`AmbientLights`, or None when the scene has none.
-        directional: the :class:`DirectionalLights`, or None.
-        point: the :class:`PointLights`, or None.
-        spot: the :class:`SpotLights`, or None.
+        ambient: the [`AmbientLights`][], or None when the scene has none.
+        directional: the [`DirectionalLights`][], or None.
+        point: the [`PointLights`][], or None.
+        spot: the [`SpotLights`][], or None.
 
     Examples:
         >>> lights = Lights(point=PointLights(torch.zeros(1, 2, 3), diffuse=torch.ones(1, 2, 3)))
@@ -480,12 +484,13 @@ class Lights(nn.Module):
     def pin_memory(self) -> Lights:
         """Its tensors in pinned (page-locked) memory, for ``DataLoader(pin_memory=True)`` and
         fast copies to a GPU (``lights.to(device, non_blocking=True)``); as they are where
-        pinning is not available. In place, as :meth:`torch.nn.Module.to`; returns itself."""
+        pinning is not available. In place, as `torch.nn.Module.to`; returns itself."""
         return self._apply(pinned)
 
     def fixed(self) -> Lights:
         """These lights for shading with fixed values: point and spot groups that know their
-        attenuation coefficients as numbers (:meth:`PointLights.fixed`), so the inverse-square
+        attenuation coefficients as numbers
+        ([`PointLights.fixed`][torchphong.lights.PointLights.fixed]), so the inverse-square
         law costs one product per point and OpenGL's default none. The values are the same.
 
         For stages whose lights are constants: an exported model with static lights, and
@@ -530,7 +535,7 @@ class Lights(nn.Module):
         return attenuated_ambient and not isinstance(group, DirectionalLights)
 
     def global_ambient(self, *, attenuated_ambient: bool) -> Tensor | None:
-        """The ambient intensity that needs no per-point work, :math:`(B, 3)`, or None if zero.
+        """The ambient intensity that needs no per-point work, `(B, 3)`, or None if zero.
 
         That is the ambient lights' sum ``A`` plus each emitter's own ambient term, except
         where the convention attenuates it (OpenGL's point and spot lights), which the

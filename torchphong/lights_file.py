@@ -1,4 +1,5 @@
-"""Lights from JSON (docs/scene-file.md, docs/lights-file.md): validated, then stacked per kind.
+"""Lights from JSON ([docs/scene-file.md](scene-file.md), [docs/lights-file.md](lights-file.md)):
+validated, then stacked per kind.
 
 A lights file is a list of lights (one variant), a list of such lists (one per variant),
 or an object with a ``lights`` key (so a scene file works too; its other keys are left to
@@ -120,12 +121,12 @@ def _stack(kind: str, lights: list[dict[str, Any]], dtype: torch.dtype) -> Any:
 def parse_lights(
     entries: Any, *, convention: str = "lecture", dtype: torch.dtype | None = None, where: str = "lights"
 ) -> Lights:
-    """A :class:`Lights` from a parsed JSON list of light objects.
+    """A [`Lights`][torchphong.lights.Lights] from a parsed JSON list of light objects.
 
     Args:
         dtype: of the light tensors; float64 by default, which holds JSON numbers exactly.
             Lights are cast per use to the dtype of the points they shade (see
-            :func:`torchphong.lights.offset_to` for why float64 positions help float32 shading).
+            `torchphong.lights.offset_to` for why float64 positions help float32 shading).
     """
     check_choice("convention", convention, CONVENTIONS)
     if not isinstance(entries, list):
@@ -172,13 +173,14 @@ def read_lights_json(source: str | os.PathLike | list | dict) -> tuple[list[list
 def load_light_variants(
     source: str | os.PathLike | list | dict, *, convention: str | None = None, dtype: torch.dtype | None = None
 ) -> list[Lights]:
-    """Every variant's :class:`Lights` in a lights file (or parsed JSON value).
+    """Every variant's [`Lights`][torchphong.lights.Lights] in a lights file (or parsed JSON value).
 
     Args:
-        source: a path, or the parsed JSON (any of the three forms of a lights file: docs/lights-file.md).
+        source: a path, or the parsed JSON (any of the three forms of a lights file:
+            [docs/lights-file.md](lights-file.md)).
         convention: sets the default attenuation; when None, the file's own ``convention``
             key if it is an object that has one, else ``"lecture"``.
-        dtype: of the light tensors (default float64, see :func:`parse_lights`).
+        dtype: of the light tensors (default float64, see [`parse_lights`][]).
     """
     variants, options, where = read_lights_json(source)
     convention = convention or options.get("convention", "lecture")
@@ -196,7 +198,8 @@ def load_lights(
     dtype: torch.dtype | None = None,
     variant: int = 0,
 ) -> Lights:
-    """One variant's :class:`Lights` (the first unless ``variant`` says), from any of the three forms of a lights file.
+    """One variant's [`Lights`][torchphong.lights.Lights] (the first unless ``variant`` says), from
+    any of the three forms of a lights file.
 
     Examples:
         >>> lights = load_lights([{"type": "point", "position": [0, 2, 0], "color": 1}])

@@ -3,7 +3,7 @@ before anything is allocated, so that a hostile or mistyped input is a clear err
 of a machine out of memory.
 
 Each limit has a default and an environment variable that overrides it (a positive
-integer). The table is :data:`LIMITS`; docs/limits.md shows the same one.
+integer). The table is `LIMITS`; [docs/limits.md](limits.md) shows the same one.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Phong materials: ``ka``, ``kd``, ``ks`` (RGB), ``shininess`` and the emission ``ke`` (RGB).
 
-Each field is either constant per batch element, :math:`(B, C)`, or a map over the points,
-:math:`(B, C, *S)` (for example a G-buffer's per-pixel maps); ``C`` is 3 for the
+Each field is either constant per batch element, `(B, C)`, or a map over the points,
+`(B, C, *S)` (for example a G-buffer's per-pixel maps); ``C`` is 3 for the
 reflectances and the emission and 1 for shininess, and ``B = 1`` broadcasts. A term that
 is None is *absent*: the reflection model skips it entirely (no ``ks`` means no specular
 work, no ``ke`` no emission).
@@ -17,7 +17,7 @@ from ._checks import InputError
 
 #: The material terms: the three reflectances and the emission (shininess goes with ``ks``).
 MATERIAL_TERMS = ("ka", "kd", "ks", "ke")
-#: The exponent used when a material has ``ks`` but no shininess (docs/scene-file.md).
+#: The exponent used when a material has ``ks`` but no shininess ([docs/scene-file.md](scene-file.md)).
 DEFAULT_SHININESS = 1.0
 
 
@@ -25,14 +25,14 @@ class PhongMaterial(nn.Module):
     """Reflectances and shininess, registered as buffers (``.to()`` and ``state_dict`` work).
 
     Args:
-        ka: RGB ambient reflectance, :math:`(B, 3)` or :math:`(B, 3, *S)`, or None when absent.
+        ka: RGB ambient reflectance, `(B, 3)` or `(B, 3, *S)`, or None when absent.
         kd: RGB diffuse reflectance, likewise.
         ks: RGB specular reflectance, likewise.
         ke: RGB emission (linear, at least 0), added to the reflected light, likewise.
-        shininess: the exponent ``alpha >= 0``, :math:`(B, 1)` or :math:`(B, 1, *S)`, or a
+        shininess: the exponent ``alpha >= 0``, `(B, 1)` or `(B, 1, *S)`, or a
             number when every point shares it (which lets the reflection model choose an
-            exact fast path, see :mod:`torchphong.specular_power`); only used with ``ks``;
-            :data:`DEFAULT_SHININESS` when None.
+            exact fast path, see `torchphong.specular_power`); only used with ``ks``;
+            `DEFAULT_SHININESS` when None.
 
     Examples:
         >>> m = PhongMaterial(kd=torch.tensor([[0.8, 0.2, 0.2]]))

@@ -1,7 +1,7 @@
 """Meshes: the trimesh boundary, vertex normals as the lecture defines them, and packing.
 
-A :class:`Mesh` is one triangle mesh in world space (its transform applied). A
-:class:`MeshBatch` packs the meshes of ``B`` images into one vertex list and one face list
+A [`Mesh`][] is one triangle mesh in world space (its transform applied). A
+[`MeshBatch`][] packs the meshes of ``B`` images into one vertex list and one face list
 (indices global), with the image of each face and per-vertex material values, so that
 images with different meshes and vertex counts rasterize in one call.
 """
@@ -63,7 +63,7 @@ def average_vertex_normals(vertices: Tensor, faces: Tensor, welded: Tensor | Non
 
     Vertices at the same position count as one (welded): a file that duplicates vertices,
     or splits them along a texture seam, gets no crease there. ``welded`` ``(V,)`` gives
-    each vertex's representative instead (:attr:`MeshBatch.welded`, a rest pose's).
+    each vertex's representative instead (`MeshBatch.welded`, a rest pose's).
     Degenerate faces add nothing (their normal is 0). Differentiable with respect to
     ``vertices``.
     """
@@ -98,7 +98,7 @@ def vertex_frames(vertices: Tensor, faces: Tensor) -> Tensor:
 
 def carried_normals(normals: Tensor, rest_vertices: Tensor, vertices: Tensor, faces: Tensor) -> Tensor:
     """``normals`` ``(V, 3)`` given at ``rest_vertices``, carried to ``vertices`` (both
-    ``(V, 3)``): each keeps its coordinates in its vertex's :func:`vertex_frames`, so it
+    ``(V, 3)``): each keeps its coordinates in its vertex's [`vertex_frames`][], so it
     turns with the faces around it: exactly under a rigid motion, and a flat face's
     normals stay its normal however it moves (a file's hard edges stay hard). Where a frame
     is undefined, the frame's normal. Differentiable with respect to ``vertices``."""
@@ -116,15 +116,15 @@ class Mesh:
         vertices: ``(V, 3)`` float64.
         faces: ``(F, 3)`` int64, counter-clockwise = front facing.
         vertex_normals: ``(V, 3)`` unit normals (the file's, or averaged); None (the
-            default, for a mesh made from tensors) computes :func:`average_vertex_normals`.
+            default, for a mesh made from tensors) computes [`average_vertex_normals`][].
         vertex_colors: ``(V, 3)`` in [0, 1], or None when the mesh has none.
         uv: ``(V, 2)`` texture coordinates, or None.
         material: the material terms the file gives (``kd: [r, g, b]``, ``shininess: n``),
-            defaults for the scene's (see :mod:`torchphong.textures`).
+            defaults for the scene's (see `torchphong.textures`).
         textures: textures ``(3, H, W)`` of the material terms (``ka``, ``kd``, ``ks``,
-            ``ke``) and a ``normal`` map (:mod:`torchphong.normal_maps`), sampled at ``uv``:
+            ``ke``) and a ``normal`` map (`torchphong.normal_maps`), sampled at ``uv``:
             integer sRGB texels or floating linear ones (see
-            :func:`~torchphong.textures.linear_texels`).
+            `linear_texels`).
 
     Examples:
         >>> triangle = Mesh(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), torch.tensor([[0, 1, 2]]))
@@ -168,16 +168,16 @@ class Mesh:
                      vertex_normals: str = "auto", name: str = "mesh",
                      mtl: dict[str, dict[str, Any]] | None = None, textures: TextureCache | None = None,
                      metallic_roughness: str = "approximate") -> Mesh:
-        """A :class:`Mesh` from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
+        """A [`Mesh`][] from a trimesh, its 4 x 4 ``transform`` (column vectors) applied.
 
         ``vertex_normals``: ``"auto"`` uses the normals the file carried where it has them
-        (transformed by the inverse transpose), else :func:`average_vertex_normals`;
+        (transformed by the inverse transpose), else [`average_vertex_normals`][];
         ``"average"`` always averages; ``"file"`` requires the file's. A mirroring
         transform reverses the winding, so front faces stay front faces. The visual's
         material, UVs and textures are kept (``mtl``: an OBJ's materials, see
-        :func:`~torchphong.mesh_files.obj_materials`; ``textures``: decoded textures to
+        `obj_materials`; ``textures``: decoded textures to
         share with other meshes; ``metallic_roughness``: how a glTF material's is read,
-        :mod:`torchphong.gltf_material`).
+        `torchphong.gltf_material`).
         """
         if vertex_normals not in NORMAL_SOURCES:
             raise InputError(f"{name}.vertex_normals must be one of {NORMAL_SOURCES}, got {vertex_normals!r}")
@@ -212,7 +212,8 @@ class Mesh:
 
 
 def check_finite_vertices(vertices: np.ndarray, name: str) -> None:
-    """An :class:`InputError` naming mesh ``name`` when some of its ``(V, 3)`` ``vertices``
+    """An [`InputError`][torchphong._checks.InputError] naming mesh ``name`` when some of its ``(V,
+    3)`` ``vertices``
     are not finite (a file's NaN or infinite coordinates, or a transform that overflows)."""
     finite = np.isfinite(vertices).all(axis=1)
     if not finite.all():
@@ -244,9 +245,9 @@ def consistent_winding(mesh: trimesh.Trimesh) -> None:
 
 def _load(path: Path, name: str, document: dict[str, Any] | None = None) -> trimesh.Trimesh | trimesh.Scene:
     """trimesh's reading of ``path``, its vertices exactly as written (relative OBJ face
-    indices made absolute first, see :func:`~torchphong.mesh_files.absolute_obj_indices`,
-    and concave polygons ear-clipped, :func:`~torchphong.mesh_files.triangulated_polygons`;
-    a glTF's textures at the coordinates they name, :mod:`torchphong.gltf_uv`, from its
+    indices made absolute first, see `absolute_obj_indices`,
+    and concave polygons ear-clipped, `triangulated_polygons`;
+    a glTF's textures at the coordinates they name, `torchphong.gltf_uv`, from its
     JSON ``document``)."""
     import trimesh
 
@@ -279,10 +280,10 @@ def load_mesh_file(path: str | os.PathLike, *, transform: np.ndarray | None = No
     split vertices of an authored hard edge stay split. A mesh whose normals are averaged
     gets trimesh's default processing (duplicated vertices merged, so a seam does not split
     a normal) and a consistent winding. Materials, UVs and textures come along (see
-    :mod:`torchphong.textures`; ``textures`` shares decoded ones between files); a texture
+    `torchphong.textures`; ``textures`` shares decoded ones between files); a texture
     or material library the file names but that is missing is an error, and so is geometry
-    that cannot be decoded (see :mod:`torchphong.mesh_files`). ``metallic_roughness``: how
-    a glTF's is read (:mod:`torchphong.gltf_material`).
+    that cannot be decoded (see `torchphong.mesh_files`). ``metallic_roughness``: how
+    a glTF's is read (`torchphong.gltf_material`).
     """
     path = Path(path)
     mtl = obj_materials(path, name) if path.suffix.lower() == ".obj" else {}
@@ -307,7 +308,7 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
                       textures: TextureCache | None = None, source: str = "",
                       metallic_roughness: str = "approximate") -> list[Mesh]:
     """Every triangle mesh of a trimesh mesh or scene (node transforms applied, then
-    ``transform``), as :func:`load_mesh_file` makes them: processed (duplicated vertices
+    ``transform``), as [`load_mesh_file`][] makes them: processed (duplicated vertices
     merged, winding made consistent) where normals are averaged. ``loaded`` is changed by
     that processing: pass a copy of what must stay. ``source`` names it in errors.
     """
@@ -339,13 +340,14 @@ def meshes_of_trimesh(loaded: trimesh.Trimesh | trimesh.Scene, *, transform: np.
                               textures=textures, metallic_roughness=metallic_roughness) for m, t in parts]
 
 
-#: The channels of each per-vertex material term of a :class:`MeshBatch`.
+#: The channels of each per-vertex material term of a [`MeshBatch`][].
 MATERIAL_CHANNELS = {"ka": 3, "kd": 3, "ks": 3, "shininess": 1, "ke": 3, "alpha": 1, "alpha_cutoff": 1}
 
 
 def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: str, floating: bool,
                  device: torch.device) -> None:
-    """An :class:`InputError` unless ``value`` is a tensor of ``sizes`` (None: any size; an
+    """An [`InputError`][torchphong._checks.InputError] unless ``value`` is a tensor of ``sizes``
+    (None: any size; an
     error writes them as ``shape``), floating or integer, on ``device``."""
     kind = "a floating" if floating else "an integer"
     if not isinstance(value, Tensor) or value.ndim != len(sizes) or any(
@@ -358,7 +360,8 @@ def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: st
 
 
 def check_mesh_batch(batch: MeshBatch) -> None:
-    """An :class:`InputError` naming the field of ``batch`` whose shape, dtype or device does
+    """An [`InputError`][torchphong._checks.InputError] naming the field of ``batch`` whose shape,
+    dtype or device does
     not fit its vertex and face counts (``V``, ``F``); the data itself is not read."""
     vertices, faces = batch.vertices, batch.faces
     if not isinstance(vertices, Tensor):
@@ -398,8 +401,10 @@ def check_mesh_batch(batch: MeshBatch) -> None:
 class MeshBatch:
     """The meshes of ``B`` images, packed into one vertex list and one face list.
 
-    Its vertex normals are not stored: they follow the vertices (:attr:`vertex_normals`),
-    so a batch made with new vertices (:meth:`replace`, or ``dataclasses.replace``) is
+    Its vertex normals are not stored: they follow the vertices
+    ([`vertex_normals`][torchphong.mesh.MeshBatch.vertex_normals]),
+    so a batch made with new vertices ([`replace`][torchphong.mesh.MeshBatch.replace], or
+    ``dataclasses.replace``) is
     shaded by its own geometry. The batch is checked when made: every field's shape
     against the vertex and face counts.
 
@@ -409,7 +414,7 @@ class MeshBatch:
         vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
         materials: per-vertex ``ka``, ``kd``, ``ks``, the emission ``ke`` ``(V, 3)`` and
             ``shininess`` ``(V, 1)``, and for alpha-tested meshes ``alpha`` and
-            ``alpha_cutoff`` ``(V, 1)`` (:mod:`torchphong.alpha`); a term no mesh has is
+            ``alpha_cutoff`` ``(V, 1)`` (`torchphong.alpha`); a term no mesh has is
             absent from the dict.
         batch_size: ``B``.
         uv: ``(V, 2)`` texture coordinates (0 for meshes without), or None when no mesh
@@ -417,7 +422,7 @@ class MeshBatch:
         textures: ``{term: (T textures (3, H_t, W_t), (F,) index of each face's, -1 none)}``
             for the terms (``ka``, ``kd``, ``ks``, ``ke``) some mesh has a texture of; each
             multiplies the term's per-vertex factor; and ``normal``, the normal maps of
-            Phong shading (:mod:`torchphong.normal_maps`).
+            Phong shading (`torchphong.normal_maps`).
         welded: ``(V,)`` int64, each vertex's representative: the first vertex of its mesh
             at the same rest position. Split copies of a vertex (along a UV seam or a hard
             edge) share one. Averaged normals and antialiased edges use this topology, so
@@ -464,8 +469,8 @@ class MeshBatch:
 
         - at the rest pose, ``rest_normals`` (a file's normals, exactly);
         - elsewhere, the lecture's average of the faces' normals over the welded vertices
-          (:func:`average_vertex_normals`), or with ``carry_normals`` the rest normals
-          carried with the faces around each vertex (:func:`carried_normals`): a rigid
+          ([`average_vertex_normals`][]), or with ``carry_normals`` the rest normals
+          carried with the faces around each vertex ([`carried_normals`][]): a rigid
           motion turns them with it, and a file's hard edges stay hard.
 
         Differentiable with respect to ``vertices``. Worked out once per batch (not cached
@@ -487,7 +492,7 @@ class MeshBatch:
 
     def replace(self, **changes: Any) -> MeshBatch:
         """This batch with some fields replaced (``vertices=`` say), checked; its normals
-        follow new vertices (:attr:`vertex_normals`)."""
+        follow new vertices ([`vertex_normals`][torchphong.mesh.MeshBatch.vertex_normals])."""
         return dataclasses.replace(self, **changes)
 
     def extend(self, count: int) -> MeshBatch:
@@ -528,10 +533,10 @@ class MeshBatch:
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:
         """Pack ``[[(mesh, material), ...] per image]``; a material maps ``ka``/``kd``/``ks``
         and the emission ``ke`` to RGB and ``shininess`` to a number; a term it leaves out is the mesh's own (its
-        file's, :attr:`Mesh.material`), else 0. A mesh's vertex colours replace its ``kd``.
+        file's, `Mesh.material`), else 0. A mesh's vertex colours replace its ``kd``.
         The meshes' normals are the batch's rest normals, carried when some mesh has
         normals of its own (a file's); each mesh's vertices are welded within it
-        (:attr:`welded`)."""
+        ([`welded`][torchphong.mesh.Mesh.welded])."""
         vertices, faces, normals, vertex_batch, face_batch, uv, welded = [], [], [], [], [], [], []
         per_vertex: dict[str, list[Tensor]] = {name: [] for name in MATERIAL_CHANNELS}
         textures: dict[str, dict[int, tuple[int, Tensor]]] = {}
@@ -615,7 +620,7 @@ class MeshBatch:
         return out
 
     def packed(self, padded: Tensor, batch: Tensor) -> Tensor:
-        """The inverse of :meth:`padded`: ``(B, C, N_max)`` back to ``(N, C)``."""
+        """The inverse of [`padded`][torchphong.mesh.MeshBatch.padded]: ``(B, C, N_max)`` back to ``(N, C)``."""
         if self.batch_size == 1:
             return padded[0].t()
         slot, _ = self._slots(batch)

@@ -7,7 +7,7 @@ forms trimesh alone would misread or drop without a word.
 - glTF: external buffers and images must exist; a compression extension that cannot be
   decoded (Draco without its decoder) is an error, not a mesh of zeros.
 - What a file asks for that is not read is said, or an error where it is required
-  (:mod:`torchphong.unread`).
+  (`torchphong.unread`).
 - Every file a mesh file names lies in the mesh file's folder tree, unless
   ``TORCHPHONG_ASSETS_ANYWHERE=1``.
 """
@@ -51,7 +51,7 @@ def assets_anywhere() -> bool:
 
 def resolver(mesh: Path) -> Any:
     """The trimesh resolver of the files ``mesh`` names: confined to its folder tree by trimesh
-    itself (from trimesh 5), and allowed anywhere when :func:`assets_anywhere`."""
+    itself (from trimesh 5), and allowed anywhere when `assets_anywhere`."""
     import inspect
 
     from trimesh.resolvers import FilePathResolver
@@ -171,7 +171,8 @@ _NON_FINITE = re.compile(r"^[ \t]*v[nt]?[ \t][^#\n]*?\b(nan|inf|infinity)\b", re
 
 
 def check_finite_obj_numbers(text: str, path: Path, where: str) -> None:
-    """An :class:`InputError` naming the first line of the OBJ ``text`` whose coordinates
+    """An [`InputError`][torchphong._checks.InputError] naming the first line of the OBJ ``text``
+    whose coordinates
     are not finite (``nan``, ``inf``: trimesh's reader fails on them with a message about
     unmatched data)."""
     found = _NON_FINITE.search(text)

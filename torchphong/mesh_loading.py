@@ -1,5 +1,5 @@
 """``tp.load_mesh``: a mesh file, or a trimesh mesh or scene, as a one-image
-:class:`~torchphong.mesh.MeshBatch`, its materials resolved as a scene file resolves them."""
+[`MeshBatch`][], its materials resolved as a scene file resolves them."""
 
 from __future__ import annotations
 
@@ -27,14 +27,14 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
               metallic_roughness: str = "approximate", dtype: torch.dtype = torch.float32,
               device: torch.device | str | None = None) -> MeshBatch:
     """Every mesh of a file (OBJ with its MTL, glTF/GLB, PLY, STL, ... as trimesh reads them),
-    or of a trimesh mesh or scene, as one image's :class:`~torchphong.mesh.MeshBatch`.
+    or of a trimesh mesh or scene, as one image's [`MeshBatch`][].
 
     The material of each mesh is the scene file's: the keys of ``material`` (``ka``, ``kd``,
     ``ks`` as RGB or one number, ``shininess``) over the file's own (an MTL's ``Kd``, a
     glTF's base colour, their textures) over the defaults; a file's colour textures are
     sampled at its UVs and its vertex colours are ``kd``. Vertex normals as a scene file's
     ``vertex_normals`` (``"auto"``: the file's where it has them); they follow the vertices
-    when the batch gets new ones (:attr:`~torchphong.mesh.MeshBatch.vertex_normals`).
+    when the batch gets new ones ([`vertex_normals`][torchphong.mesh.MeshBatch.vertex_normals]).
 
     Args:
         source: a path, or a ``trimesh.Trimesh`` / ``trimesh.Scene`` (not changed).
@@ -42,13 +42,13 @@ def load_mesh(source: str | os.PathLike | trimesh.Trimesh | trimesh.Scene, *,
         transform: a 4 x 4 matrix (column vectors) applied after the file's own transforms.
         vertex_normals: ``"auto"``, ``"average"`` or ``"file"``.
         metallic_roughness: ``"approximate"`` (a glTF's metallic-roughness as ``kd``, ``ks``
-            and shininess, :mod:`torchphong.gltf_material`) or ``"ignore"`` (its base
+            and shininess, `torchphong.gltf_material`) or ``"ignore"`` (its base
             colour as ``kd`` alone), as a scene file's mesh key.
         dtype: of the batch's floating fields (float32 by default, as torch's).
         device: where the batch is (default cpu).
 
     Returns:
-        A :class:`~torchphong.mesh.MeshBatch` with ``batch_size`` 1; ``.extend(n)`` for ``n`` views.
+        A [`MeshBatch`][] with ``batch_size`` 1; ``.extend(n)`` for ``n`` views.
 
     Examples:
         >>> import trimesh

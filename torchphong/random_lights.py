@@ -100,9 +100,9 @@ class RandomLights:
         return _draw(self.entries, rng, self.where)
 
     def parse(self, drawn: list[dict], *, dtype: torch.dtype | None = None) -> Lights:
-        """A drawn lights list as :class:`~torchphong.lights.Lights` (validated)."""
+        """A drawn lights list as [`Lights`][torchphong.lights.Lights] (validated)."""
         return parse_lights(drawn, convention=self.convention, dtype=dtype, where=self.where)
 
     def lights(self, key: str, k: int, *, dtype: torch.dtype | None = None) -> Lights:
-        """Variant ``k`` of sample ``key`` as :class:`~torchphong.lights.Lights`."""
+        """Variant ``k`` of sample ``key`` as [`Lights`][torchphong.lights.Lights]."""
         return self.parse(self.draw(key, k), dtype=dtype)

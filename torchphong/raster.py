@@ -10,7 +10,7 @@ It reads top to bottom as the classic steps:
 3. **Candidates**: for each row of pixel centres a triangle spans, the centres between its
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
    so memory is bounded whatever the size of a triangle or an image. Large triangles
-   (a box of :data:`TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled,
+   (a box of `TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled,
    instead take every centre of the ``TILE x TILE`` tiles their box overlaps, less the
    tiles wholly outside one of their edges: one compiled loop per group of tiles keeps
    each centre's nearest fragment in a register.
@@ -19,16 +19,16 @@ It reads top to bottom as the classic steps:
    exactly one of them, so a closed mesh has no cracks and no double coverage.
 5. **Depth test**: the view depth from two planes over the screen (``sum_i l_i d_i / w_i``
    and ``sum_i l_i / w_i`` for screen barycentrics ``l``), evaluated in the same steps
-   either way a triangle is drawn (:func:`_plane_value`), so the fragments are the same
+   either way a triangle is drawn (`_plane_value`), so the fragments are the same
    bits whichever way; the nearest fragment wins, ties to the lower face index, by a
    minimum of packed (depth bits, triangle) keys; fragments outside ``[near, far]`` are
    discarded.
-6. **Perspective-correct barycentrics** of each pixel's winner (:func:`_winner_bary`),
+6. **Perspective-correct barycentrics** of each pixel's winner (`_winner_bary`),
    from the exact (unsnapped) screen positions: snapping decides coverage only.
 
-The output :class:`Fragments` name, per pixel, the face hit and its barycentrics with
+The output [`Fragments`][] name, per pixel, the face hit and its barycentrics with
 respect to that *original* face (clipping is invisible to the caller). Nothing here is
-differentiable: gradients reach vertex attributes through :func:`interpolate`.
+differentiable: gradients reach vertex attributes through [`interpolate`][].
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ TIE_QUANTUM = 1.0 / SUBPIXEL**2
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
-#: Pixels are grouped in square tiles of TILE x TILE centres (see :func:`_plane_value`); a
+#: Pixels are grouped in square tiles of TILE x TILE centres (see `_plane_value`); a
 #: power of two.
 TILE = 8
 #: Triangles whose pixel box holds at least this many centres are drawn tile by tile
@@ -225,7 +225,7 @@ def _plane_columns(planes: Tensor, tri: Tensor) -> Tensor:
 def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
     """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
     that their triangles ``row_tri`` ``(R,)`` span, from the triangles' planes ``(T, 15)``
-    (:class:`_Triangles`; with a margin: the inside test decides): ``(R,)`` int64 each.
+    (`_Triangles`; with a margin: the inside test decides): ``(R,)`` int64 each.
 
     On the row's centres, edge ``a x + b y + c > 0`` bounds ``x`` from below where
     ``a > 0``, from above where ``a < 0``, and holds everywhere or nowhere where ``a = 0``.
@@ -264,7 +264,7 @@ def _plane_value(origin: Tensor, a: Tensor, b: Tensor, dx: Tensor, dy: Tensor) -
 def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: Tensor, near: Tensor,
           far: Tensor) -> Tensor:
     """Steps 4 and 5 at candidates: the depth-test key, ``(depth float32 bits << 32) | tri``, or
-    :data:`NEVER` outside the triangle or ``[near, far]``.
+    `NEVER` outside the triangle or ``[near, far]``.
 
     ``edges``: the three edge functions (exact, positive inside, the top-left rule folded in);
     ``numerator / denominator`` the view depth (each affine in screen space).
@@ -283,10 +283,10 @@ def _counted(name: str, eager: Callable, compiled: Callable, *args):
 
 def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_start: Tensor,
               row_of: Tensor) -> tuple[Tensor, Tensor]:
-    """:func:`_keys` of ``N`` candidates on row spans, and their columns: ``(N,)`` each.
+    """`_keys` of ``N`` candidates on row spans, and their columns: ``(N,)`` each.
 
     Args:
-        planes: ``(T, 15)`` the triangles' planes (:class:`_Triangles`), ``a, b, c`` of each;
+        planes: ``(T, 15)`` the triangles' planes (`_Triangles`), ``a, b, c`` of each;
             tri_near, tri_far: ``(T,)`` the clipping distances of each triangle's image.
         row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels; row_start:
             ``(R,)`` the column of its first candidate minus that candidate's index.
@@ -306,15 +306,15 @@ def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor
 
 def _tile_keys(plane: Tensor, origin: Tensor, tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
                tile_far: Tensor) -> Tensor:
-    """The nearest :func:`_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
+    """The nearest `_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
     triangles each: ``(n, TILE * TILE)``.
 
     Compiled, this is one loop over the centres with the triangles innermost, which keeps
     the nearest key in a register: no candidate is written to memory.
 
     Args:
-        plane: ``(n, K, 5, 3)`` the triangles' planes (:class:`_Triangles`); origin:
-            ``(n, K, 5)`` their values on the tile's first centre (:func:`_tile_pairs`);
+        plane: ``(n, K, 5, 3)`` the triangles' planes (`_Triangles`); origin:
+            ``(n, K, 5)`` their values on the tile's first centre (`_tile_pairs`);
             tri: ``(n, K)`` the triangles.
         dx, dy: ``(TILE * TILE, 1)`` the centres' offsets in the tile (float64).
         tile_near, tile_far: ``(n, 1, 1)`` the clipping distances of each tile's image.
@@ -332,7 +332,7 @@ def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width:
     A quantity affine over the 3D triangle is not affine over its perspective image;
     ``value / w`` is (``w`` the clip w, the view depth under perspective). So the 3D
     barycentrics are ``(l_i / w_i) / sum_j (l_j / w_j)``, from the planes of ``l_i / w_i``
-    over the screen (:class:`_Triangles`), ``l`` the exact screen barycentrics.
+    over the screen (`_Triangles`), ``l`` the exact screen barycentrics.
     """
     # Rows and columns in float64 (exact below 2^52): integer division is not vectorised.
     row = torch.floor((hit.double() + 0.5) / width)  # the row among all images' rows
@@ -363,7 +363,7 @@ def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> 
 
 
 def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`_winners_covered` as one loop over every pixel (for ``torch.compile``): the
+    """`_winners_covered` as one loop over every pixel (for ``torch.compile``): the
     same values, without gathering the covered pixels and scattering back."""
     hit = key != NEVER
     tri = torch.where(hit, key & 0xFFFFFFFF, 0)
@@ -392,7 +392,7 @@ class _Triangles:
             edge ``i`` opposite corner ``i``; the top-left rule folded into ``c``), then the
             numerator and denominator of the view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
         bary_over_w: ``(T, 9)`` the screen barycentrics of the exact corners, each over its
-            corner's clip ``w`` (see :func:`_winner_bary`): the ``a`` of each of the three,
+            corner's clip ``w`` (see `_winner_bary`): the ``a`` of each of the three,
             then their ``b``, then their ``c``.
         box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
             snapped triangle's bounding box holds (at least one: the others are not drawn).
@@ -455,7 +455,7 @@ _compiled_screen_corners = compile_lazily(_screen_corners, dynamic=True)
 
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
-    """Steps 1 and 2, and each triangle's planes and box (see :class:`_Triangles`)."""
+    """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`)."""
     # 1. Clip against the near plane; drop what lies wholly beyond far.
     corners_depth = face_corners(verts_depth, faces)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
@@ -488,7 +488,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
                      exact_area: Tensor, clip_w: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
     """The planes and barycentric planes of the triangles ``order`` ``(T,)`` (see
-    :class:`_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
+    `_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
     exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
 
     Column by column (each a ``(T,)`` tensor, stacked at the end): compiled, that is one
@@ -564,7 +564,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
 
 
 class Discard(Protocol):
-    """An alpha test (:class:`torchphong.alpha.AlphaTest`): ``tested``, ``(F,)`` boolean, the
+    """An alpha test (`torchphong.alpha.AlphaTest`): ``tested``, ``(F,)`` boolean, the
     faces that have one; called with faces ``(N,)`` and barycentrics ``(3, N)``, which of
     those fragments fail it (boolean ``(N,)``)."""
 
@@ -576,7 +576,7 @@ class Discard(Protocol):
 def _alpha_tested(tris: _Triangles, discard: Discard, frag_key: Tensor, tri: Tensor, pixel: Tensor, height: int,
                   width: int) -> Tensor:
     """``frag_key`` ``(N,)`` with the fragments of triangles ``tri`` at flat pixels ``pixel``
-    that fail their face's alpha test set to :data:`NEVER` (no part in the depth test)."""
+    that fail their face's alpha test set to `NEVER` (no part in the depth test)."""
     face = tris.source.index_select(0, tri)
     candidates = torch.nonzero(discard.tested.index_select(0, face) & (frag_key != NEVER)).squeeze(1)
     if not len(candidates):
@@ -703,12 +703,12 @@ def rasterize(
             the fill rule: a closed mesh culled to its front faces covers each centre once).
         dtype: of the fragments' ``bary`` and ``depth`` (None: ``verts_clip``'s). The
             barycentrics are computed in float64; the depth is the depth test's, float32.
-        discard: an alpha test (:class:`Discard`): the fragments that fail it take no part
+        discard: an alpha test (`Discard`): the fragments that fail it take no part
             in the depth test, so what lies behind them shows. Eager, on rows of pixels
             (traced, a graph break).
 
     Returns:
-        :class:`Fragments`.
+        [`Fragments`][].
     """
     dtype = verts_clip.dtype if dtype is None else dtype
     if chunk_pixels < width:
@@ -733,7 +733,7 @@ def rasterize(
 def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor,
                       far: Tensor, batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int,
                       count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Steps 1-6 (:func:`rasterize`'s arguments, its clip coordinates, depths and clipping
+    """Steps 1-6 ([`rasterize`][]'s arguments, its clip coordinates, depths and clipping
     distances in float64), as flat images of ``P = batch_size * height * width`` pixels:
     ``(face, bary, depth, coverage)``, ``(P,)`` int64 (-1 on the background), ``(3, P)``
     float64, ``(P,)`` float32 and ``(P,)`` int64 (``(0,)`` without ``count_coverage``).
@@ -748,7 +748,7 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
 def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
              batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int, count_coverage: bool,
              discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
+    """`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
     left out of the depth test (all drawn on rows then)."""
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
@@ -795,7 +795,7 @@ _RASTERIZE = operator("rasterize", nearest_fragments, _nearest_fragments_shapes)
 def scatter_hits(on_hits: Tensor, hit: Tensor, fragments: Fragments) -> Tensor:
     """``(C, N)`` values of the covered pixels ``hit`` as a ``(B, C, H, W)`` image, 0 elsewhere."""
     batch, _, height, width = fragments.face_id.shape
-    if tracing():  # every pixel is a hit (:func:`covered`)
+    if tracing():  # every pixel is a hit ([`covered`][])
         return torch.where(fragments.mask, on_hits.view(-1, batch, height, width).transpose(0, 1), 0).contiguous()
     # In place into fresh zeros: out of place, index_copy would copy the zeros first.
     out = on_hits.new_zeros(on_hits.shape[0], batch * height * width).index_copy_(1, hit, on_hits)
@@ -815,7 +815,7 @@ def face_values(values: Tensor, fragments: Fragments) -> Tensor:
 def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
     """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each.
     Traced, every pixel, so that shapes do not depend on the data (face 0 on the background;
-    :func:`scatter_hits` leaves it out)."""
+    [`scatter_hits`][] leaves it out)."""
     if tracing():
         face = fragments.face_id.reshape(-1)
         return torch.arange(len(face), device=face.device), face.clamp(min=0)
@@ -824,7 +824,7 @@ def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
 
 
 def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Tensor, face: Tensor) -> Tensor:
-    """``sum_i bary_i * values[face_i]`` at the covered pixels ``hit`` of :func:`covered`: ``(C, N)``."""
+    """``sum_i bary_i * values[face_i]`` at the covered pixels ``hit`` of [`covered`][]: ``(C, N)``."""
     # One column at a time, with int32 indices: 1-D gathers of half the index traffic. A
     # gather of rows and its transpose to (3, N) took 3x as long, a strided gather ~4x.
     corners = [column.index_select(0, face) for column in faces.t().to(torch.int32).contiguous()]  # 3 x (N,)
@@ -834,13 +834,13 @@ def interpolate_at(values: Tensor, faces: Tensor, fragments: Fragments, hit: Ten
 
 
 def _interpolate_covered(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
-    """:func:`interpolate` in eager passes: the covered pixels only, gathered and scattered back."""
+    """[`interpolate`][] in eager passes: the covered pixels only, gathered and scattered back."""
     hit, face = covered(fragments)
     return scatter_hits(interpolate_at(values, faces, fragments, hit, face), hit, fragments)
 
 
 def _interpolate_every_pixel(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
-    """:func:`interpolate` as one loop over every pixel (for ``torch.compile``): no gathers of
+    """[`interpolate`][] as one loop over every pixel (for ``torch.compile``): no gathers of
     the covered pixels and no scatter back, which in eager passes cost more than the sums."""
     hit = fragments.face_id >= 0  # (B, 1, H, W)
     corners = faces.index_select(0, fragments.face_id.clamp(min=0).flatten())  # (B*H*W, 3)
@@ -860,7 +860,7 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     Background pixels are 0. Differentiable with respect to ``values`` (not through
     coverage): with gradients, only covered pixels are computed, channels first throughout
     (no image-sized transposes); without, one compiled loop where compiling is asked for
-    (:func:`torchphong.compiled.run_kernel`), with the same values.
+    (`torchphong.compiled.run_kernel`), with the same values.
 
     Traced (a caller's ``torch.compile``), the operator ``torchphong::interpolate``, which
     works at the covered pixels as eager code does, forward and backward (a compiled
@@ -875,18 +875,18 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
 
 
 def fragments_of(face_id: Tensor, bary: Tensor) -> Fragments:
-    """The :class:`Fragments` that :func:`covered` and :func:`interpolate_at` read (no depth)."""
+    """The [`Fragments`][] that [`covered`][] and `interpolate_at` read (no depth)."""
     return Fragments(face_id=face_id, bary=bary, depth=bary[:, :0], mask=face_id >= 0)
 
 
 def _interpolated(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
-    """:func:`interpolate` at the covered pixels of ``face_id`` ``(B, 1, H, W)`` and ``bary``
+    """[`interpolate`][] at the covered pixels of ``face_id`` ``(B, 1, H, W)`` and ``bary``
     ``(B, 3, H, W)`` (the operator ``torchphong::interpolate``)."""
     return _interpolate_covered(values, faces, fragments_of(face_id, bary))
 
 
 def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor, vertices: int) -> Tensor:
-    """The gradient of :func:`_interpolated` with respect to its ``(vertices, C)`` values,
+    """The gradient of `_interpolated` with respect to its ``(vertices, C)`` values,
     given ``grad`` ``(B, C, H, W)``: each covered pixel's gradient times its barycentrics,
     added into its face's corners (the operator ``torchphong::interpolate_backward``)."""
     hit, face = covered(fragments_of(face_id, bary))

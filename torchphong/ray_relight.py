@@ -1,6 +1,6 @@
 """The relight job on Ray Data (the optional extra: ``pip install 'torchphong[ray]'``).
 
-The same job as :func:`~torchphong.relight_job.run_relight`, planned and checked the same
+The same job as `run_relight`, planned and checked the same
 way on the driver (nothing is written when a check fails; outputs that exist are skipped,
 so a stopped job resumes), then run as a Ray Data pipeline of one stage::
 
@@ -52,8 +52,8 @@ def _ray():
 
 def task_count(frames: int, cpus: int) -> int:
     """How many tasks relight ``frames`` pending frames on a cluster of ``cpus`` CPUs:
-    :data:`TASKS_PER_CPU` per CPU, more where a task would hold over
-    :data:`MAX_FRAMES_PER_TASK` frames, and never more than the frames."""
+    `TASKS_PER_CPU` per CPU, more where a task would hold over
+    `MAX_FRAMES_PER_TASK` frames, and never more than the frames."""
     return min(frames, max(TASKS_PER_CPU * max(cpus, 1), math.ceil(frames / MAX_FRAMES_PER_TASK)))
 
 
@@ -100,11 +100,11 @@ def run_relight_on_ray(
     mapping: ChannelMapping | None = None,
     address: str | None = None,
 ) -> Summary:
-    """Relight every input under every variant with Ray Data; return the :class:`Summary`.
+    """Relight every input under every variant with Ray Data; return the `Summary`.
 
     Uses the Ray this process has initialised, else connects to ``address`` (as
     ``ray.init(address=...)`` takes it, e.g. ``"auto"`` or ``"ray://head:10001"``), else
-    starts a local one. The pending frames are split into :func:`task_count` blocks, one
+    starts a local one. The pending frames are split into `task_count` blocks, one
     task each. Shading is eager on the CPU in each task (``compile=False``: short tasks do
     not pay back a compilation).
 

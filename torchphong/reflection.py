@@ -1,4 +1,4 @@
-"""The Phong reflection model (docs/lighting.md): the only place the formula is written.
+"""The Phong reflection model ([docs/lighting.md](lighting.md)): the only place the formula is written.
 
 Per point ``p`` with normal ``n``, seen from ``eye``, and per colour channel::
 
@@ -9,13 +9,13 @@ Per point ``p`` with normal ``n``, seen from ``eye``, and per colour channel::
 
 It is shape-agnostic over points: vector fields are ``(B, 3, *S)``, with ``*S`` the pixels
 of a G-buffer (Phong shading), the vertices of a mesh (Gouraud) or its faces (flat), and
-are worked on as three planes (:class:`~torchphong.vectors.Vectors`).
+are worked on as three planes ([`Vectors`][torchphong.vectors.Vectors]).
 
 Work follows the scene: a material without ``ks`` or lights without specular intensities
 do no specular work, one without ``ke`` no emission, directional lights no attenuation, point lights no cone, and the
 per-light ambient terms that need no per-point work are summed once per batch element.
 Each light's terms are scalar weights per point; the light colours are mixed in once,
-after the loop over lights (one matrix product per term, :func:`mix_colours`), and so are
+after the loop over lights (one matrix product per term, `mix_colours`), and so are
 the ``kd``/``ks`` products.
 """
 
@@ -43,7 +43,7 @@ def reflect(direction: Vectors, normal: Vectors) -> Vectors:
     """The mirror image ``2 (n.d) n - d`` of unit vectors ``direction`` about ``normal``.
 
     Both point away from the surface, and so does the result: the reflection ``r`` of the
-    direction to the light, or the eye direction mirrored (:func:`specular_one_minus_cosine`).
+    direction to the light, or the eye direction mirrored (`specular_one_minus_cosine`).
 
     Examples:
         >>> to_light = Vectors.of(torch.tensor([[1.0, 0, 1]]).T[None] / 2**0.5)
@@ -55,9 +55,9 @@ def reflect(direction: Vectors, normal: Vectors) -> Vectors:
 
 def specular_one_minus_cosine(normal: Vectors, to_light: Vectors, toward_eye: Vectors, *, half_vector: bool,
                               safe_gradients: bool = True) -> Tensor:
-    """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via :func:`one_minus_cosine`.
+    """``1 - r.v`` (lecture) or ``1 - n.h`` (OpenGL), via `one_minus_cosine`.
 
-    ``r`` is :func:`reflect` of ``l`` about ``n``. Since a reflection is symmetric,
+    ``r`` is `reflect` of ``l`` about ``n``. Since a reflection is symmetric,
     ``r.v = l.r_v`` with ``r_v = reflect(v, n)``, the eye direction mirrored: the lecture
     convention takes ``toward_eye = r_v``, made once per point, and saves each light the
     reflection (7 of its ~50 passes). ``h = normalize(l + v)`` is the half vector, and
@@ -65,11 +65,11 @@ def specular_one_minus_cosine(normal: Vectors, to_light: Vectors, toward_eye: Ve
     ``toward_eye = v``.
 
     Args:
-        normal, to_light, toward_eye: unit vectors, :math:`(B, 3, *S)` (or broadcastable).
-        safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
+        normal, to_light, toward_eye: unit vectors, `(B, 3, *S)` (or broadcastable).
+        safe_gradients: see `gradients_needed`.
 
     Returns:
-        :math:`(B, 1, *S)`.
+        `(B, 1, *S)`.
     """
     if not half_vector:
         return one_minus_cosine(to_light, toward_eye)
@@ -84,8 +84,8 @@ def _add(total: Tensor | None, term: Tensor) -> Tensor:
 
 
 def mix_colours(weights: list[Tensor], colours: list[Tensor]) -> Tensor | None:
-    """``sum_l colours[l] * weights[l]``: light colours :math:`(B, 3)` times scalar weights
-    :math:`(B, 1, *S)`, :math:`(B, 3, *S)`; None when there are no terms.
+    """``sum_l colours[l] * weights[l]``: light colours `(B, 3)` times scalar weights
+    `(B, 1, *S)`, `(B, 3, *S)`; None when there are no terms.
 
     The weights are stacked on a light axis and mixed by one matrix product, one pass over
     them instead of two three-channel passes per light (in onnxruntime and eager). Under
@@ -130,7 +130,7 @@ def per_point_terms(group: LightGroup, *, terms: Collection[str], opengl: bool) 
 
 def uses_position(lights: Lights, *, view: bool, terms: Collection[str], opengl: bool) -> bool:
     """Whether shading needs the points' positions: for the view vector, or for a
-    positional light that does per-point work (see :func:`per_point_terms`)."""
+    positional light that does per-point work (see `per_point_terms`)."""
     return view or any(not isinstance(group, DirectionalLights) and any(per_point_terms(group, terms=terms,
                                                                                        opengl=opengl))
                        for group in lights.emitters())
@@ -147,27 +147,28 @@ def phong_illumination(
     two_sided: bool = False,
     specular_power: str = "exact",
 ) -> Tensor:
-    """Linear RGB radiance of points under ``lights`` (docs/lighting.md), unclamped.
+    """Linear RGB radiance of points under ``lights`` ([docs/lighting.md](lighting.md)), unclamped.
 
     Args:
-        position: world-space points, :math:`(B, 3, *S)`; may be None when
-            :func:`uses_position` says the scene does not need it.
+        position: world-space points, `(B, 3, *S)`; may be None when
+            `uses_position` says the scene does not need it.
         normal: surface normals (normalised here; zero-length ones reflect only ambient
-            light), :math:`(B, 3, *S)`.
-        eye: camera positions, :math:`(B, 3)`; may be None when :func:`uses_view` says so.
-        material: :class:`PhongMaterial`, constants :math:`(B, C)` or maps :math:`(B, C, *S)`.
-        lights: :class:`Lights`; every field :math:`(B, L, ...)`, ``B`` = 1 broadcasts.
+            light), `(B, 3, *S)`.
+        eye: camera positions, `(B, 3)`; may be None when `uses_view` says so.
+        material: [`PhongMaterial`][torchphong.materials.PhongMaterial], constants `(B, C)` or maps
+            `(B, C, *S)`.
+        lights: [`Lights`][torchphong.lights.Lights]; every field `(B, L, ...)`, ``B`` = 1 broadcasts.
         convention: ``"lecture"`` (``r.v``, unattenuated per-light ambient) or ``"opengl"``
             (``n.h``, per-light ambient times ``att * spot``). Default attenuation
-            coefficients are a property of the lights (see :mod:`torchphong.lights_file`).
+            coefficients are a property of the lights (see `torchphong.lights_file`).
         two_sided: flip normals that face away from the eye.
         specular_power: how ``max(cos, 0)^alpha`` is evaluated: ``"exact"`` or an
-            approximation (see :mod:`torchphong.specular_power`). A shininess given to
+            approximation (see `torchphong.specular_power`). A shininess given to
             ``material`` as a number takes the exact fast paths.
 
     Returns:
-        :math:`(B, 3, *S)`, in ``normal.dtype``; float16/bfloat16 inputs are evaluated in float32.
-        Without gradients to keep (see :func:`~torchphong._numerics.gradients_needed`)
+        `(B, 3, *S)`, in ``normal.dtype``; float16/bfloat16 inputs are evaluated in float32.
+        Without gradients to keep (see `gradients_needed`)
         the maths takes its fast form, with the same values.
 
     Examples:

@@ -1,10 +1,10 @@
-"""``relight``: the shading stage alone, G-buffer in, image out (docs/api.md).
+"""``relight``: the shading stage alone, G-buffer in, image out ([docs/api.md](api.md)).
 
-Before shading, the stage is fitted to the data, eagerly (:func:`specialize`): material
+Before shading, the stage is fitted to the data, eagerly (`specialize`): material
 maps that are zero everywhere are dropped (no specular work without a specular pixel),
 and a shininess every specular pixel shares becomes a number (the exact fast paths of
-:mod:`torchphong.specular_power`). Then the stage runs compiled or in eager tiles, as
-:mod:`torchphong.compiled` decides.
+`torchphong.specular_power`). Then the stage runs compiled or in eager tiles, as
+`torchphong.compiled` decides.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def _zero_everywhere(values: Tensor) -> bool:
 
 
 def fit_to_data(gbuffer: GBuffer) -> tuple[GBuffer, float | None]:
-    """``gbuffer`` without absent terms (:func:`drop_absent_terms`), and the shininess every
+    """``gbuffer`` without absent terms (`drop_absent_terms`), and the shininess every
     hit pixel shares as a number (its map then dropped), or None."""
     gbuffer = drop_absent_terms(gbuffer)
     if gbuffer.ks is None or gbuffer.shininess is None or gbuffer.shininess.requires_grad:
@@ -67,14 +67,14 @@ def fit_to_data(gbuffer: GBuffer) -> tuple[GBuffer, float | None]:
 
 
 def specialize(shading: PhongShading, gbuffer: GBuffer) -> tuple[PhongShading, GBuffer]:
-    """``shading`` and ``gbuffer`` fitted to the data (:func:`fit_to_data`): they shade equally."""
+    """``shading`` and ``gbuffer`` fitted to the data (`fit_to_data`): they shade equally."""
     gbuffer, shininess = fit_to_data(gbuffer)
     return shading.specialized(shininess=shininess), gbuffer
 
 
 def shade_in_tiles(shading: PhongShading, gbuffer: GBuffer, tile_pixels: int = DEFAULT_TILE_PIXELS) -> Tensor:
     """``shading(gbuffer)`` evaluated eagerly in bands of rows of about ``tile_pixels`` pixels,
-    under the stage's lights :meth:`~torchphong.lights.Lights.fixed` (the same values, fewer
+    under the stage's lights [`fixed`][torchphong.lights.Lights.fixed] (the same values, fewer
     operations: eager code may specialise on light values, compiled code may not).
 
     Returns:
@@ -104,18 +104,18 @@ def relight(
     """Shade every pixel of ``gbuffer`` under ``lights`` (Phong shading).
 
     Args:
-        gbuffer: :class:`GBuffer` with ``(B, C, H, W)`` fields.
-        lights: :class:`Lights` with ``(B, L, ...)`` fields (``B`` = 1 broadcasts), on the
+        gbuffer: [`GBuffer`][torchphong.gbuffer.GBuffer] with ``(B, C, H, W)`` fields.
+        lights: [`Lights`][torchphong.lights.Lights] with ``(B, L, ...)`` fields (``B`` = 1 broadcasts), on the
             G-buffer's device; their dtype may differ (they are cast per use).
-        convention: ``"lecture"`` or ``"opengl"``, as :class:`PhongShading`.
-        two_sided: flip normals facing away from the eye, as :class:`PhongShading`.
-        background: the linear RGB of background pixels, as :class:`PhongShading`.
-        specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``, as :class:`PhongShading`.
+        convention: ``"lecture"`` or ``"opengl"``, as [`PhongShading`][].
+        two_sided: flip normals facing away from the eye, as [`PhongShading`][].
+        background: the linear RGB of background pixels, as [`PhongShading`][].
+        specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``, as [`PhongShading`][].
         compile: True to run the stage compiled (``torch.compile``), False for eager
-            tiles, None (default) to let :func:`torchphong.compiled.run_stage` decide:
+            tiles, None (default) to let `torchphong.compiled.run_stage` decide:
             compiled for calls big enough to pay back the compilation or whose
             configuration is compiled already, eager otherwise and as the fallback.
-        tile_pixels: pixels shaded per eager step (see :data:`DEFAULT_TILE_PIXELS`).
+        tile_pixels: pixels shaded per eager step (see `DEFAULT_TILE_PIXELS`).
 
     Raises:
         InputError: a field the shading needs is missing, or the lights do not fit the

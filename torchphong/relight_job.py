@@ -2,17 +2,17 @@
 
 Every input's arrays (headers only), the lights and the output names are checked before
 anything is written: a missing file, or one without the arrays or mapped channels
-shading needs, stops the job (exit 2). A *damaged* frame (:class:`~torchphong._checks.DamagedFile`)
+shading needs, stops the job (exit 2). A *damaged* frame (`DamagedFile`)
 is reported, skipped, and listed at the end, and the others are still written.
 
-Frames stream through a :class:`torch.utils.data.DataLoader`: ``workers`` processes read
+Frames stream through a `torch.utils.data.DataLoader`: ``workers`` processes read
 and decode them while the main process shades and writes, with at most
 ``(workers * 2 + 1) * batch_size`` frames in memory (the loader prefetches two batches per
 worker). Outputs are written atomically, so a stopped run leaves only whole files, and a
 new run skips the outputs that exist (unless ``overwrite``). Inputs are only ever read.
 
 The light variants are fixed (every frame under each of a lights file's variants) or
-random per frame (:class:`~torchphong.random_lights.RandomLights`, drawn from the frame's
+random per frame ([`RandomLights`][torchphong.random_lights.RandomLights], drawn from the frame's
 name and the seed; each image gets a ``.lights.json`` beside it with the lights drawn).
 """
 
@@ -123,7 +123,7 @@ def batches(frames: list[Frame], batch_size: int) -> list[list[int]]:
 class FrameFiles(Dataset):
     """The G-buffer files of ``frames``: item ``i`` is ``(i, GBuffer)``, or ``(i, why)`` for a
     damaged file, so that one bad frame does not stop a loader. Only ``fields`` are read
-    (None: every field; see :func:`~torchphong.gbuffer.load_gbuffer`)."""
+    (None: every field; see [`load_gbuffer`][torchphong.gbuffer.load_gbuffer])."""
 
     def __init__(self, frames: Sequence[Frame], mapping: ChannelMapping | None = None,
                  fields: Sequence[str] | None = None) -> None:
@@ -161,8 +161,9 @@ class Shader:
     job that runs where the frames are (this process, or a Ray worker; it pickles).
 
     Attributes:
-        variants: fixed :class:`~torchphong.lights.Lights` per variant, or :class:`RandomLights`.
-        options: :class:`~torchphong.shading.PhongShading` keyword arguments.
+        variants: fixed [`Lights`][torchphong.lights.Lights] per variant, or
+            [`RandomLights`][torchphong.random_lights.RandomLights].
+        options: [`PhongShading`][torchphong.shading.PhongShading] keyword arguments.
         work: the job's pixel-lights (for the compile-or-not decision); None for a single call.
     """
 
@@ -191,7 +192,7 @@ class Shader:
 
     def fields(self) -> tuple[str, ...]:
         """The G-buffer fields this job's shading reads: what the stage of any fixed variant
-        :attr:`~torchphong.shading.PhongShading.requires`; under random lights, every field
+        [`requires`][torchphong.shading.PhongShading.requires]; under random lights, every field
         shading may read (one draw may light a term another leaves dark). Never ``depth``,
         ``face_id`` or ``bary``."""
         if self.random is not None:
@@ -294,11 +295,11 @@ def run_relight(
     progress: bool = True,
 ) -> Summary:
     """Relight every input under every variant in this process (``workers`` reading); return
-    the :class:`Summary`.
+    the `Summary`.
 
     Args:
         threads: the threads this process shades with; None for the cores that other
-            processes leave idle, less ``workers``, at least 1 (:func:`~torchphong._threads.job_threads`).
+            processes leave idle, less ``workers``, at least 1 (`job_threads`).
 
     Raises:
         InputError: a bad input, format or option; raised before any file is written.

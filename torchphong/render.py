@@ -1,4 +1,5 @@
-"""``tp.render``: a scene to an image, and the G-buffer behind it (docs/cli.md, docs/api.md)."""
+"""``tp.render``: a scene to an image, and the G-buffer behind it ([docs/cli.md](cli.md),
+[docs/api.md](api.md))."""
 
 from __future__ import annotations
 
@@ -40,14 +41,14 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
     """The scene's image, ``(1, 3, H, W)`` linear RGB (float32 unless ``dtype``).
 
     Args:
-        scene: from :func:`~torchphong.scene.load_scene`.
+        scene: from [`load_scene`][torchphong.scene.load_scene].
         shading: overrides the scene's ``"flat"`` / ``"gouraud"`` / ``"phong"``.
         device: where to render (default cpu).
         dtype: the precision to render in (default float32).
         samples_per_pixel: ``s * s`` samples on a regular grid in each pixel, averaged (a
             box filter): the image is rendered ``s`` times larger and average-pooled.
         antialias: overrides the scene's ``"antialias"``: antialiased silhouette and
-            occlusion edges (:mod:`torchphong.antialias`).
+            occlusion edges (`torchphong.antialias`).
     """
     check_limit("pixels", scene.width * scene.height * samples_per_pixel, "samples_per_pixel: pixels to render")
     side = samples_per_side(samples_per_pixel)
@@ -58,11 +59,11 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
 
 def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: torch.device | str | None = None,
                         dtype: torch.dtype | None = None, antialias: bool | None = None) -> tuple[Tensor, GBuffer]:
-    """The image and the full G-buffer of the same rasterization (docs/gbuffer-file.md).
+    """The image and the full G-buffer of the same rasterization ([docs/gbuffer-file.md](gbuffer-file.md)).
 
     The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
     shading, the renormalised interpolated vertex normal otherwise. ``antialias`` as for
-    :func:`render` (the image only: the G-buffer is the hard rasterization's).
+    [`render`][] (the image only: the G-buffer is the hard rasterization's).
     """
     renderer, meshes = _setup(scene, shading, device, dtype, antialias)
     return renderer.with_gbuffer(meshes, scene.camera, scene.height, scene.width)

@@ -1,8 +1,8 @@
 """Rendering meshes: the rasterizer, then one of the three shading modes.
 
-``Renderer(lights, shading=...)`` composes :func:`rasterize_meshes` with
-:class:`~torchphong.shading.FlatShading`, :class:`~torchphong.shading.GouraudShading` or
-:class:`~torchphong.shading.PhongShading`; each mode gets only the fields it reads.
+``Renderer(lights, shading=...)`` composes [`rasterize_meshes`][] with
+[`FlatShading`][torchphong.shading.FlatShading], [`GouraudShading`][torchphong.shading.GouraudShading] or
+[`PhongShading`][torchphong.shading.PhongShading]; each mode gets only the fields it reads.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ GBUFFER_FIELDS = ("position", "normal", "ka", "kd", "ks", "shininess", "ke", "ma
 
 def rasterize_meshes(meshes: MeshBatch, camera: Camera, height: int, width: int, *, cull_backfaces: bool = False,
                      chunk_pixels: int = DEFAULT_CHUNK_PIXELS, count_coverage: bool = False) -> Fragments:
-    """:func:`~torchphong.raster.rasterize` of a mesh batch, image ``b`` seen by camera ``b``
+    """[`rasterize`][torchphong.raster.rasterize] of a mesh batch, image ``b`` seen by camera ``b``
     (or every image by a single camera), its alpha-tested surfaces cut out
-    (:mod:`torchphong.alpha`)."""
+    (`torchphong.alpha`)."""
     camera = camera.for_images(meshes.batch_size)
     clip, depth = camera.project(meshes.vertices.double(), meshes.vertex_batch)
     return rasterize(clip, depth, meshes.faces, meshes.face_batch, batch_size=meshes.batch_size, height=height,
@@ -55,7 +55,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     ``normal`` is the interpolated vertex normal renormalised at every pixel (left as
     interpolated without ``unit_normals``, for a consumer that normalises it, as the
     reflection model does), perturbed by a mesh's normal map
-    (:mod:`torchphong.normal_maps`), or with ``face_normal`` the face's geometric normal. A
+    (`torchphong.normal_maps`), or with ``face_normal`` the face's geometric normal. A
     reflectance no mesh has is a map of zeros; an emission ``ke`` none has is left out (a
     G-buffer without ``ke`` emits no light). Differentiable with respect to the
     meshes' vertex attributes.
@@ -119,21 +119,21 @@ class Renderer(nn.Module):
     """Rasterize, then shade with one of the three modes.
 
     Args:
-        lights: the scene's :class:`~torchphong.lights.Lights`.
+        lights: the scene's [`Lights`][torchphong.lights.Lights].
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
-        convention: ``"lecture"`` or ``"opengl"``, as :class:`~torchphong.shading.PhongShading`.
+        convention: ``"lecture"`` or ``"opengl"``, as [`PhongShading`][torchphong.shading.PhongShading].
         two_sided: flip normals facing away from the eye.
         background: the linear RGB of background pixels.
         specular_power: ``"exact"``, ``"schlick"`` or ``"lyon16"``.
         cull_backfaces: skip triangles facing away from the camera.
-        chunk_pixels: the rasterizer's memory bound (see :mod:`torchphong.raster`).
-        antialias: antialias silhouette and occlusion edges (:mod:`torchphong.antialias`),
+        chunk_pixels: the rasterizer's memory bound (see [`torchphong.raster`][torchphong.raster]).
+        antialias: antialias silhouette and occlusion edges (`torchphong.antialias`),
             which makes the image continuous in vertex positions and the camera and
             differentiable through them.
 
     Shape:
-        - Input: a :class:`~torchphong.mesh.MeshBatch` of ``B`` images, a ``B``-camera
-          :class:`~torchphong.camera.Camera` (or one camera for every image), and the
+        - Input: a [`MeshBatch`][torchphong.mesh.MeshBatch] of ``B`` images, a ``B``-camera
+          [`Camera`][torchphong.camera.Camera] (or one camera for every image), and the
           image size.
         - Output: ``(B, 3, H, W)`` linear RGB in the meshes' dtype.
 
@@ -165,7 +165,7 @@ class Renderer(nn.Module):
     def fragments(self, meshes: MeshBatch, camera: Camera, height: int, width: int) -> Fragments:
         """The hard rasterization of ``meshes`` seen by ``camera`` (one per image, or one for
         all) at ``height x width``: per pixel the nearest face, its barycentrics and depth
-        (:class:`~torchphong.raster.Fragments`, each ``(B, C, H, W)``)."""
+        ([`Fragments`][torchphong.raster.Fragments], each ``(B, C, H, W)``)."""
         return rasterize_meshes(meshes, camera, height, width, cull_backfaces=self.cull_backfaces,
                                 chunk_pixels=self.chunk_pixels)
 
@@ -181,7 +181,8 @@ class Renderer(nn.Module):
         return self.shading(fragments, meshes, camera.eye.to(meshes.vertices))
 
     def image(self, fragments: Fragments, meshes: MeshBatch, camera: Camera) -> Tensor:
-        """:meth:`shade`, then its edges antialiased where the renderer says so."""
+        """[`shade`][torchphong.renderer.Renderer.shade], then its edges antialiased where the
+        renderer says so."""
         image = self.shade(fragments, meshes, camera)
         if not self.antialias:
             return image
@@ -196,7 +197,8 @@ class Renderer(nn.Module):
 
     def with_gbuffer(self, meshes: MeshBatch, camera: Camera, height: int, width: int,
                      fields: Iterable[str] = GBUFFER_FIELDS) -> tuple[Tensor, GBuffer]:
-        """The image (as :meth:`forward`) and the G-buffer ``fields`` of the same hard
+        """The image (as [`forward`][torchphong.renderer.Renderer.forward]) and the G-buffer
+        ``fields`` of the same hard
         rasterization: ``normal`` is the mode's shading normal, the face's for flat shading
         and the renormalised interpolated vertex normal otherwise. Both differentiable with
         respect to the meshes' vertex attributes (the image through antialiased edges too)."""

@@ -1,4 +1,4 @@
-"""The scene file (docs/scene-file.md): strict validation, then meshes, camera and lights.
+"""The scene file ([docs/scene-file.md](scene-file.md)): strict validation, then meshes, camera and lights.
 
 Every error names the key (``meshes[1].material.kd``) or the file, and is raised before
 anything is rendered or written.
@@ -43,12 +43,12 @@ class Scene:
 
     Attributes:
         width, height: image size; background: linear RGB.
-        camera: one :class:`~torchphong.camera.Camera` (``B = 1``).
+        camera: one [`Camera`][torchphong.camera.Camera] (``B = 1``).
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
         meshes: ``[(mesh, material)]`` with every material key resolved.
-        lights: the :class:`~torchphong.lights.Lights`.
-        convention, two_sided, specular_power, antialias: as in docs/lighting.md and
-            docs/scene-file.md.
+        lights: the [`Lights`][torchphong.lights.Lights].
+        convention, two_sided, specular_power, antialias: as in [docs/lighting.md](lighting.md) and
+            [docs/scene-file.md](scene-file.md).
     """
 
     width: int
@@ -173,7 +173,7 @@ def _meshes(value: Any, base: Path) -> list[tuple[Mesh, dict[str, Any]]]:
 
 
 def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
-    """A :class:`Scene` from a parsed scene JSON; mesh paths are relative to ``base``."""
+    """A [`Scene`][] from a parsed scene JSON; mesh paths are relative to ``base``."""
     check_object(document, "scene", allowed=("image", "camera", "shading", "meshes", "lights", "convention",
                                              "two_sided", "specular_power", "antialias"), required=("meshes",))
     convention = _choice(document.get("convention", "lecture"), "convention", CONVENTIONS)

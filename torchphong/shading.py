@@ -1,10 +1,10 @@
 """The three polygon shading modes over the one reflection model: *where* it is evaluated.
 
-- :class:`PhongShading`: at every pixel of a G-buffer (interpolated, renormalised normals).
+- [`PhongShading`][]: at every pixel of a G-buffer (interpolated, renormalised normals).
   It is the shading stage (G-buffer in, image out) that ``relight``, the renderer and the
-  ONNX export share, and it reads only the fields it :attr:`~PhongShading.requires`.
-- :class:`GouraudShading`: at every vertex, colours interpolated per pixel.
-- :class:`FlatShading`: once per triangle, at its centroid with its geometric normal.
+  ONNX export share, and it reads only the fields it [`requires`][torchphong.shading.PhongShading.requires].
+- [`GouraudShading`][]: at every vertex, colours interpolated per pixel.
+- [`FlatShading`][]: once per triangle, at its centroid with its geometric normal.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def over_background(rgb: Tensor, mask: Tensor, background: Tensor | None) -> Ten
 
 
 def _over_background_exported(rgb: Tensor, mask: Tensor, background: Tensor | None) -> Tensor:
-    """:func:`over_background` for exported graphs: ``rgb * hit + background * (1 - hit)``
+    """`over_background` for exported graphs: ``rgb * hit + background * (1 - hit)``
     when every value of ``rgb`` is finite, the ``where`` otherwise (an ONNX ``If``).
 
     onnxruntime's ``Where`` is neither vectorised nor threaded (about 8x a ``Mul`` over the
@@ -127,10 +127,10 @@ def required_fields(lights: Lights, *, convention: str = "lecture", two_sided: b
 def shade_gbuffer(gbuffer: GBuffer, lights: Lights, *, required: Sequence[str], convention: str = "lecture",
                   two_sided: bool = False, background: Tensor | None = None, specular_power: str = "exact",
                   shininess: float | None = None) -> Tensor:
-    """Phong shading of the ``required`` fields of ``gbuffer`` (see :func:`required_fields`).
+    """Phong shading of the ``required`` fields of ``gbuffer`` (see `required_fields`).
 
     ``shininess``, a number, stands for the G-buffer's shininess map (which is then not
-    read); ``specular_power`` as :func:`~torchphong.reflection.phong_illumination`.
+    read); ``specular_power`` as [`phong_illumination`][torchphong.reflection.phong_illumination].
 
     Returns:
         ``(B, 3, H, W)``: the reflection model on hit pixels, ``background`` (``(3,)``,
@@ -181,21 +181,21 @@ class PhongShading(_Shading):
     """Shade a G-buffer per pixel; background pixels (``mask`` 0) get ``background``.
 
     Args:
-        lights: the scene's :class:`Lights`.
-        convention: ``"lecture"`` or ``"opengl"`` (docs/lighting.md).
+        lights: the scene's [`Lights`][torchphong.lights.Lights].
+        convention: ``"lecture"`` or ``"opengl"`` ([docs/lighting.md](lighting.md)).
         two_sided: flip normals facing away from the eye.
         background: linear RGB of the background, 3 numbers (default black).
         material_terms: the material terms the scene's materials have (default all:
             ``ka``, ``kd``, ``ks``, ``ke``); a term left out is not read or computed (see
-            :func:`required_fields`), and a G-buffer without a term's field has none of it.
+            `required_fields`), and a G-buffer without a term's field has none of it.
         specular_power: ``"exact"`` (default) or an approximation named in
-            :data:`torchphong.specular_power.ERROR_BOUNDS`.
+            `torchphong.specular_power.ERROR_BOUNDS`.
         shininess: the one shininess of every specular pixel, when known as a number:
             the ``shininess`` map is then not read, and the exact power takes its fast
-            paths (see :func:`~torchphong.specular_power.shared_shininess`).
+            paths (see `shared_shininess`).
 
     Shape:
-        - Input: a :class:`GBuffer` with ``(B, C, H, W)`` fields and ``eye`` ``(B, 3)``;
+        - Input: a [`GBuffer`][torchphong.gbuffer.GBuffer] with ``(B, C, H, W)`` fields and ``eye`` ``(B, 3)``;
           material fields that are None are absent terms.
         - Output: ``(B, 3, H, W)`` linear RGB, in the G-buffer's dtype.
 
@@ -227,7 +227,7 @@ class PhongShading(_Shading):
 
     @property
     def requires(self) -> tuple[str, ...]:
-        """The G-buffer fields this module reads (:func:`required_fields`)."""
+        """The G-buffer fields this module reads (`required_fields`)."""
         return required_fields(self.lights, convention=self.convention, two_sided=self.two_sided,
                                material_terms=self.material_terms, shininess_known=self.shininess is not None)
 
@@ -241,7 +241,7 @@ class PhongShading(_Shading):
         return self._replaced(material_terms=material_terms, shininess=shininess)
 
     def with_lights(self, lights: Lights) -> PhongShading:
-        """This stage under ``lights`` (for example :meth:`~torchphong.lights.Lights.fixed`
+        """This stage under ``lights`` (for example [`fixed`][torchphong.lights.Lights.fixed]
         ones), its other settings shared."""
         return self._replaced(lights=lights)
 
@@ -258,7 +258,7 @@ class PhongShading(_Shading):
                              specular_power=self.specular_power, shininess=self.shininess)
 
 
-#: aten ops that only describe or re-view tensors; :func:`count_compute_ops` leaves them out.
+#: aten ops that only describe or re-view tensors; `count_compute_ops` leaves them out.
 _METADATA_OPS = ("_assert_tensor_metadata", "to.", "_to_copy", "view", "reshape", "expand", "select",
                  "slice", "unsqueeze", "squeeze", "alias", "detach", "zeros.default", "ones_like", "zeros_like",
                  "scalar_tensor")
@@ -280,7 +280,8 @@ def known_shininess(values: dict[str, Tensor]) -> float | None:
 
 
 def _material(values: dict[str, Tensor], meshes: MeshBatch, batch: Tensor) -> PhongMaterial:
-    """A :class:`PhongMaterial` of ``(B, C, N_max)`` maps from per-element ``(N, C)`` values;
+    """A [`PhongMaterial`][torchphong.materials.PhongMaterial] of ``(B, C, N_max)`` maps from
+    per-element ``(N, C)`` values;
     a shininess every element shares becomes a number (for the exact fast paths)."""
     maps = {name: meshes.padded(value, batch) for name, value in values.items()}
     shared = known_shininess(values)
@@ -338,7 +339,7 @@ class GouraudShading(_MeshShading):
     colours interpolated across each triangle with perspective-correct barycentrics.
 
     Shape:
-        - Input: :class:`~torchphong.raster.Fragments`, the :class:`~torchphong.mesh.MeshBatch`
+        - Input: [`Fragments`][], the [`MeshBatch`][torchphong.mesh.MeshBatch]
           and ``eye`` ``(B, 3)``.
         - Output: ``(B, 3, H, W)``.
     """
@@ -354,7 +355,7 @@ class FlatShading(_MeshShading):
     """Flat shading: one colour per triangle, the model evaluated at its centroid with its
     geometric normal (and the mean of its corners' materials).
 
-    Shape: as :class:`GouraudShading`.
+    Shape: as [`GouraudShading`][].
     """
 
     requires = ("face_id", "mask")

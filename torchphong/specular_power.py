@@ -6,13 +6,13 @@ pixel and light costs a few. So:
 
 - ``"exact"`` (the default) chooses its evaluation from what is known in advance. A
   shininess known as a number (one value for every specular pixel, see
-  :func:`shared_shininess`) of 0 or 1 needs no power at all, and a small integer
-  (:data:`MAX_SQUARING_EXPONENT` at most) is computed by repeated squaring: a handful of
+  `shared_shininess`) of 0 or 1 needs no power at all, and a small integer
+  (`MAX_SQUARING_EXPONENT` at most) is computed by repeated squaring: a handful of
   multiplies, equal to the general path to float rounding (``alpha * eps`` relative, from
   rounding ``cos = 1 - u``). Anything else, and every per-pixel shininess map, takes the
-  general :func:`~torchphong._numerics.power_of_cosine`.
+  general `power_of_cosine`.
 - Named approximations trade accuracy for speed, each with its error measured over
-  ``cos`` in [0, 1] and the stated shininess range (:data:`ERROR_BOUNDS`, absolute, which
+  ``cos`` in [0, 1] and the stated shininess range (`ERROR_BOUNDS`, absolute, which
   is relative to the highlight's peak of 1; ``tests/test_specular_power.py`` checks them).
 
 Where the power is so small that it is below any output's precision there is nothing to
@@ -20,7 +20,7 @@ skip in tensor code (every element costs the same). Repeated squaring into subno
 numbers measured no slower than without them (flushing its base below the bound to zero
 did not change the time). The general path's ``exp`` is another matter: an argument whose
 result would be subnormal or zero takes it 15-150x as long, so
-:func:`~torchphong._numerics.power_of_cosine` stops the argument where the power is
+`power_of_cosine` stops the argument where the power is
 1.1e-19 (in float32) and returns such powers as 0.
 """
 
@@ -91,7 +91,7 @@ def _schlick(one_minus_cos: Tensor, exponent: Tensor | float, safe_gradients: bo
 
 
 def _lyon(one_minus_cos: Tensor, exponent: Tensor | float, safe_gradients: bool) -> Tensor:
-    """``max(0, 1 - alpha u / 2^k)^(2^k)`` with ``k`` = :data:`LYON_SQUARINGS`."""
+    """``max(0, 1 - alpha u / 2^k)^(2^k)`` with ``k`` = `LYON_SQUARINGS`."""
     del safe_gradients  # clamps and products only: safe as it is
     base = (1.0 - exponent * one_minus_cos * (0.5**LYON_SQUARINGS)).clamp_min(0.0)
     return integer_power(base, 2**LYON_SQUARINGS)
@@ -105,14 +105,14 @@ def specular_power(one_minus_cos: Tensor, exponent: Tensor | float, *, method: s
     """``max(cos, 0) ^ exponent`` from ``u = 1 - cos`` (``u`` in [0, 2]), with ``0^0 = 1``.
 
     Args:
-        one_minus_cos: ``u``, :math:`(B, 1, *S)` (see :func:`~torchphong._numerics.one_minus_cosine`).
+        one_minus_cos: ``u``, `(B, 1, *S)` (see `one_minus_cosine`).
         exponent: the shininess, a tensor broadcastable to ``u`` or a number known in
             advance (which enables the exact fast paths).
-        method: ``"exact"`` or a name in :data:`ERROR_BOUNDS`.
-        safe_gradients: see :func:`~torchphong._numerics.gradients_needed`.
+        method: ``"exact"`` or a name in `ERROR_BOUNDS`.
+        safe_gradients: see `gradients_needed`.
 
     Returns:
-        :math:`(B, 1, *S)`, in [0, 1].
+        `(B, 1, *S)`, in [0, 1].
 
     Examples:
         >>> u = torch.tensor([0.0, 0.5, 1.5])
@@ -135,7 +135,7 @@ def shared_shininess(shininess: Tensor | None, where: Tensor | float) -> float |
     or the value is not finite.
 
     Args:
-        shininess: :math:`(B, 1, *S)` map, or None.
+        shininess: `(B, 1, *S)` map, or None.
         where: the pixels that matter, 1 (selected) or 0, broadcastable to it (1.0: all).
 
     Examples:

@@ -4,10 +4,10 @@ What a file gives (each a default that the scene's ``material`` keys override):
 
 - OBJ + MTL: ``Ka``, ``Kd``, ``Ks``, ``Ns`` and ``Ke`` as ``ka``, ``kd``, ``ks``,
   ``shininess`` and the emission ``ke`` (read at full precision, see
-  :mod:`torchphong.mesh_files`); ``map_Ka``, ``map_Kd``, ``map_Ks`` and ``map_Ke`` as
+  `torchphong.mesh_files`); ``map_Ka``, ``map_Kd``, ``map_Ks`` and ``map_Ke`` as
   ``ka``, ``kd``, ``ks`` and ``ke`` textures.
 - glTF / GLB: the base colour, occlusion, normal map, emission and metallic-roughness,
-  as :mod:`torchphong.gltf_material` maps them (glTF's default emissive factor is 0: an
+  as `torchphong.gltf_material` maps them (glTF's default emissive factor is 0: an
   emissive texture alone emits nothing).
 
 A texture multiplies its own term's factor, in every shading mode (MTL: "multiplied by
@@ -45,7 +45,7 @@ from .raster import Fragments, covered, fragments_of, interpolate_at, scatter_hi
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: PNG colour types kornia-rs decodes at 16 bits, and its name for each.
 _PNG16_MODES = {0: "mono", 2: "rgb", 6: "rgba"}
-#: The code value of 1.0 for each integer texel type (see :func:`linear_texels`).
+#: The code value of 1.0 for each integer texel type (see `linear_texels`).
 _FULL_SCALE = {torch.uint8: 255, torch.int32: 65535}
 
 
@@ -81,7 +81,7 @@ def _png16(data: bytes | None) -> np.ndarray | None:
 
 def image_texels(image: Any, where: str, data: bytes | None = None) -> Tensor:
     """The texels ``(3, H, W)`` of a PIL image (``data``: its file's bytes, when known), as
-    :func:`linear_texels` reads them: ``uint8``, or ``int32`` for 16-bit and floating-point
+    `linear_texels` reads them: ``uint8``, or ``int32`` for 16-bit and floating-point
     images."""
     check_limit("texture_pixels", image.width * image.height, f"{where}: texture")
     try:
@@ -116,7 +116,7 @@ def _read_texture(path: Path, where: str) -> Tensor:
 @contextlib.contextmanager
 def sized_by_torchphong() -> Iterator[None]:
     """Within: Pillow opens an image of any declared size (reading its header only), and the
-    ``texture_pixels`` limit is checked by :func:`image_texels` before any decoding. Pillow
+    ``texture_pixels`` limit is checked by `image_texels` before any decoding. Pillow
     would refuse some (``DecompressionBombError``), and trimesh drops, without a word, a
     texture that Pillow refuses to open."""
     from PIL import Image
@@ -178,7 +178,7 @@ class TextureCache:
         return self._decoded[key][1]
 
     def data_file(self, path: Path, where: str) -> Tensor:
-        """:meth:`data_image` of an image file."""
+        """`data_image` of an image file."""
         return self._as_data((path.resolve(), "data"), None, lambda: self.file(path, where), None)
 
     def _as_data(self, key: Any, image: Any, texels_of, channel: int | None) -> Tensor:
@@ -197,11 +197,11 @@ def file_material(visual: Any, mtl: dict[str, dict[str, Any]], where: str, textu
     texels).
 
     Args:
-        mtl: the OBJ's :func:`~torchphong.mesh_files.obj_materials` (empty for other
+        mtl: the OBJ's `obj_materials` (empty for other
             formats); a mesh is matched to its material by name, or to the only one there is.
         textures: where decoded textures are kept for the other meshes that name them.
         metallic_roughness: how a glTF material's metallic-roughness is read
-            (:mod:`torchphong.gltf_material`).
+            (`torchphong.gltf_material`).
     """
     material = getattr(visual, "material", None)
     if hasattr(material, "baseColorFactor"):  # glTF's PBR material
@@ -239,7 +239,7 @@ def file_vertex_colours(visual: Any, values: dict) -> Tensor | None:
     """The ``(V, 3)`` vertex colours of a trimesh visual (float64, the ``kd`` of each vertex),
     or None. A colour-only visual's 8-bit colours, or the colours a file gives beside its
     UVs or material (glTF's ``COLOR_0``, which trimesh keeps apart as a vertex attribute),
-    times a glTF material's ``baseColorFactor`` (``values["kd"]``, from :func:`file_material`),
+    times a glTF material's ``baseColorFactor`` (``values["kd"]``, from `file_material`),
     as glTF multiplies them."""
     if getattr(visual, "kind", None) == "vertex":
         return torch.from_numpy(np.asarray(visual.vertex_colors)[:, :3].astype(np.float64) / 255.0)
@@ -256,7 +256,7 @@ def file_vertex_colours(visual: Any, values: dict) -> Tensor | None:
 
 def sample(texture: Tensor, uv: Tensor) -> Tensor:
     """Bilinear, repeated samples of ``texture`` ``(C, H, W)`` at ``uv`` ``(N, 2)``: ``(C, N)``
-    linear values in ``uv``'s dtype (see :func:`linear_texels`).
+    linear values in ``uv``'s dtype (see `linear_texels`).
 
     Only the four texels around each point are read and decoded. Differentiable with
     respect to ``uv`` and a floating ``texture``.
@@ -313,7 +313,7 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
     that term's interpolated factor). The covered pixels' UVs are interpolated once for all.
 
     Args:
-        textures: :attr:`~torchphong.mesh.MeshBatch.textures`, ``{term: (maps, face_texture)}``.
+        textures: `textures`, ``{term: (maps, face_texture)}``.
         uv: ``(V, 2)`` per-vertex texture coordinates; faces: ``(F, 3)``.
     """
     names = [name for name in names if name in textures]
@@ -330,7 +330,7 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
 
 def _texture_image(maps: list[Tensor], face_texture: Tensor, uv: Tensor, faces: Tensor, face_id: Tensor,
                    bary: Tensor) -> Tensor:
-    """One term's :func:`texture_images` at the covered pixels of ``face_id`` ``(B, 1, H, W)``
+    """One term's `texture_images` at the covered pixels of ``face_id`` ``(B, 1, H, W)``
     and ``bary`` ``(B, 3, H, W)``, without gradients (the operator ``torchphong::texture_image``)."""
     return texture_images({"map": (maps, face_texture)}, ["map"], uv, faces, fragments_of(face_id, bary))["map"]
 

@@ -1,7 +1,7 @@
 """What a mesh file asks for that torchphong does not read: said, never dropped in silence.
 
 A file that merely *uses* something unread (a normal map, an alpha mode, a glTF extension
-in ``extensionsUsed``, an MTL bump map) is drawn without it, and an :class:`AssetNotice`
+in ``extensionsUsed``, an MTL bump map) is drawn without it, and an [`AssetNotice`][]
 warning names each such thing once per file. A glTF whose ``extensionsRequired`` lists
 one that cannot be honoured (meshopt or quantized geometry, KTX2 textures) is an error naming the extension and what would read it: drawing it anyway
 would draw something else.
@@ -46,7 +46,7 @@ _MTL_NAMES = {"map_d": "alpha maps (map_d)", "disp": "displacement maps (disp)",
 
 
 def notice(path: Path, where: str, unread: Iterable[str]) -> None:
-    """Say, as one :class:`AssetNotice`, what the mesh file at ``path`` asks for that is
+    """Say, as one [`AssetNotice`][], what the mesh file at ``path`` asks for that is
     not read (nothing when ``unread`` is empty)."""
     unread = list(dict.fromkeys(unread))
     if unread:
@@ -75,7 +75,7 @@ def check_gltf(document: dict[str, Any], path: Path, where: str, *, metallic_rou
     """An error for an ``extensionsRequired`` entry of the glTF ``document`` (the file at
     ``path``) that cannot be honoured; a notice for everything else it uses and torchphong
     does not read (its metallic-roughness read as ``metallic_roughness`` says,
-    :mod:`torchphong.gltf_material`)."""
+    `torchphong.gltf_material`)."""
     required = [name for name in _names(document.get("extensionsRequired")) if name not in READ_EXTENSIONS]
     if required:
         reasons = "; ".join(f"{name}: {_CANNOT_HONOUR.get(name, 'torchphong cannot read it')}" for name in required)

@@ -5,7 +5,7 @@ The lighting maths is a few dozen products and sums per point and light. Written
 product a reduction across them, which onnxruntime runs as a slow strided ``ReduceSum``
 (~0.4 ms at 512 x 512, eight times a single-plane ``Mul``). Kept apart, the components
 make every operation a pass over one ``(B, 1, *S)`` plane and a dot product three
-products and two sums: with the colour mixing of :func:`~torchphong.reflection.mix_colours`
+products and two sums: with the colour mixing of `mix_colours`
 the exported stage went from 4.4x to ~2.5x the C loop in onnxruntime, and eager PyTorch
 measured the same either way. Scalars per point are
 ``(B, 1, *S)`` tensors, which broadcast against every component.
@@ -33,8 +33,9 @@ def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
 class Vectors:
     """The components ``x, y, z`` of vectors at points, each ``(B, 1, *S)`` (or broadcastable).
 
-    Supports ``+``, ``-`` and negation between vectors, :meth:`scaled` by a scalar per
-    point and :meth:`dot`.
+    Supports ``+``, ``-`` and negation between vectors,
+    [`scaled`][torchphong.vectors.Vectors.scaled] by a scalar per
+    point and [`dot`][torchphong.vectors.Vectors.dot].
 
     Examples:
         >>> v = Vectors.of(torch.tensor([[3.0, 0.0, 4.0]]).T[None])  # one vector, shape (1, 3, 1)
@@ -66,7 +67,7 @@ class Vectors:
 
     @property
     def ndim(self) -> int:
-        """The rank of the ``(B, 3, *S)`` field (what :func:`~torchphong.lights.per_point` reads)."""
+        """The rank of the ``(B, 3, *S)`` field (what `per_point` reads)."""
         return self.x.ndim
 
     @property
