@@ -320,22 +320,31 @@ def test_the_background_example_holds_enough_pixels_for_every_thread(batch, heig
         assert value.is_contiguous()
 
 
-def test_loops_compiled_on_the_background_example_are_parallel():
-    """inductor builds a loop serial for every size when its example holds too few elements
-    per thread: on the example, a pixel loop is built for torch's threads (on a 2 x 2 corner it
-    would not be)."""
-    import torch._inductor.config
-    from torch._inductor.utils import run_and_get_code
+PARALLEL_LOOPS = """
+import torch, torch._inductor.config
+from torch._inductor.utils import run_and_get_code
+import torchphong as tp
+from torchphong import compiled
+torch.set_num_threads(2)
+frame = tp.sphere_gbuffer(height=256, width=256, dtype=torch.float32)
+doubled = torch.compile(lambda mask: mask * 2, dynamic=True)
+doubled_on_a_corner = torch.compile(lambda mask: mask * 2, dynamic=True)  # its own code object and cache
+with torch.no_grad(), torch._inductor.config.patch(fx_graph_cache=False):  # its own code, not a cached one
+    _, code = run_and_get_code(doubled, compiled.compile_example(frame).mask)
+    _, corner_code = run_and_get_code(doubled_on_a_corner, frame.mask[:, :, :2, :2].contiguous())
+print(bool(code) and all("omp parallel" in source for source in code),
+      bool(corner_code) and any("omp parallel" in source for source in corner_code))
+"""
 
-    frame = tp.sphere_gbuffer(height=256, width=256, dtype=torch.float32)
-    doubled = torch.compile(lambda mask: mask * 2, dynamic=True)
-    with torch_threads(2), torch.no_grad(), torch._inductor.config.patch(fx_graph_cache=False):  # its own code
-        example = compiled.compile_example(frame).mask
-        _, (code,) = run_and_get_code(doubled, example)
-        torch._dynamo.reset()
-        _, (corner_code,) = run_and_get_code(doubled, frame.mask[:, :, :2, :2].contiguous())
-    assert "omp parallel" in code
-    assert "omp parallel" not in corner_code
+
+def test_loops_compiled_on_the_background_example_are_parallel(tmp_path):
+    """inductor builds a loop serial for every size when its example holds too few elements
+    per thread: on the example, a pixel loop is built for torch's 2 threads (on a 2 x 2
+    corner it is not). In a process of its own: dynamo's state stays out of other tests."""
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", PARALLEL_LOOPS], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "False"]
 
 
 def test_a_process_that_exits_while_compiling_ends_cleanly(tmp_path):
