@@ -3,8 +3,9 @@ hard-edged gem with each source of vertex normals.
 
     python examples/gallery/figures.py [--out docs]
 
-Writes ``gallery.png`` (a row per scene: flat | Gouraud | Phong) and
-``gallery-normals.png`` (the gem, Phong: "auto" | "average" | "file").
+Writes one picture per column of the gallery's two tables, which label them:
+``gallery-{flat,gouraud,phong}.png`` (a row per scene, in that shading mode) and
+``gallery-normals-{auto,average,file}.png`` (the gem, Phong, with that source of normals).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from torchphong.image_io import srgb8
 
 HERE = Path(__file__).resolve().parent
 SCENES = ("barrel", "truck", "scan", "gem")
+MODES = ("flat", "gouraud", "phong")
+NORMALS = ("auto", "average", "file")
 
 
 def with_normals(source: str) -> tp.Scene:
@@ -37,14 +40,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     os.environ.setdefault("TORCHPHONG_COMPILE", "0")  # fifteen small frames: compiling would cost more
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for name in SCENES:
-        scene = tp.load_scene(HERE / f"{name}.json")
-        rows.append(torch.cat([srgb8(tp.render(scene, shading=mode)[0]) for mode in ("flat", "gouraud", "phong")],
-                              dim=2))
-    kornia.io.write_image(args.out / "gallery.png", torch.cat(rows, dim=1))
-    normals = [srgb8(tp.render(with_normals(source))[0]) for source in ("auto", "average", "file")]
-    kornia.io.write_image(args.out / "gallery-normals.png", torch.cat(normals, dim=2))
+    scenes = [tp.load_scene(HERE / f"{name}.json") for name in SCENES]
+    for mode in MODES:
+        column = [srgb8(tp.render(scene, shading=mode)[0]) for scene in scenes]
+        kornia.io.write_image(args.out / f"gallery-{mode}.png", torch.cat(column, dim=1))
+    for source in NORMALS:
+        kornia.io.write_image(args.out / f"gallery-normals-{source}.png", srgb8(tp.render(with_normals(source))[0]))
 
 
 if __name__ == "__main__":
