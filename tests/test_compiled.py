@@ -3,6 +3,7 @@ shading equals eager shading."""
 
 from __future__ import annotations
 
+import queue
 import subprocess
 import sys
 import threading
@@ -276,7 +277,7 @@ def test_one_frame_in_many_chunks_runs_the_row_kernel_as_one_decision(calls, mon
 
 
 def test_a_background_compilation_really_compiles_and_serves_every_size(monkeypatch):
-    """Inductor, in the compiler thread, on a corner of the frame: calls of other sizes and lights then
+    """Inductor, in the compiler thread, on the top rows of the frame: calls of other sizes and lights then
     run compiled, within compiled-vs-eager rounding of eager shading; a call in another grad
     mode is another configuration, eager until it has its own compiled code."""
     monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
@@ -305,7 +306,7 @@ def test_a_background_compilation_really_compiles_and_serves_every_size(monkeypa
 @pytest.mark.parametrize("batch, height, width", [(1, 512, 512), (3, 40, 700), (1, 60, 50), (2, 1, 3)])
 @pytest.mark.parametrize("threads", [1, 2, 16])
 def test_the_background_example_holds_enough_pixels_for_every_thread(batch, height, width, threads):
-    """compile_example: a top-left corner of every field (the eye whole) with at least
+    """compile_example: the top rows of every field (the eye whole) with at least
     PARALLEL_MIN_PIXELS per thread, or the whole frame where it holds fewer, and at least 2 x 2."""
     frame = tp.GBuffer.cat([tp.sphere_gbuffer(height=height, width=width, dtype=torch.float32)] * batch)
     with torch_threads(threads):
@@ -448,7 +449,7 @@ def test_a_compilation_keeps_its_threads_while_the_caller_changes_its_own(monkey
         changed.wait()
         seen.append(torch.get_num_threads())
 
-    monkeypatch.setattr(compiled, "_queue", compiled.queue.Queue())
+    monkeypatch.setattr(compiled, "_queue", queue.Queue())
     monkeypatch.setattr(compiled, "_compiled_configurations", set())
     compiled._queue.put("the job")  # _compile_one marks it done
     compiler = threading.Thread(target=compiled._compile_one, args=(("test",), "a test", compile_once,
@@ -468,7 +469,7 @@ def test_calls_share_the_cores_with_a_background_compilation(calls, monkeypatch)
     their work for the caller's own thread count, and run no compiled code (built for the
     caller's count, its guards would not hold); after it, the caller's count is back."""
     before = torch.get_num_threads()
-    monkeypatch.setattr(compiled, "_queue", compiled.queue.Queue())
+    monkeypatch.setattr(compiled, "_queue", queue.Queue())
     try:
         torch.set_num_threads(2)
         key = compiled._kernel_key("k")

@@ -38,7 +38,6 @@ import atexit
 import contextlib
 import ctypes
 import functools
-import math
 import os
 import queue
 import sys
@@ -211,19 +210,17 @@ def _want_compiled(stage: torch.nn.Module, gbuffer: GBuffer, work: int | None) -
 
 
 def compile_example(gbuffer: GBuffer) -> GBuffer:
-    """A copy of the top-left corner of ``gbuffer``'s fields, to compile on without holding
-    its pixels (laid out as every compiled call's fields are: `dense`). Compiled
-    shapes are dynamic, but inductor builds its loops for the example's sizes: a loop over
-    fewer than `PARALLEL_MIN_PIXELS` per thread is built serial, and stays serial
-    for every size; so the corner holds enough pixels for every thread (all of them in a
-    smaller frame, as a call compiled on the frame itself would), and at least 2 x 2
-    (1 is the size torch.compile specialises)."""
+    """A copy of the top rows of ``gbuffer``'s fields, to compile on without holding its
+    pixels (laid out as every compiled call's fields are: `dense`). Compiled shapes are
+    dynamic, but inductor builds its loops for the example's sizes: a loop over fewer than
+    `PARALLEL_MIN_PIXELS` per thread is built serial, and stays serial for every size; so
+    the rows hold enough pixels for every thread (all of them in a smaller frame, as a call
+    compiled on the frame itself would), and at least 2 (1 is the size torch.compile
+    specialises)."""
     batch, _, height, width = gbuffer.mask.shape
     pixels = PARALLEL_MIN_PIXELS * (_lowered_from() or torch.get_num_threads())
-    rows = min(height, max(2, math.isqrt(-(-pixels // batch) - 1) + 1))  # about square: a ceiling's root
-    columns = min(width, max(2, -(-pixels // (batch * rows))))
-    rows = min(height, max(2, -(-pixels // (batch * columns))))  # more rows where the frame is narrow
-    return gbuffer.replace(**{name: _dense_copy(value if name == "eye" else value[:, :, :rows, :columns])
+    rows = min(height, max(2, -(-pixels // (batch * width))))  # a ceiling
+    return gbuffer.replace(**{name: _dense_copy(value if name == "eye" else value[:, :, :rows])
                               for name, value in gbuffer.fields().items()})
 
 
