@@ -10,6 +10,7 @@ import threading
 
 import pytest
 import torch
+import trimesh
 
 import torchphong as tp
 from torchphong import compiled
@@ -518,6 +519,66 @@ def test_a_background_compilation_serves_frames_laid_out_as_its_own_without_reco
             fast = compiled.run_stage(stage, frame, eager=lambda: pytest.fail("ran eagerly"))
         assert compiled._compiled_configurations == {compiled.configuration(stage, frame)}
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-6)
+
+
+def test_a_background_compilation_serves_frames_of_other_shapes_without_recompiling(calls, monkeypatch):
+    """A frame 8 wide makes an 8 x 8 example here: compiled code that took its height and
+    width for equal would fail its guard on the frame itself (and on any frame of other
+    sizes) and compile again in the caller's thread."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_WORK", 1)
+    monkeypatch.setattr(compiled, "PARALLEL_MIN_PIXELS", 64)
+    monkeypatch.setattr(compiled, "_compiled_shade", compiled.compile_lazily(compiled._shade, fullgraph=True,
+                                                                             dynamic=True))  # really compiled
+    lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
+    with torch.inference_mode(), torch_threads(1):  # every frame made here: of inference tensors
+        frame = tp.sphere_gbuffer(height=12, width=8, kd=(0.5,) * 3, dtype=torch.float32)
+        stage = tp.PhongShading(lights)
+        assert compiled.compile_example(frame).mask.shape[2:] == (8, 8)
+        with pytest.warns(compiled.CompileNotice):
+            compiled.run_stage(stage, frame, eager=lambda: stage(frame))
+        compiled.wait_for_background()
+        with torch._dynamo.config.patch(error_on_recompile=True):
+            for height, width in ((12, 8), (5, 9)):
+                other = tp.sphere_gbuffer(height=height, width=width, kd=(0.5,) * 3, dtype=torch.float32)
+                fast = compiled.run_stage(stage, other, eager=lambda: pytest.fail("ran eagerly"))
+                torch.testing.assert_close(fast, stage(other), rtol=1e-5, atol=1e-6)
+
+
+def test_the_renderers_kernels_serve_images_of_other_shapes_without_recompiling(monkeypatch):
+    """The kernels compiled in the background on a square image's calls serve a wider one:
+    its height and width, equal in the calls they were compiled on, are not assumed equal."""
+    monkeypatch.setattr(compiled, "BACKGROUND_MIN_ELEMENTS", 1)
+    monkeypatch.setattr(compiled, "_compiled_configurations", set())
+    monkeypatch.setattr(compiled, "_background", {})
+    monkeypatch.setattr(compiled, "_seen", {})
+    monkeypatch.setattr(compiled, "_compile_failure", None)
+    monkeypatch.delenv("TORCHPHONG_COMPILE", raising=False)
+    meshes = tp.MeshBatch.pack([[(tp.Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=1)),
+                                  {"kd": [0.8, 0.3, 0.2]})]]).to(dtype=torch.float32)
+    renderer = tp.Renderer(tp.load_lights(LIGHTS))
+    square = tp.Camera.look_at([0, 0, 3], [0, 0, 0], [0, 1, 0], aspect=1.0)
+    wide = tp.Camera.look_at([0, 0, 3], [0, 0, 0], [0, 1, 0], aspect=24 / 12)
+    with torch.inference_mode():
+        for _ in range(2):  # the kernels that a frame asks for late are queued on its second
+            renderer(meshes, square, 16, 16)
+            compiled.wait_for_background()
+        assert sum(key[0] == "kernel" for key in compiled._compiled_configurations) >= 5
+        with torch._dynamo.config.patch(error_on_recompile=True):
+            image = renderer(meshes, wide, 12, 24)
+        assert compiled._compile_failure is None  # a recompilation would have failed, and run eagerly
+        monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+        torch.testing.assert_close(image, renderer(meshes, wide, 12, 24), rtol=1e-5, atol=1e-6)
+
+
+def test_inference_tensors_are_a_configuration_of_their_own():
+    """dynamo guards on each tensor's dispatch keys: a frame of inference tensors is not
+    served by code compiled for ordinary ones (nor the other way), so it is another
+    configuration, compiled in the background, not again in the caller's thread."""
+    stage = tp.PhongShading(tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}]))
+    ordinary = _gbuffer(4)
+    with torch.inference_mode():
+        made_in_inference_mode = _gbuffer(4)
+        assert compiled.configuration(stage, ordinary) != compiled.configuration(stage, made_in_inference_mode)
 
 
 def test_empty_inputs_never_compile(monkeypatch):

@@ -100,15 +100,23 @@ def _notice(what: str, key: tuple) -> None:
 
 def compile_lazily(function: Callable, **options) -> Callable:
     """``torch.compile(function, **options)``, made on the first call: importing torchphong
-    then imports neither ``torch._dynamo`` nor ``torch._inductor`` (seconds of start-up)."""
+    then imports neither ``torch._dynamo`` nor ``torch._inductor`` (seconds of start-up).
+
+    Sizes that happen to be equal in the call compiled on (an image's height and width, or
+    two counts of triangles) are not assumed equal ever after (dynamo's "duck sizing"): a
+    later call where they differ would fail that guard and compile again, in the caller's
+    thread, after a background compilation."""
     compiled = None
 
     @functools.wraps(function)
     def call(*args, **kwargs):
         nonlocal compiled
+        import torch.fx.experimental._config  # imported by torch.compile's first call anyway
+
         if compiled is None:
             compiled = torch.compile(function, **options)
-        return compiled(*args, **kwargs)
+        with torch.fx.experimental._config.patch(use_duck_shape=False):
+            return compiled(*args, **kwargs)
 
     return call
 
@@ -122,11 +130,12 @@ _compiled_shade = compile_lazily(_shade, fullgraph=True, dynamic=True)
 
 def configuration(stage: torch.nn.Module, gbuffer: GBuffer) -> tuple:
     """What compiled code depends on (not the values): the stage's settings and light
-    structure, the G-buffer's fields, dtypes and devices, and the calling thread's state
+    structure, the G-buffer's fields, dtypes, devices and inference-ness (dynamo guards on
+    each tensor's dispatch keys), and the calling thread's state
     (compiled code is specialised to them; every compiled call's fields are `dense`)."""
     lights = tuple((name, tuple(buffer is None for buffer in group._buffers.values()), group.count)
                    for name, group in stage.lights.named_children())
-    fields = tuple((name, value.dtype, value.device.type) for name, value in vars(gbuffer).items()
+    fields = tuple((name, value.dtype, value.device.type, value.is_inference()) for name, value in vars(gbuffer).items()
                    if isinstance(value, Tensor))
     settings = tuple(value for value in vars(stage).values() if isinstance(value, (str, bool, float, tuple)))
     return type(stage).__name__, settings, lights, fields, _thread_state()
