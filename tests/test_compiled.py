@@ -570,6 +570,32 @@ def test_the_renderers_kernels_serve_images_of_other_shapes_without_recompiling(
         torch.testing.assert_close(image, renderer(meshes, wide, 12, 24), rtol=1e-5, atol=1e-6)
 
 
+def test_duck_sizing_is_off_within_a_compiled_call_in_its_own_thread_only():
+    """torch's setting is per thread: a background compilation's leaves the caller's own
+    compilations as they were, and each call puts back what it found."""
+    import torch.fx.experimental._config as shapes
+
+    before = shapes.use_duck_shape
+    entered, leave, seen_there = threading.Event(), threading.Event(), []
+
+    def compiling():
+        with compiled._without_duck_sizing():
+            seen_there.append(shapes.use_duck_shape)
+            entered.set()
+            leave.wait()
+
+    other = threading.Thread(target=compiling)
+    other.start()
+    entered.wait()
+    assert shapes.use_duck_shape == before  # the other thread's call is under way
+    with compiled._without_duck_sizing():
+        assert shapes.use_duck_shape is False
+    assert shapes.use_duck_shape == before
+    leave.set()
+    other.join()
+    assert seen_there == [False]
+
+
 def test_inference_tensors_are_a_configuration_of_their_own():
     """dynamo guards on each tensor's dispatch keys: a frame of inference tensors is not
     served by code compiled for ordinary ones (nor the other way), so it is another

@@ -102,23 +102,34 @@ def compile_lazily(function: Callable, **options) -> Callable:
     """``torch.compile(function, **options)``, made on the first call: importing torchphong
     then imports neither ``torch._dynamo`` nor ``torch._inductor`` (seconds of start-up).
 
-    Sizes that happen to be equal in the call compiled on (an image's height and width, or
-    two counts of triangles) are not assumed equal ever after (dynamo's "duck sizing"): a
-    later call where they differ would fail that guard and compile again, in the caller's
-    thread, after a background compilation."""
+    Calls run within `_without_duck_sizing`."""
     compiled = None
 
     @functools.wraps(function)
     def call(*args, **kwargs):
         nonlocal compiled
-        import torch.fx.experimental._config  # imported by torch.compile's first call anyway
-
         if compiled is None:
             compiled = torch.compile(function, **options)
-        with torch.fx.experimental._config.patch(use_duck_shape=False):
+        with _without_duck_sizing():
             return compiled(*args, **kwargs)
 
     return call
+
+
+@contextlib.contextmanager
+def _without_duck_sizing() -> Iterator[None]:
+    """Within, dynamo does not take sizes that happen to be equal in a call it compiles (an
+    image's height and width, two counts of triangles) for equal ever after ("duck
+    sizing"): a later call where they differ would fail that guard and compile again, in the
+    caller's thread after a background compilation. torch's settings are per thread: other
+    threads' compilations keep theirs."""
+    import torch.fx.experimental._config as shapes  # imported by torch.compile anyway
+
+    before, shapes.use_duck_shape = shapes.use_duck_shape, False
+    try:
+        yield
+    finally:
+        shapes.use_duck_shape = before
 
 
 def _shade(stage: torch.nn.Module, gbuffer: GBuffer) -> Tensor:
