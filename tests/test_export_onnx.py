@@ -181,15 +181,17 @@ def test_light_positions_keep_their_precision(tmp_path):
 
 
 @pytest.mark.parametrize("background", [(0.0, 0.0, 0.0), (0.1, 0.2, 0.3)])
-def test_background_is_exact_over_garbage(tmp_path, capfd, background):
+def test_background_is_exact_over_garbage(full, tmp_path, capfd, background):
     """Background pixels are the background exactly, whether they hold zeros (the arithmetic
     compositing) or NaN and infinities (the ``where`` the model falls back to); hit pixels
     are the same either way. The model survives ``onnx.compose``'s renaming, and
-    onnxruntime loads it without a warning."""
+    onnxruntime loads it without a warning. (A black background is the default: the
+    module's model.)"""
     scene = _scene(image={"width": 8, "height": 8, "background": list(background)})
-    model = export_shading(scene, tmp_path / "m.onnx")
+    path, model = full if background == (0.0, 0.0, 0.0) else (tmp_path / "m.onnx", None)
+    model = model or export_shading(scene, path)
     capfd.readouterr()  # what the exporter printed; from here on, only onnxruntime's loading and runs
-    prefixed = onnx.compose.add_prefix(onnx.load(str(tmp_path / "m.onnx")), "chained/")
+    prefixed = onnx.compose.add_prefix(onnx.load(str(path)), "chained/")
     onnx.checker.check_model(prefixed)
     prefixed_session = onnxruntime.InferenceSession(prefixed.SerializeToString(), providers=["CPUExecutionProvider"])
     clean = synthetic_gbuffer(2, 9, 7, seed=11)
@@ -200,7 +202,7 @@ def test_background_is_exact_over_garbage(tmp_path, capfd, background):
     outputs = []
     for gbuffer in (clean, garbage):
         feeds = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(gbuffer))}
-        outputs.append(run_onnxruntime(tmp_path / "m.onnx", feeds))
+        outputs.append(run_onnxruntime(path, feeds))
         (prefixed_rgb,) = prefixed_session.run(None, {f"chained/{n}": v for n, v in feeds.items()})
         np.testing.assert_array_equal(prefixed_rgb, outputs[-1])
     assert "onnxruntime" not in capfd.readouterr().err
@@ -232,19 +234,19 @@ def test_highlights_write_no_subnormal_numbers(tmp_path):
     np.testing.assert_allclose(rgb, exact, atol=1e-4, rtol=0)
 
 
-def test_two_sided_models_flip_normals_that_face_away(tmp_path):
+def test_two_sided_models_flip_normals_that_face_away(full, tmp_path):
     """Two-sided shading of normals turned away from the eye is the shading of the normals
     themselves (seen from outside, a closed sphere has none turned away, so flip them all);
-    the one-sided model of the same scene shades them differently."""
-    scene = {"image": {"width": 24, "height": 20}, "meshes": [MESH], "lights": LIGHTS}
-    _, gbuffer = tp.render_with_gbuffer(tp.load_scene(scene), shading="phong")
+    the one-sided model of the same scene (the module's) shades them differently."""
+    _, gbuffer = tp.render_with_gbuffer(_scene(), shading="phong")
     flipped = gbuffer.replace(normal=-gbuffer.normal)
+    models = {True: (tmp_path / "two_sided.onnx", None), False: full}
     images = {}
-    for two_sided in (True, False):
-        model = export_shading(tp.load_scene({**scene, "two_sided": two_sided}), tmp_path / f"{two_sided}.onnx")
+    for two_sided, (path, model) in models.items():
+        model = model or export_shading(_scene(two_sided=True), path)
         for name, g in (("front", gbuffer), ("flipped", flipped)):
             inputs = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(g))}
-            images[two_sided, name] = run_onnxruntime(tmp_path / f"{two_sided}.onnx", inputs)
+            images[two_sided, name] = run_onnxruntime(path, inputs)
     np.testing.assert_allclose(images[True, "flipped"], images[True, "front"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(images[False, "front"], images[True, "front"], rtol=0, atol=1e-5)
     assert np.abs(images[False, "flipped"] - images[True, "front"]).max() > 0.1

@@ -12,14 +12,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 
 import torchphong as tp
+from torchphong.cli import main
 from torchphong.relight import specialize
 from torchphong.specular_power import ERROR_BOUNDS, MAX_SQUARING_EXPONENT, SPECULAR_POWERS, integer_power, \
     shared_shininess, specular_power
@@ -156,21 +155,17 @@ def test_scene_and_relight_use_the_approximation(name):
 def test_cli_relight_and_export_take_the_approximation(tmp_path):
     scene = tmp_path / "scene.json"
     scene.write_text(json.dumps(_scene("schlick")))
-    run = [sys.executable, "-m", "torchphong"]
-    assert subprocess.run([*run, "render", str(scene), "-o", str(tmp_path / "a.npy"), "--gbuffer",
-                           str(tmp_path / "g.npz")], capture_output=True).returncode == 0
+    assert main(["render", str(scene), "-o", str(tmp_path / "a.npy"), "--gbuffer", str(tmp_path / "g.npz")]) == 0
     (tmp_path / "lights.json").write_text(json.dumps(_scene("schlick")["lights"]))
-    relit = subprocess.run([*run, "relight", str(tmp_path / "g.npz"), "--lights", str(tmp_path / "lights.json"),
-                            "-o", str(tmp_path / "out"), "--format", "npy", "--specular-power", "schlick",
-                            "--quiet"], capture_output=True)
-    assert relit.returncode == 0, relit.stderr
+    assert main(["relight", str(tmp_path / "g.npz"), "--lights", str(tmp_path / "lights.json"), "-o",
+                 str(tmp_path / "out"), "--format", "npy", "--specular-power", "schlick", "--quiet"]) == 0
     np.testing.assert_allclose(np.load(tmp_path / "out" / "g.npy"), np.load(tmp_path / "a.npy"), atol=1e-5)
-    bad = subprocess.run([*run, "relight", str(tmp_path / "g.npz"), "--lights", str(tmp_path / "lights.json"),
-                          "-o", str(tmp_path / "bad"), "--specular-power", "fastest"], capture_output=True)
-    assert bad.returncode == 2 and not (tmp_path / "bad").exists()
-    exported = subprocess.run([*run, "export", str(scene), "-o", str(tmp_path / "m.onnx")], capture_output=True,
-                              text=True)
-    assert exported.returncode == 0, exported.stderr
+    with pytest.raises(SystemExit) as refused:  # argparse's usage error
+        main(["relight", str(tmp_path / "g.npz"), "--lights", str(tmp_path / "lights.json"), "-o",
+              str(tmp_path / "bad"), "--specular-power", "fastest"])
+    assert refused.value.code == 2
+    assert not (tmp_path / "bad").exists()
+    assert main(["export", str(scene), "-o", str(tmp_path / "m.onnx")]) == 0
     import onnx
 
     metadata = {p.key: p.value for p in onnx.load(str(tmp_path / "m.onnx")).metadata_props}
