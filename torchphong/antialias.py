@@ -62,6 +62,11 @@ def facing(x: Tensor, y: Tensor) -> Tensor:
 #: as soon as every segment has met its edge or its far end, and this only bounds walks
 #: that stop advancing (a segment through a vertex, passed back and forth).
 MAX_STEPS = 256
+#: The step counts after which `_walk` looks at which segments are still walking (a host
+#: sync each), doubling to `MAX_STEPS`: a frame's walk waits for the host at most 7 times
+#: whatever its mesh and size, once or twice where a handful of triangles lie between two
+#: centres, and takes at most twice the steps that the segments still walking need.
+WALK_CHECKS = (4, 8, 16, 32, 64, 128, MAX_STEPS)
 
 
 #: How far past its end (a fraction of the centres' distance) a segment may meet its edge:
@@ -129,6 +134,10 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     """The silhouette edge each segment meets, without gradient: ``(K,)`` ``3 * face + edge``,
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
 
+    Every segment takes the same steps, those that have stopped held where they are, and
+    which are still walking is looked at (a host sync) only after each of `WALK_CHECKS`
+    steps in all; those still walking go on.
+
     Args:
         planes: ``(F, 3, 3)`` edge planes (`edge_planes`).
         onward: ``(F * 3,)`` the face across each edge ``3 * face + edge`` that the walk goes on
@@ -140,43 +149,55 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     active = torch.arange(len(triangle), device=triangle.device)
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
     never = torch.full((), 2.0, dtype=planes.dtype, device=planes.device)
-    for _ in range(MAX_STEPS):
+    taken = 0
+    for check in WALK_CHECKS:
         if len(active) == 0:
             break
-        at = torch.bmm(planes.index_select(0, here), ends.index_select(0, active))  # (k, 3, 2): at both ends
-        at_a, at_b = at.unbind(2)
-        falling = at_a - at_b
-        # Where the segment crosses each edge's line outward; at once where it is out already
-        # (a centre that the rasterizer's snapped edges put inside, just outside the exact ones).
-        t = torch.maximum(at_a / falling, after[:, None])
-        step, edge = torch.where(falling > 0, t, never).min(dim=1)
-        edge_id = 3 * here + edge
-        across = torch.where(step <= 1.0 + END_SLACK, onward.index_select(0, edge_id), -2)
-        met = torch.nonzero(across == -1).squeeze(1)
-        crossed.index_copy_(0, active.index_select(0, met), edge_id.index_select(0, met))
-        going = torch.nonzero(across >= 0).squeeze(1)
-        active, here, after = (t.index_select(0, going) for t in (active, across, step))
+        active_ends = ends.index_select(0, active)
+        met = torch.full_like(here, -1)
+        walking = torch.ones_like(here, dtype=torch.bool)
+        for _ in range(check - taken):
+            at = torch.bmm(planes.index_select(0, here), active_ends)  # (k, 3, 2): at both ends
+            at_a, at_b = at.unbind(2)
+            falling = at_a - at_b
+            # Where the segment crosses each edge's line outward; at once where it is out already
+            # (a centre that the rasterizer's snapped edges put inside, just outside the exact ones).
+            t = torch.maximum(at_a / falling, after[:, None])
+            step, edge = torch.where(falling > 0, t, never).min(dim=1)
+            edge_id = 3 * here + edge
+            across = torch.where(walking & (step <= 1.0 + END_SLACK), onward.index_select(0, edge_id), -2)
+            met = torch.where(across == -1, edge_id, met)
+            walking = across >= 0
+            here, after = torch.where(walking, across, here), torch.where(walking, step, after)
+        taken = check
+        crossed.index_copy_(0, active, met)
+        going = torch.nonzero(walking).squeeze(1)
+        active, here, after = (t.index_select(0, going) for t in (active, here, after))
     return crossed
 
 
-def _pairs(face_id: Tensor, depth: Tensor, axis: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The neighbour pairs along ``axis`` (3: x, 2: y) that show different triangles: their
-    index among the axis' ``B * H * (W - 1)`` (x) or ``B * (H - 1) * W`` (y) pairs, and the
-    flat pixel indices ``(front, other)``, the nearer (or the only) triangle's pixel first."""
+def _pairs(face_id: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The neighbour pairs that show different triangles, horizontal then vertical: their
+    index among the ``B * H * (W - 1)`` horizontal and ``B * (H - 1) * W`` vertical pairs
+    (`_pair_count`), and the flat pixel indices ``(front, other)``, the nearer (or the only)
+    triangle's pixel first: ``(K,)`` each."""
     batch, _, height, width = face_id.shape
-    if axis == 3:
-        differ, step = face_id[..., :-1] != face_id[..., 1:], 1
-    else:
-        differ, step = face_id[:, :, :-1] != face_id[:, :, 1:], width
-    rows, columns = differ.shape[2:]
-    index = torch.nonzero(differ.reshape(-1)).squeeze(1)
+    differ = torch.cat([(face_id[..., :-1] != face_id[..., 1:]).reshape(-1),
+                        (face_id[:, :, :-1] != face_id[:, :, 1:]).reshape(-1)])
+    pair = torch.nonzero(differ).squeeze(1)
+    horizontal_pairs = batch * height * (width - 1)
+    vertical = pair >= horizontal_pairs
+    # Each axis' pairs as (image, row, column) of its first pixel, in images of W - 1 or W columns.
+    index = torch.where(vertical, pair - horizontal_pairs, pair)
+    columns = torch.where(vertical, width, width - 1)
+    rows = torch.where(vertical, height - 1, height)
     first = index // (rows * columns) * (height * width) + index % (rows * columns) // columns * width \
         + index % columns
-    second = first + step
+    second = first + torch.where(vertical, width, 1)
     face, near = face_id.reshape(-1), depth.reshape(-1)
     fa, fb = face.index_select(0, first), face.index_select(0, second)
     second_in_front = (fa < 0) | ((fb >= 0) & (near.index_select(0, second) < near.index_select(0, first)))
-    return index, torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
+    return pair, torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
 
 
 def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
@@ -246,10 +267,8 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     """
     silhouette = silhouettes(neighbour, winding)
     batch, _, height, width = face_id.shape
-    (pair_x, front_x, other_x), (pair_y, front_y, other_y) = (_pairs(face_id, depth, axis) for axis in (3, 2))
-    pair = torch.cat([pair_x, pair_y + batch * height * (width - 1)])
-    front, other = torch.cat([front_x, front_y]), torch.cat([other_x, other_y])
-    horizontal = torch.arange(len(front), device=front.device) < len(front_x)
+    pair, front, other = _pairs(face_id, depth)
+    horizontal = pair < batch * height * (width - 1)
     face_of = face_id.reshape(-1)
     triangle, beyond = face_of.index_select(0, front), face_of.index_select(0, other)
     # Two triangles of one surface, side by side across an edge that is no silhouette: no

@@ -13,8 +13,9 @@ Examples:
     ...     _ = x[x > 2]                  # boolean indexing: the output size depends on the data
     ...     _ = bool((x > 4).any())       # a value the host reads
     ...     _ = torch.unique(x)
+    ...     _ = x.tolist()
     >>> syncs.total, sorted(syncs.by_op)
-    (3, ['_local_scalar_dense', '_unique2', 'index'])
+    (4, ['_local_scalar_dense', '_unique2', 'index', 'tolist'])
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 from collections import Counter
 
 import torch
+from torch.overrides import TorchFunctionMode
 from torch.utils._python_dispatch import TorchDispatchMode
 
 #: Operations whose output size or value depends on the data (the host must wait for it).
@@ -38,10 +40,24 @@ def _boolean_indices(args: tuple) -> bool:
     return any(isinstance(i, torch.Tensor) and i.dtype in (torch.bool, torch.uint8) for i in indices or ())
 
 
+class _ListsRead(TorchFunctionMode):
+    """Counts ``Tensor.tolist()`` into ``by_op``: it reads the values on the host without
+    dispatching an operation."""
+
+    def __init__(self, by_op: Counter[str]) -> None:
+        super().__init__()
+        self.by_op = by_op
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        if func is torch.Tensor.tolist:
+            self.by_op["tolist"] += 1
+        return func(*args, **(kwargs or {}))
+
+
 class HostSyncs(TorchDispatchMode):
     """Within, counts every dispatched operation that would synchronise a GPU with the host
     (`SYNCING_OPS`, boolean indexing, and ``repeat_interleave`` of a tensor of repeats
-    without ``output_size``).
+    without ``output_size``), and every ``Tensor.tolist()``.
 
     Attributes:
         by_op: ``{operation name: count}``.
@@ -50,6 +66,15 @@ class HostSyncs(TorchDispatchMode):
     def __init__(self) -> None:
         super().__init__()
         self.by_op: Counter[str] = Counter()
+
+    def __enter__(self) -> HostSyncs:
+        self._lists = _ListsRead(self.by_op)
+        self._lists.__enter__()
+        return super().__enter__()
+
+    def __exit__(self, *exc) -> None:
+        super().__exit__(*exc)
+        self._lists.__exit__(*exc)
 
     @property
     def total(self) -> int:

@@ -359,6 +359,14 @@ def _check_field(value: Any, name: str, sizes: tuple[int | None, ...], shape: st
         raise InputError(f"MeshBatch.{name} is on {value.device}, the vertices on {device}")
 
 
+def _members_of(image: int, images: Tensor, batch_size: int) -> Tensor:
+    """The indices of the items (vertices or faces) of ``images`` ``(N,)`` drawn into
+    ``image``, in order: ``(n,)`` (all of them, without asking the device, for one image)."""
+    if batch_size == 1:
+        return torch.arange(len(images), device=images.device)
+    return torch.nonzero(images == image).squeeze(1)
+
+
 def check_mesh_batch(batch: MeshBatch) -> None:
     """An [`InputError`][torchphong._checks.InputError] naming the field of ``batch`` whose shape,
     dtype or device does
@@ -507,8 +515,8 @@ class MeshBatch:
         new_index = torch.zeros_like(self.vertex_batch)  # an old vertex's index in the copy being made
         total = 0
         for b in range(self.batch_size):
-            own_vertices = torch.nonzero(self.vertex_batch == b).squeeze(1)
-            own_faces = torch.nonzero(self.face_batch == b).squeeze(1)
+            own_vertices, own_faces = (_members_of(b, images, self.batch_size) for images in (self.vertex_batch,
+                                                                                           self.face_batch))
             for k in range(count):
                 image = b * count + k
                 new_index = new_index.index_copy(0, own_vertices, torch.arange(

@@ -169,10 +169,11 @@ def _starts(counts: Tensor) -> Tensor:
     return torch.cumsum(counts, 0) - counts
 
 
-def _index_in_group(counts: Tensor) -> Tensor:
-    """``(sum(counts),)`` each item's index within its group, for groups of ``counts`` ``(G,)``."""
-    total = int(counts.sum()) if len(counts) else 0
-    return torch.arange(total, device=counts.device) - torch.repeat_interleave(_starts(counts), counts)
+def _index_in_group(counts: Tensor, total: int) -> Tensor:
+    """``(total,)`` each item's index within its group, for groups of ``counts`` ``(G,)``
+    items, ``total`` in all."""
+    return torch.arange(total, device=counts.device) - torch.repeat_interleave(_starts(counts), counts,
+                                                                                output_size=total)
 
 
 def _edge(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor, px: Tensor, py: Tensor) -> Tensor:
@@ -530,24 +531,22 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     box = tris.box.index_select(0, chosen)
     y0 = box[:, 2]
     rows = box[:, 3] - y0 + 1  # at least one: every drawn triangle's box holds a centre
-    item_tri = torch.repeat_interleave(chosen, rows)
-    item_y = torch.repeat_interleave(y0, rows) + _index_in_group(rows)
+    total_rows = int(rows.sum())
+    item_tri = torch.repeat_interleave(chosen, rows, output_size=total_rows)
+    item_y = torch.repeat_interleave(y0, rows, output_size=total_rows) + _index_in_group(rows, total_rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
                                      item_y, width)
-    before = _starts(item_count)  # candidates before each row
-    item_chunk = before // chunk_pixels
-    boundaries = torch.searchsorted(item_chunk, torch.arange(int(item_chunk[-1]) + 2 if len(item_chunk) else 0,
-                                                                device=device)).tolist()
+    boundaries, candidates = _chunks(item_count, chunk_pixels, width)
     # Compiled or not for the whole call (the same keys either way); eager calls count
     # towards compiling the kernel in the background.
     compiled = kernel_compiles("raster.rows")
     row_keys = partial(run_compiled, "raster.rows", _row_keys, _compiled_row_keys) if compiled else \
         partial(_counted, "raster.rows", _row_keys, _compiled_row_keys)
-    for lo, hi in zip(boundaries[:-1], boundaries[1:]):
+    for lo, hi, size in zip(boundaries[:-1], boundaries[1:], candidates):
         if lo == hi:
             continue
         counts = item_count[lo:hi]
-        row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)  # (N,)
+        row_of = torch.repeat_interleave(torch.arange(len(counts), device=device), counts, output_size=size)  # (N,)
         # column = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
         row_start = item_x0[lo:hi] - _starts(counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
@@ -561,6 +560,25 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
             unclipped = torch.full_like(tri_near, torch.inf)
             inside = _row_keys(planes, -unclipped, unclipped, *rows)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
+
+
+def _chunks(item_count: Tensor, chunk_pixels: int, width: int) -> tuple[list[int], list[int]]:
+    """Rows of ``item_count`` ``(R,)`` candidates each (at most ``width``) in chunks of about
+    ``chunk_pixels`` candidates, as ``(boundaries, candidates)``: chunk ``k`` is rows
+    ``boundaries[k]`` to ``boundaries[k + 1]`` and holds ``candidates[k]`` candidates. The
+    host reads both at once, for as many chunks as the rows could fill."""
+    rows = len(item_count)
+    if not rows:
+        return [], []
+    before = _starts(item_count)  # candidates before each row
+    item_chunk = before // chunk_pixels
+    # Chunk k starts at the first row whose candidates before it reach k * chunk_pixels.
+    # Those past the last chunk start at R (empty).
+    bound = min(rows, (rows - 1) * width // chunk_pixels + 1) + 1
+    starts = torch.searchsorted(item_chunk, torch.arange(bound, device=item_count.device))
+    ends = torch.cat([before, (before[-1] + item_count[-1])[None]]).index_select(0, starts)
+    read = torch.cat([starts, ends[1:] - ends[:-1]]).tolist()
+    return read[:bound], read[bound:]
 
 
 class Discard(Protocol):
@@ -601,10 +619,11 @@ def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tens
     in order: ``(tile, pair_tri, pair_origin)``, ``(P,)``, ``(P,)`` and ``(P, 5)`` the
     values of the triangle's planes on the tile's first centre."""
     pair_tri = torch.repeat_interleave(members, count)  # in triangle order
-    within = _index_in_group(count)
-    across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count)
-    tile_x = torch.repeat_interleave(tile_box[:, 0], count) + within % across
-    tile_y = torch.repeat_interleave(tile_box[:, 2], count) + within // across
+    pairs = len(pair_tri)
+    within = _index_in_group(count, pairs)
+    across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count, output_size=pairs)
+    tile_x = torch.repeat_interleave(tile_box[:, 0], count, output_size=pairs) + within % across
+    tile_y = torch.repeat_interleave(tile_box[:, 2], count, output_size=pairs) + within // across
     # The planes on each tile's first centre, in _plane_value's steps.
     planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
     a, b = planes[..., 0], planes[..., 1]
@@ -761,15 +780,16 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
         # Large triangles tile by tile where that kernel is compiled (eager, it would write
         # every candidate to memory many times over); the others on rows of pixels.
         # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
-        tiled = _box_cells(tris.box) >= TILED_MIN_PIXELS
-        tiled &= _box_cells(tris.box // TILE) <= chunk_pixels
-        if count_coverage or discard is not None or not bool(tiled.any()) or not kernel_compiles("raster.tiles"):
-            tiled = torch.zeros_like(tiled)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
-        _draw_rows(tris, torch.nonzero(~tiled).squeeze(1), key, coverage if count_coverage else None, **options,
-                   discard=discard)
-        if bool(tiled.any()):
-            _draw_tiles(tris, torch.nonzero(tiled).squeeze(1), key, batch_size, **options)
+        every = torch.arange(len(tris.source), device=device)
+        rows, tiles = every, every[:0]
+        if not count_coverage and discard is None and kernel_compiles("raster.tiles"):
+            tiled = (_box_cells(tris.box) >= TILED_MIN_PIXELS) & (_box_cells(tris.box // TILE) <= chunk_pixels)
+            tiles = torch.nonzero(tiled).squeeze(1)
+            rows = torch.nonzero(~tiled).squeeze(1) if len(tiles) else every
+        _draw_rows(tris, rows, key, coverage if count_coverage else None, **options, discard=discard)
+        if len(tiles):
+            _draw_tiles(tris, tiles, key, batch_size, **options)
 
         # 6. The winners' perspective-correct barycentrics, in their faces.
         if len(tris.source) == 0:  # nothing drawn (the compiled loop would gather from empty tables)

@@ -90,8 +90,11 @@ RUNS: dict[str, Run] = {
                               "--no-compile"]),
     "benchmark_host_syncs": Run(
         "Host syncs", "The operations of a render that would make a GPU wait for the host (`nonzero`, `unique`, "
-        "`item()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, forward and "
-        "backward, over mesh and image sizes.", [], ["--subdivisions", "1", "--sizes", "16"]),
+        "`item()`, `tolist()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, "
+        "forward and backward, over mesh and image sizes. A hard frame's count is the same for every mesh and "
+        "size; antialiasing adds five and one per check of its outline walk, whose checks come after 4, 8, 16, "
+        "... steps (at most 7: dense meshes at small sizes walk longest).", [],
+        ["--subdivisions", "1", "--sizes", "16"]),
     "benchmark_multiview": Run(
         "Multi-view fitting", "`examples/fit_multiview.py` (shape, albedo and a light of the textured barrel "
         "from 6 antialiased views) against the same loop in PyTorch3D's soft rasterizer "
