@@ -510,9 +510,9 @@ CHILD_MEMORY = 4 * 2**30
                          ids=["fov_y 1e-300", "near 5e-324", "both"])
 @pytest.mark.parametrize("antialias", [False, True])
 def test_screen_coordinates_that_overflow_render_in_bounded_memory(tmp_path, camera, antialias):
-    """Cameras that put corners at 1e300 pixels and beyond (their edge functions overflow):
-    those triangles are not drawn; nothing sizes work by a NaN turned into an integer (such
-    a frame once asked for tens of gigabytes)."""
+    """Cameras that put corners at 1e300 pixels and beyond: those triangles are clipped to the
+    guard band, or not drawn where their coordinates overflow; nothing sizes work by a NaN
+    turned into an integer (such a frame once asked for tens of gigabytes)."""
     import resource
 
     document = scene_with(image={"width": 6, "height": 4}, antialias=antialias)

@@ -3,6 +3,8 @@ perspective-correct interpolation and gradients through interpolated attributes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -417,3 +419,81 @@ def test_tiles_wholly_outside_an_edge_get_no_pair():
     covered = set(((rows // tile) * tiles + columns // tile).tolist())
     assert covered <= set(paired.tolist())
     assert len(paired) < raster._box_cells(box).item() / 3  # 30 of the 144 tiles in its box
+
+
+def test_corners_far_outside_the_image_are_clipped_to_the_guard_band_without_cracks():
+    """A quad whose four corners lie a billion pixels out, split along a diagonal through the
+    image, under perspective: clipped to the guard band, its two halves cover every centre
+    inside it exactly once (on the diagonal too), none outside, and the depth is the
+    unclipped triangles' (their corners' edge functions would not be exact in float64)."""
+    from fractions import Fraction
+
+    height = width = 32
+    # The diagonal (corners 0 and 2, at w = 1: their clip coordinates are exact) passes exactly
+    # through the centres (16.5 + 3m, 12.5 + m).
+    k = 987654321 + 37 / 256  # on the 1/256-pixel grid, with many bits
+    screen = [(16.5 - 3 * k, 12.5 - k), (16 + 2e9, 12 - 3.1e9), (16.5 + 3 * k, 12.5 + k), (16 - 2.5e9, 12 + 2.9e9)]
+    w = [1.0, 2.5, 1.0, 3.1]  # the view depth of each corner
+    clip = torch.tensor([[(2 * x / width - 1) * d, (1 - 2 * y / height) * d, 0.0, d] for (x, y), d in zip(screen, w)],
+                        dtype=torch.float64)
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    options = dict(batch_size=1, height=height, width=width, near=torch.tensor([0.5], dtype=torch.float64),
+                   far=torch.tensor([10.0], dtype=torch.float64))
+    fragments = rasterize(clip, torch.tensor(w, dtype=torch.float64), faces, torch.zeros(2, dtype=torch.int64),
+                          count_coverage=True, **options)
+    pieces, _, source, _ = raster._clip(raster.face_corners(clip, faces), raster.face_corners(clip[:, 3], faces),
+                                        torch.full((2,), 0.5, dtype=torch.float64), height, width)
+    x, y = raster.pixel_coordinates(pieces[..., 0], pieces[..., 1], pieces[..., 3], height, width)
+    reach = raster.GUARD_BAND * (1 + 1e-9)
+    assert len(source) > 2  # the faces were cut into pieces
+    assert ((x >= -reach) & (x <= width + reach) & (y >= -reach) & (y <= height + reach)).all()
+
+    # Where ray casting would put each centre (exact, in rationals), away from the quad's outline.
+    exact = [(Fraction(x), Fraction(y)) for x, y in screen]
+
+    def edge(a, b, p):
+        return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+
+    def side(a, b, p):  # signed distance in pixels
+        return float(edge(a, b, p)) / math.hypot(float(b[0] - a[0]), float(b[1] - a[1]))
+
+    outline = list(zip(exact, exact[1:] + exact[:1]))
+    for row in range(height):
+        for column in range(width):
+            p = (Fraction(2 * column + 1, 2), Fraction(2 * row + 1, 2))
+            distances = [side(a, b, p) for a, b in outline]
+            if min(abs(d) for d in distances) < 0.01:
+                continue
+            inside = all(d < 0 for d in distances) or all(d > 0 for d in distances)
+            assert int(fragments.coverage[0, 0, row, column]) == int(inside), (row, column)
+            if inside:
+                face = int(fragments.face_id[0, 0, row, column])
+                a, b, c = (exact[i] for i in faces[face].tolist())
+                area = edge(a, b, c)
+                weights = [edge(b, c, p) / area / w[faces[face, 0]], edge(c, a, p) / area / w[faces[face, 1]],
+                           edge(a, b, p) / area / w[faces[face, 2]]]
+                depth = 1 / float(sum(weights))
+                assert float(fragments.depth[0, 0, row, column]) == pytest.approx(depth, rel=1e-6)
+
+
+def test_an_edge_between_corners_far_outside_the_image_has_no_crack():
+    """Quads with corners 1e8-1e10 pixels out, split along a diagonal that passes exactly
+    through pixel centres: each such centre is covered exactly once (edge functions of such
+    corners, unclipped, are not exact in float64: about a third of these cases cracked)."""
+    rng = np.random.default_rng(7)
+    size, centre = 32, np.array([16.5, 14.5])
+    for _ in range(40):
+        k = int(rng.integers(10**8, 10**10)) + int(rng.integers(0, 256)) / 256  # on the 1/256-pixel grid
+        step = np.array([(3, 1), (1, 2), (5, 3), (2, -1), (7, 4)][rng.integers(5)])
+        across = np.array([-step[1], step[0]])
+        screen = [centre - step * k, centre + step * k + across * 2 * k * rng.uniform(0.5, 1.5),
+                  centre + step * k, centre - step * k - across * 2.5 * k * rng.uniform(0.5, 1.5)]
+        clip = torch.tensor([[2 * x / size - 1, 1 - 2 * y / size, 0.0, 1.0] for x, y in screen], dtype=torch.float64)
+        one = torch.ones(1, dtype=torch.float64)
+        fragments = rasterize(clip, torch.ones(4, dtype=torch.float64), torch.tensor([[0, 1, 2], [0, 2, 3]]),
+                              torch.zeros(2, dtype=torch.int64), batch_size=1, height=size, width=size, near=one / 2,
+                              far=one * 10, count_coverage=True)
+        on_diagonal = [centre + m * step for m in range(-size, size)]
+        pixels = [(int(y), int(x)) for x, y in on_diagonal if 0 < x < size and 0 < y < size]
+        assert len(pixels) >= 3
+        assert [int(fragments.coverage[0, 0, row, column]) for row, column in pixels] == [1] * len(pixels), screen

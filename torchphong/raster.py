@@ -2,8 +2,11 @@
 
 It reads top to bottom as the classic steps:
 
-1. **Clip** triangles against the near plane (a triangle crossing it becomes one or two
-   triangles; one wholly in front of ``near`` is dropped, one wholly beyond ``far`` too).
+1. **Clip** triangles against the near plane, and against a guard band `GUARD_BAND`
+   pixels around the image (a triangle crossing a plane becomes one or two triangles; one
+   wholly in front of ``near`` is dropped, one wholly beyond ``far`` too). The band keeps
+   every corner drawn within reach of exact edge functions, however far out the mesh's
+   corners project; it lies far outside the image, so it changes no pixel.
 2. **Project** to screen space: ``x_screen = (x_ndc + 1) / 2 * W``,
    ``y_screen = (1 - y_ndc) / 2 * H`` (row 0 at the top), snapped to 1/256 pixel as GL
    implementations do. The snap makes the edge functions below exact in float64.
@@ -49,7 +52,8 @@ from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_co
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
 #: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
-#: vertices within 2^17 pixels of the image.
+#: corners within 2^17 pixels of the image's corner, where the guard band keeps them (for
+#: images up to 2^16 pixels across).
 SUBPIXEL = 256
 #: Edge functions of snapped positions at pixel centres are multiples of this (1/SUBPIXEL
 #: in the coefficients, 1/2 in the centres, 1/SUBPIXEL^2 in the constant).
@@ -88,16 +92,101 @@ class Fragments:
     coverage: Tensor | None = None
 
 
-def _clip_near(
-    corners_clip: Tensor, corners_depth: Tensor, corners_vertex: Tensor, near: Tensor
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Clip triangles against ``depth >= near``.
+def _clip_to(clip: Tensor, depth: Tensor, bary: Tensor, distance: Tensor,
+             crossing_depth: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Clip triangles to the side of a plane where ``distance >= 0``.
 
     Args:
-        corners_clip: ``(F, 3, 4)`` clip coordinates of each face's corners.
-        corners_depth: ``(F, 3)`` their view depth.
-        corners_vertex: ``(F, 3)`` their global vertex indices (to order shared edges).
-        near: ``(F,)`` each face's near distance.
+        clip: ``(T, 3, 4)`` clip coordinates of each triangle's corners.
+        depth: ``(T, 3)`` their view depth.
+        bary: ``(T, 3, 3)`` each corner's barycentrics in the face the triangle comes from.
+        distance: ``(T, 3)`` each corner's signed distance to the plane (affine in clip space).
+        crossing_depth: ``(T,)`` the view depth of each triangle's crossings, where the plane
+            is one of constant depth (the near plane: exactly ``near``); None to interpolate it.
+
+    Returns:
+        ``(clip, depth, bary, piece_of)`` of the ``T'`` triangles kept: ``(T', 3, 4)``,
+        ``(T', 3)``, ``(T', 3, 3)``, and ``(T',)`` the triangle each comes from. A triangle
+        with one corner outside becomes two, with two outside one, with three none. The host
+        reads how many of each there are, once.
+    """
+    outside = distance < 0
+    count = outside.sum(dim=1)
+    sizes = count.new_zeros(4).scatter_add_(0, count, torch.ones_like(count)).tolist()
+    whole, one, two, _ = torch.argsort(count, stable=True).split(sizes)
+    pieces = [(clip.index_select(0, whole), depth.index_select(0, whole), bary.index_select(0, whole), whole)]
+    for n_outside, chosen in ((1, one), (2, two)):
+        if not len(chosen):
+            continue
+        # Roll the corners so that the lone corner (outside for 1, inside for 2) comes first;
+        # a roll keeps the winding.
+        lone = outside[chosen] if n_outside == 1 else ~outside[chosen]
+        first = lone.to(torch.int64).argmax(dim=1)
+        order = (first[:, None] + torch.arange(3, device=first.device)) % 3
+        c = torch.take_along_dim(clip.index_select(0, chosen), order[:, :, None], dim=1)
+        d = torch.take_along_dim(depth.index_select(0, chosen), order, dim=1)
+        b = torch.take_along_dim(bary.index_select(0, chosen), order[:, :, None], dim=1)
+        s = torch.take_along_dim(distance.index_select(0, chosen), order, dim=1)
+        at_plane = None if crossing_depth is None else crossing_depth.index_select(0, chosen)
+
+        def crossing(i: int, j: int) -> tuple[Tensor, Tensor, Tensor]:
+            """Where edge (i, j) meets the plane, interpolated from the lesser of its ends in
+            clip coordinates (compared as tuples), so that two triangles sharing the edge
+            get bitwise the same point."""
+            swap = _lexicographically_greater(c[:, i], c[:, j])
+            pick = lambda t: (torch.where(swap.view(-1, *[1] * (t.ndim - 2)), t[:, j], t[:, i]),  # noqa: E731
+                              torch.where(swap.view(-1, *[1] * (t.ndim - 2)), t[:, i], t[:, j]))
+            (c_lo, c_hi), (d_lo, d_hi), (b_lo, b_hi), (s_lo, s_hi) = pick(c), pick(d), pick(b), pick(s)
+            t = s_lo / (s_lo - s_hi)
+            depth_there = d_lo + t * (d_hi - d_lo) if at_plane is None else at_plane
+            return c_lo + t[:, None] * (c_hi - c_lo), depth_there, b_lo + t[:, None] * (b_hi - b_lo)
+
+        ab, ac = crossing(0, 1), crossing(0, 2)
+        corner = lambda k: (c[:, k], d[:, k], b[:, k])  # noqa: E731
+        if n_outside == 1:  # corners 1, 2 inside: the quad (ab, 1, 2, ac) as two triangles
+            triangles = [(ab, corner(1), corner(2)), (ab, corner(2), ac)]
+        else:  # only corner 0 inside: the triangle (0, ab, ac)
+            triangles = [(corner(0), ab, ac)]
+        for tri in triangles:
+            pieces.append((torch.stack([p for p, _, _ in tri], dim=1),
+                           torch.stack([q.expand(len(chosen)) for _, q, _ in tri], dim=1),
+                           torch.stack([r for _, _, r in tri], dim=1), chosen))
+    return tuple(torch.cat(parts) for parts in zip(*pieces))
+
+
+def _lexicographically_greater(a: Tensor, b: Tensor) -> Tensor:
+    """``(T,)`` whether each row of ``a`` ``(T, K)`` comes after that of ``b`` as a tuple."""
+    greater = torch.zeros(len(a), dtype=torch.bool, device=a.device)
+    for k in reversed(range(a.shape[1])):
+        greater = (a[:, k] > b[:, k]) | ((a[:, k] == b[:, k]) & greater)
+    return greater
+
+
+#: How far beyond the image (pixels) a drawn triangle may reach: corners farther out are
+#: clipped to this band, so that every edge function the rasterizer evaluates is exact.
+GUARD_BAND = 2**16
+
+
+def _guard_distances(clip: Tensor, height: int, width: int) -> list[Tensor]:
+    """``4 x (T, 3)``: each corner's signed distance, in clip space, to the four sides of the
+    guard band (`GUARD_BAND` pixels around the image), positive within."""
+    x, y, w = clip[..., 0], clip[..., 1], clip[..., 3]
+    reach_x, reach_y = _band_reach(height, width)
+    return [reach_x * w - x, reach_x * w + x, reach_y * w - y, reach_y * w + y]
+
+
+def _band_reach(height: int, width: int) -> tuple[float, float]:
+    """The guard band's edges in NDC: ``|x_ndc| <= reach_x`` and ``|y_ndc| <= reach_y`` within."""
+    return 1.0 + 2.0 * GUARD_BAND / width, 1.0 + 2.0 * GUARD_BAND / height
+
+
+def _clip(clip: Tensor, depth: Tensor, near: Tensor, height: int,
+          width: int) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+    """Step 1: triangles clipped to ``depth >= near`` and to the guard band (`_guard_distances`).
+
+    Args:
+        clip: ``(F, 3, 4)`` clip coordinates of each face's corners; depth: ``(F, 3)`` their
+            view depth; near: ``(F,)`` each face's near distance.
 
     Returns:
         ``(clip, depth, source, bary)`` of the ``T`` triangles kept: ``(T, 3, 4)``,
@@ -105,57 +194,40 @@ def _clip_near(
         of each corner with respect to that face, or None when no triangle was clipped
         (every corner is then its face's own corner).
     """
-    faces = torch.arange(len(corners_clip), device=corners_clip.device)
-    behind = corners_depth < near[:, None]
-    if not bool(behind.any()):
-        return corners_clip, corners_depth, faces, None
-    count = behind.sum(dim=1)
-    identity = torch.eye(3, dtype=corners_clip.dtype, device=corners_clip.device)
-    keep = count == 0
-    pieces = [(corners_clip[keep], corners_depth[keep], faces[keep], identity.expand(int(keep.sum()), 3, 3))]
-    for n_behind in (1, 2):
-        chosen = count == n_behind
-        if not bool(chosen.any()):
-            continue
-        # Roll the corners so that the lone corner (behind for 1, in front for 2) comes first;
-        # a roll keeps the winding.
-        lone = behind[chosen] if n_behind == 1 else ~behind[chosen]
-        first = lone.to(torch.int64).argmax(dim=1)
-        order = (first[:, None] + torch.arange(3, device=first.device)) % 3
-        clip = torch.take_along_dim(corners_clip[chosen], order[:, :, None], dim=1)
-        depth = torch.take_along_dim(corners_depth[chosen], order, dim=1)
-        vertex = torch.take_along_dim(corners_vertex[chosen], order, dim=1)
-        bary = identity[order]  # (n, 3, 3): corner k of the rolled triangle in the face's barycentrics
-        n_near = near[chosen]
+    source = torch.arange(len(clip), device=clip.device)
+    behind = depth < near[:, None]
+    # Whether to clip at all, and to which sides of the band, read at once; a corner behind
+    # the eye has no meaningful distance to the band, so after near clipping the band's
+    # sides are read again. (A crossing lies between its edge's ends: clipping to one side
+    # puts no corner outside another.)
+    clips_near, clips_band = torch.stack([behind.any(), _reaches_out_of_band(clip, height, width)]).tolist()
+    if not (clips_near or clips_band):
+        return clip, depth, source, None
+    bary = torch.eye(3, dtype=clip.dtype, device=clip.device).expand(len(clip), 3, 3)
+    if clips_near:
+        clip, depth, bary, piece_of = _clip_to(clip, depth, bary, depth - near[:, None], near)
+        source = source.index_select(0, piece_of)
+    sides = _out_of_band(clip, height, width).tolist()
+    for side, needed in enumerate(sides):
+        if needed:
+            distance = _guard_distances(clip, height, width)[side]
+            clip, depth, bary, piece_of = _clip_to(clip, depth, bary, distance, None)
+            source = source.index_select(0, piece_of)
+    return clip, depth, source, bary
 
-        def crossing(a: int, b: int) -> tuple[Tensor, Tensor, Tensor]:
-            """Where edge (a, b) meets the near plane, computed from its lower-indexed vertex
-            first, so that the two faces sharing the edge get bitwise the same point."""
-            swap = (vertex[:, a] > vertex[:, b])[:, None]
-            lo, hi = torch.where(swap, b, a), torch.where(swap, a, b)
-            pick = lambda t, i: torch.take_along_dim(t, i.view(-1, *([1] * (t.ndim - 1))), dim=1).squeeze(1)  # noqa: E731
-            d_lo, d_hi = pick(depth, lo[:, 0]), pick(depth, hi[:, 0])
-            t = ((n_near - d_lo) / (d_hi - d_lo))[:, None]
-            c_lo, c_hi = pick(clip, lo[:, 0]), pick(clip, hi[:, 0])
-            b_lo, b_hi = pick(bary, lo[:, 0]), pick(bary, hi[:, 0])
-            return c_lo + t * (c_hi - c_lo), n_near, b_lo + t * (b_hi - b_lo)
 
-        ab, ac = crossing(0, 1), crossing(0, 2)
-        corner = lambda k: (clip[:, k], depth[:, k], bary[:, k])  # noqa: E731
-        if n_behind == 1:  # corners 1, 2 in front: the quad (ab, 1, 2, ac) as two triangles
-            triangles = [(ab, corner(1), corner(2)), (ab, corner(2), ac)]
-        else:  # only corner 0 in front: the triangle (0, ab, ac)
-            triangles = [(corner(0), ab, ac)]
-        for tri in triangles:
-            pieces.append((
-                torch.stack([c for c, _, _ in tri], dim=1),
-                torch.stack([d.expand(len(clip)) for _, d, _ in tri], dim=1),
-                faces[chosen],
-                torch.stack([b for _, _, b in tri], dim=1),
-            ))
-    if len(pieces) == 1:
-        return pieces[0][0], pieces[0][1], pieces[0][2], None
-    return tuple(torch.cat(parts) for parts in zip(*pieces))
+def _reaches_out_of_band(clip: Tensor, height: int, width: int) -> Tensor:
+    """``()`` bool: whether a corner of triangles ``clip`` ``(T, 3, 4)`` lies outside the
+    guard band (`_out_of_band` in a few passes, for every frame)."""
+    x, y, w = clip[..., 0], clip[..., 1], clip[..., 3]
+    reach_x, reach_y = _band_reach(height, width)
+    return (torch.maximum(x.abs() - reach_x * w, y.abs() - reach_y * w) > 0).any()
+
+
+def _out_of_band(clip: Tensor, height: int, width: int) -> Tensor:
+    """``(4,)`` bool: whether a corner of triangles ``clip`` ``(T, 3, 4)`` lies outside each
+    side of the guard band."""
+    return torch.stack(_guard_distances(clip, height, width)).lt(0).flatten(1).any(dim=1)
 
 
 def face_corners(values: Tensor, faces: Tensor) -> Tensor:
@@ -457,15 +529,14 @@ _compiled_screen_corners = compile_lazily(_screen_corners, dynamic=True)
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
     """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`)."""
-    # 1. Clip against the near plane; drop what lies wholly beyond far.
+    # 1. Clip to the near plane and the guard band; drop what lies wholly beyond far.
     corners_depth = face_corners(verts_depth, faces)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
     kept = torch.nonzero(~beyond).squeeze(1)
     kept_faces = faces.index_select(0, kept)
-    clip, depth, source, corner_bary = _clip_near(
+    clip, depth, source, corner_bary = _clip(
         face_corners(verts_clip, kept_faces), corners_depth.index_select(0, kept),
-        kept_faces, near.index_select(0, face_batch.index_select(0, kept))
-    )
+        near.index_select(0, face_batch.index_select(0, kept)), height, width)
     source = kept.index_select(0, source)
 
     # 2. Screen space.
