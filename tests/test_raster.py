@@ -409,11 +409,11 @@ def test_tiles_wholly_outside_an_edge_get_no_pair():
                                     far=one * 10, cull_backfaces=False)
     box = tris.box // tile
     tiles = -(-size // tile)
-    paired, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._box_cells(box), tiles, tiles)
+    paired, _, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._box_cells(box), tiles, tiles)
     # Brute force: the tiles with a centre strictly inside all three edges (c has the fill rule).
-    centre = torch.arange(size, dtype=torch.float64) + 0.5
-    edges = tris.planes[0, :3]  # (3, [a, b, c])
-    inside = ((edges[:, 0, None, None] * centre[None, None, :] + edges[:, 1, None, None] * centre[None, :, None]
+    pixel = torch.arange(size)
+    edges = tris.edges[0]  # (3, [a, b, c]) over pixel indices
+    inside = ((edges[:, 0, None, None] * pixel[None, None, :] + edges[:, 1, None, None] * pixel[None, :, None]
                + edges[:, 2, None, None]) > 0).all(dim=0)  # (row, column)
     rows, columns = torch.nonzero(inside, as_tuple=True)
     covered = set(((rows // tile) * tiles + columns // tile).tolist())

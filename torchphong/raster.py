@@ -9,7 +9,8 @@ It reads top to bottom as the classic steps:
    corners project; it lies far outside the image, so it changes no pixel.
 2. **Project** to screen space: ``x_screen = (x_ndc + 1) / 2 * W``,
    ``y_screen = (1 - y_ndc) / 2 * H`` (row 0 at the top), snapped to 1/256 pixel as GL
-   implementations do. The snap makes the edge functions below exact in float64.
+   implementations do. The snap makes the edge functions below integers (in 1/256^2
+   square pixels), evaluated exactly in int64 on GPUs and float64 on CPUs (`edge_dtype`).
 3. **Candidates**: for each row of pixel centres a triangle spans, the centres between its
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
    so memory is bounded whatever the size of a triangle or an image. Large triangles
@@ -17,7 +18,7 @@ It reads top to bottom as the classic steps:
    instead take every centre of the ``TILE x TILE`` tiles their box overlaps, less the
    tiles wholly outside one of their edges: one compiled loop per group of tiles keeps
    each centre's nearest fragment in a register.
-4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with exact edge functions and
+4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with integer edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
 5. **Depth test**: the view depth from two planes over the screen (``sum_i l_i d_i / w_i``
@@ -51,13 +52,10 @@ from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
 #: Screen coordinates are snapped to multiples of 1/SUBPIXEL pixel (8 sub-pixel bits, as in
-#: Mesa and most GPUs). Edge functions of snapped coordinates are exact in float64 for
-#: corners within 2^17 pixels of the image's corner, where the guard band keeps them (for
-#: images up to 2^16 pixels across).
+#: Mesa and most GPUs): the edge functions are integers in units of 1/SUBPIXEL^2 square
+#: pixels, exact in int64 for corners within 2^17 pixels of the image's corner, where the
+#: guard band keeps them (for images up to 2^16 pixels across).
 SUBPIXEL = 256
-#: Edge functions of snapped positions at pixel centres are multiples of this (1/SUBPIXEL
-#: in the coefficients, 1/2 in the centres, 1/SUBPIXEL^2 in the constant).
-TIE_QUANTUM = 1.0 / SUBPIXEL**2
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
@@ -295,28 +293,29 @@ def _plane_columns(planes: Tensor, tri: Tensor) -> Tensor:
     return torch.gather(planes.t(), 1, tri.expand(planes.shape[1], -1))
 
 
-def _row_span_pixels(planes: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
+def _row_span_pixels(edges: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
     """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
-    that their triangles ``row_tri`` ``(R,)`` span, from the triangles' planes ``(T, 15)``
-    (`_Triangles`; with a margin: the inside test decides): ``(R,)`` int64 each.
+    that their triangles ``row_tri`` ``(R,)`` span, from the triangles' integer edge
+    functions ``(T, 9)`` (`_Triangles`; with a margin: the inside test decides): ``(R,)``
+    int64 each. Per row, in float64.
 
-    On the row's centres, edge ``a x + b y + c > 0`` bounds ``x`` from below where
+    On the row, edge ``a i + b j + c > 0`` bounds the column ``i`` from below where
     ``a > 0``, from above where ``a < 0``, and holds everywhere or nowhere where ``a = 0``.
     """
-    edges = _plane_columns(planes[:, :9], row_tri)  # (9, R): a, b, c of each edge
-    centre_y = row_y.double() + 0.5
+    edge = _plane_columns(edges, row_tri)  # (9, R): a, b, c of each edge
+    row = row_y.to(edges.dtype)
     below, above, holds = [], [], []  # per edge (R,): the lower and upper bounds, and a = 0 edges' verdict
-    for a, b, c in (edges[3 * i:3 * i + 3] for i in range(3)):
-        on_row = b * centre_y + c
-        crossing = -on_row / torch.where(a == 0, 1.0, a)  # the x where a sloped edge is 0
+    for a, b, c in (edge[3 * i:3 * i + 3] for i in range(3)):
+        on_row = b * row + c  # exact
+        crossing = -on_row.double() / torch.where(a == 0, 1, a).double()  # the column where a sloped edge is 0
         below.append(torch.where(a > 0, crossing, -torch.inf))
         above.append(torch.where(a < 0, crossing, torch.inf))
         holds.append((a != 0) | (on_row > 0))
     lo = torch.maximum(torch.maximum(below[0], below[1]), below[2])
     hi = torch.minimum(torch.minimum(above[0], above[1]), above[2])
     open_row = holds[0] & holds[1] & holds[2]
-    first = torch.ceil(lo - 0.5 - 1e-6).clamp(0, width).to(torch.int64)
-    last = torch.floor(hi - 0.5 + 1e-6).clamp(-1, width - 1).to(torch.int64)
+    first = torch.ceil(lo - 1e-6).clamp(0, width).to(torch.int64)
+    last = torch.floor(hi + 1e-6).clamp(-1, width - 1).to(torch.int64)
     return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)
 
 
@@ -330,7 +329,7 @@ def _plane_value(origin: Tensor, a: Tensor, b: Tensor, dx: Tensor, dy: Tensor) -
     """A plane ``a x + b y + c`` at the centre offset ``(dx, dy)`` pixels from the first centre
     of its tile, from its value ``origin`` there. Both ways of drawing (row spans and tiles)
     evaluate the depth planes in exactly these steps, so a triangle gives the same depth
-    bits either way. (The edge functions are exact, so their steps do not matter.)"""
+    bits either way. (The edge functions are integers, so their steps do not matter.)"""
     return origin + a * dx + b * dy
 
 
@@ -339,7 +338,7 @@ def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: 
     """Steps 4 and 5 at candidates: the depth-test key, ``(depth float32 bits << 32) | tri``, or
     `NEVER` outside the triangle or ``[near, far]``.
 
-    ``edges``: the three edge functions (exact, positive inside, the top-left rule folded in);
+    ``edges``: the three edge functions (integers, positive inside, the top-left rule folded in);
     ``numerator / denominator`` the view depth (each affine in screen space).
     """
     inside = torch.minimum(torch.minimum(edges[0], edges[1]), edges[2]) > 0
@@ -354,12 +353,13 @@ def _counted(name: str, eager: Callable, compiled: Callable, *args):
     return eager(*args)
 
 
-def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor, row_y: Tensor, row_start: Tensor,
-              row_of: Tensor) -> tuple[Tensor, Tensor]:
+def _row_keys(edges: Tensor, depth_planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor,
+              row_y: Tensor, row_start: Tensor, row_of: Tensor) -> tuple[Tensor, Tensor]:
     """`_keys` of ``N`` candidates on row spans, and their columns: ``(N,)`` each.
 
     Args:
-        planes: ``(T, 15)`` the triangles' planes (`_Triangles`), ``a, b, c`` of each;
+        edges, depth_planes: ``(T, 9)`` and ``(T, 6)`` the triangles' edge functions and
+            depth planes (`_Triangles`), ``a, b, c`` of each;
             tri_near, tri_far: ``(T,)`` the clipping distances of each triangle's image.
         row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels; row_start:
             ``(R,)`` the column of its first candidate minus that candidate's index.
@@ -367,18 +367,20 @@ def _row_keys(planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor
     """
     tri, y = row_tri.index_select(0, row_of), row_y.index_select(0, row_of)
     px = row_start.index_select(0, row_of) + torch.arange(len(row_of), device=row_of.device)
-    plane = _plane_columns(planes, tri)
-    a, b, c = (plane[k::3] for k in range(3))  # 3 x (5, N)
+    edge = _plane_columns(edges, tri)  # (9, N), exact integers
+    column, row = px.to(edges.dtype), y.to(edges.dtype)
+    inside = [edge[3 * i] * column + (edge[3 * i + 1] * row + edge[3 * i + 2]) for i in range(3)]
+    plane = _plane_columns(depth_planes, tri)
+    a, b, c = (plane[k::3] for k in range(3))  # 3 x (2, N)
     centre_x, centre_y = px.double() + 0.5, y.double() + 0.5
     dx, dy = (px & (TILE - 1)).double(), (y & (TILE - 1)).double()  # % TILE (a power of two), vectorised
-    edges = [a[i] * centre_x + (b[i] * centre_y + c[i]) for i in range(3)]
     depth = [_plane_value(a[k] * (centre_x - dx) + (b[k] * (centre_y - dy) + c[k]), a[k], b[k], dx, dy)
-             for k in (3, 4)]
-    return _keys(edges, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
+             for k in range(2)]
+    return _keys(inside, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
 
 
-def _tile_keys(plane: Tensor, origin: Tensor, tri: Tensor, dx: Tensor, dy: Tensor, tile_near: Tensor,
-               tile_far: Tensor) -> Tensor:
+def _tile_keys(edge: Tensor, edge_origin: Tensor, plane: Tensor, origin: Tensor, tri: Tensor, offsets: Tensor,
+               tile_near: Tensor, tile_far: Tensor) -> Tensor:
     """The nearest `_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
     triangles each: ``(n, TILE * TILE)``.
 
@@ -386,16 +388,20 @@ def _tile_keys(plane: Tensor, origin: Tensor, tri: Tensor, dx: Tensor, dy: Tenso
     the nearest key in a register: no candidate is written to memory.
 
     Args:
-        plane: ``(n, K, 5, 3)`` the triangles' planes (`_Triangles`); origin:
-            ``(n, K, 5)`` their values on the tile's first centre (`_tile_pairs`);
-            tri: ``(n, K)`` the triangles.
-        dx, dy: ``(TILE * TILE, 1)`` the centres' offsets in the tile (float64).
+        edge, plane: ``(n, K, 3, 3)`` and ``(n, K, 2, 3)`` the triangles' edge functions and
+            depth planes (`_Triangles`); edge_origin, origin: ``(n, K, 3)`` and ``(n, K, 2)``
+            their values on the tile's first centre (`_tile_pairs`); tri: ``(n, K)`` the
+            triangles.
+        offsets: ``(2, TILE * TILE, 1)`` int64, the centres' columns and rows in the tile.
         tile_near, tile_far: ``(n, 1, 1)`` the clipping distances of each tile's image.
     """
-    plane, origin = plane[:, None], origin[:, None]  # (n, 1, K, ...)
-    values = [_plane_value(origin[..., i], plane[..., i, 0], plane[..., i, 1], dx, dy)
-              for i in range(5)]  # 5 x (n, TILE * TILE, K)
-    return _keys(values[:3], values[3], values[4], tri[:, None], tile_near, tile_far).amin(dim=2)
+    edge, edge_origin, plane, origin = edge[:, None], edge_origin[:, None], plane[:, None], origin[:, None]
+    dx, dy = offsets.to(edge.dtype)  # (TILE * TILE, 1) each
+    inside = [_plane_value(edge_origin[..., i], edge[..., i, 0], edge[..., i, 1], dx, dy)
+              for i in range(3)]  # 3 x (n, TILE * TILE, K)
+    depth = [_plane_value(origin[..., k], plane[..., k, 0], plane[..., k, 1], dx.double(), dy.double())
+             for k in range(2)]
+    return _keys(inside, *depth, tri[:, None], tile_near, tile_far).amin(dim=2)
 
 
 def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> list[Tensor]:
@@ -460,10 +466,13 @@ class _Triangles:
     """The ``T`` triangles to draw, in screen space, in the order of their source faces.
 
     Attributes:
-        planes: ``(T, 5, 3)`` the ``(a, b, c)`` of ``a x + b y + c`` over the screen: the three
-            edge functions of the snapped corners (times the orientation, so positive inside;
-            edge ``i`` opposite corner ``i``; the top-left rule folded into ``c``), then the
-            numerator and denominator of the view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
+        edges: ``(T, 3, 3)`` (`edge_dtype`), the ``(a, b, c)`` of the edge functions ``a i + b j + c``
+            of the snapped corners at the centre of pixel ``(i, j)``, in units of
+            1/SUBPIXEL^2 square pixels: times the orientation, so positive inside; edge ``i``
+            opposite corner ``i``; the top-left rule folded into ``c``.
+        depth_planes: ``(T, 2, 3)`` the ``(a, b, c)`` of ``a x + b y + c`` over the screen
+            (``x, y`` in pixels, centres at halves): the numerator and denominator of the
+            view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
         bary_over_w: ``(T, 9)`` the screen barycentrics of the exact corners, each over its
             corner's clip ``w`` (see `_winner_bary`): the ``a`` of each of the three,
             then their ``b``, then their ``c``.
@@ -474,7 +483,8 @@ class _Triangles:
             triangle was clipped.
     """
 
-    planes: Tensor
+    edges: Tensor
+    depth_planes: Tensor
     bary_over_w: Tensor
     box: Tensor
     source: Tensor
@@ -547,19 +557,19 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     order = torch.nonzero(drawn).squeeze(1)
     if corner_bary is not None:
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
-    planes, bary_over_w = run_kernel(
+    edges, depth_planes, bary_over_w = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
         exact_area, clip[..., 3].contiguous(), depth)
     box = box.index_select(0, order).to(torch.int64)  # within the image where drawn
     source = source.index_select(0, order)
-    return _Triangles(planes=planes, bary_over_w=bary_over_w, box=box, source=source,
+    return _Triangles(edges=edges, depth_planes=depth_planes, bary_over_w=bary_over_w, box=box, source=source,
                       image=face_batch.index_select(0, source),
                       corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
 
 
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
-                     exact_area: Tensor, clip_w: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
-    """The planes and barycentric planes of the triangles ``order`` ``(T,)`` (see
+                     exact_area: Tensor, clip_w: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The edge functions, depth planes and barycentric planes of the triangles ``order`` ``(T,)`` (see
     `_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
     exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
 
@@ -568,23 +578,47 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     element.
 
     Returns:
-        ``(planes, bary_over_w)``: ``(T, 5, 3)`` and ``(T, 9)``.
+        ``(edges, depth_planes, bary_over_w)``: ``(T, 3, 3)`` int64, ``(T, 2, 3)`` and ``(T, 9)``.
     """
     x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
-    xs, ys, ws, depths = x.unbind(1), y.unbind(1), clip_w.unbind(1), depth.unbind(1)
-    edges = _edge_planes(xs, ys, torch.sign(area.index_select(0, order)))  # exact for snapped coordinates
-    for edge in edges:
-        # The top-left rule folded into C: the edge functions of snapped positions at pixel
-        # centres are multiples of TIE_QUANTUM, so adding half of it where the triangle owns
-        # the edge makes "e > 0, or e = 0 on an owned edge" the one test "e' > 0", exactly.
-        edge[2] = edge[2] + _owns_tie(edge[0], edge[1]) * (0.5 * TIE_QUANTUM)
+    ws, depths = clip_w.unbind(1), depth.unbind(1)
+    snapped = [(t * SUBPIXEL).to(torch.int64).unbind(1) for t in (x, y)]  # exact: multiples of 1/SUBPIXEL
+    edges = _integer_edges(*snapped, torch.sign(area.index_select(0, order)).to(torch.int64))
     bary = _edge_planes(exact_x.unbind(1), exact_y.unbind(1), 1.0 / exact_area.index_select(0, order))
     per_w = [[coef / ws[i] for coef in bary[i]] for i in range(3)]  # l_i / w_i is affine in screen space
     numerator = [per_w[0][k] * depths[0] + per_w[1][k] * depths[1] + per_w[2][k] * depths[2] for k in range(3)]
     denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
-    planes = torch.stack([coef for edge in edges for coef in edge] + numerator + denominator, dim=1).view(-1, 5, 3)
+    depth_planes = torch.stack(numerator + denominator, dim=1).view(-1, 2, 3)
     bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
-    return planes, bary_over_w
+    edges = torch.stack([coef for edge in edges for coef in edge], dim=1).view(-1, 3, 3)
+    return edges.to(edge_dtype(edges.device)), depth_planes, bary_over_w
+
+
+def edge_dtype(device: torch.device) -> torch.dtype:
+    """The type the edge functions are held and evaluated in on ``device``. They are integers
+    (`_integer_edges`) below 2^53 in magnitude at every pixel centre of an image up to 2^16
+    pixels across (the guard band keeps corners within 2^17 pixels), every partial sum too,
+    so int64 and float64 both hold them exactly. GPUs take int64 (consumer GPUs run float64 at
+    1/32-1/64 of float32's rate); CPUs take float64, whose vector units multiply faster than
+    int64's (AVX2 has no 64-bit integer multiply)."""
+    return torch.float64 if device.type == "cpu" else torch.int64
+
+
+def _integer_edges(x: Sequence[Tensor], y: Sequence[Tensor], orientation: Tensor) -> list[list[Tensor]]:
+    """For edge ``i`` (corners ``i+1 -> i+2``) the ``[A, B, C]`` of ``A i + B j + C``, twice the
+    signed area of the edge and the centre of pixel ``(i, j)`` in 1/SUBPIXEL^2 square pixels,
+    times ``orientation`` (+-1, so positive inside), with the top-left rule folded into ``C``:
+    ``3 x 3 x (T,)`` int64, from the snapped corners in 1/SUBPIXEL pixels ``x, y`` (3 x ``(T,)``
+    int64). Exact: integers throughout."""
+    half = SUBPIXEL // 2  # a centre's offset from its pixel's corner
+    edges = []
+    for i in range(3):
+        ax, ay, bx, by = x[(i + 1) % 3], y[(i + 1) % 3], x[(i + 2) % 3], y[(i + 2) % 3]
+        across, down = (bx - ax) * orientation, (by - ay) * orientation
+        normal_x, normal_y = -down * SUBPIXEL, across * SUBPIXEL
+        # "e > 0, or e = 0 on an edge the triangle owns" is, for integers, the one test "e + 1 > 0".
+        edges.append([normal_x, normal_y, across * (half - ay) - down * (half - ax) + _owns_tie(normal_x, normal_y)])
+    return edges
 
 
 _compiled_triangle_planes = compile_lazily(_triangle_planes, dynamic=True)
@@ -597,7 +631,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     (and counted into ``coverage``); fragments that ``discard`` says fail their alpha test
     take no part in the depth test."""
     device = key.device
-    planes = tris.planes.reshape(-1, 15)
+    edges, depth_planes = tris.edges.reshape(-1, 9), tris.depth_planes.reshape(-1, 6)
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
     box = tris.box.index_select(0, chosen)
     y0 = box[:, 2]
@@ -605,7 +639,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     total_rows = int(rows.sum())
     item_tri = torch.repeat_interleave(chosen, rows, output_size=total_rows)
     item_y = torch.repeat_interleave(y0, rows, output_size=total_rows) + _index_in_group(rows, total_rows)
-    item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, planes, item_tri,
+    item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, edges, item_tri,
                                      item_y, width)
     boundaries, candidates = _chunks(item_count, chunk_pixels, width)
     # Compiled or not for the whole call (the same keys either way); eager calls count
@@ -622,14 +656,14 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         row_start = item_x0[lo:hi] - _starts(counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
         rows = (row_tri, row_y, row_start, row_of)
-        frag_key, px = row_keys(planes, tri_near, tri_far, *rows)
+        frag_key, px = row_keys(edges, depth_planes, tri_near, tri_far, *rows)
         pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
         if discard is not None:
             frag_key = _alpha_tested(tris, discard, frag_key, row_tri.index_select(0, row_of), pixel, height, width)
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
             unclipped = torch.full_like(tri_near, torch.inf)
-            inside = _row_keys(planes, -unclipped, unclipped, *rows)[0] != NEVER
+            inside = _row_keys(edges, depth_planes, -unclipped, unclipped, *rows)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
@@ -683,32 +717,36 @@ def _box_cells(box: Tensor) -> Tensor:
 
 
 def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tensor, tiles_x: int,
-                tiles_y: int) -> tuple[Tensor, Tensor, Tensor]:
+                tiles_y: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The (triangle, tile) pairs of the triangles ``members`` ``(S,)``, whose boxes overlap
     the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), less those whose tile
     lies wholly outside an edge of the triangle, sorted by tile with each tile's triangles
-    in order: ``(tile, pair_tri, pair_origin)``, ``(P,)``, ``(P,)`` and ``(P, 5)`` the
-    values of the triangle's planes on the tile's first centre."""
+    in order: ``(tile, pair_tri, edge_origin, depth_origin)``, ``(P,)``, ``(P,)``, and
+    ``(P, 3)`` (`edge_dtype`) and ``(P, 2)`` the values of the triangle's edge functions and depth
+    planes on the tile's first centre."""
     pair_tri = torch.repeat_interleave(members, count)  # in triangle order
     pairs = len(pair_tri)
     within = _index_in_group(count, pairs)
     across = torch.repeat_interleave(tile_box[:, 1] - tile_box[:, 0] + 1, count, output_size=pairs)
     tile_x = torch.repeat_interleave(tile_box[:, 0], count, output_size=pairs) + within % across
     tile_y = torch.repeat_interleave(tile_box[:, 2], count, output_size=pairs) + within // across
-    # The planes on each tile's first centre, in _plane_value's steps.
-    planes = tris.planes.index_select(0, pair_tri)  # (P, 5, 3)
-    a, b = planes[..., 0], planes[..., 1]
-    origin = a * ((tile_x * TILE).double()[:, None] + 0.5) + (b * ((tile_y * TILE).double()[:, None] + 0.5)
-                                                             + planes[..., 2])
-    # An edge function's greatest value over the tile's centres, exactly (the edge planes
-    # of snapped corners are exact at centres): where it is not positive, no centre of the
-    # tile is inside (about half the pairs of a 1.3k-face sphere at 1024x1024).
-    best = origin[:, :3] + (a[:, :3].clamp(min=0) + b[:, :3].clamp(min=0)) * (TILE - 1)
+    first_x, first_y = (tile_x * TILE)[:, None], (tile_y * TILE)[:, None]  # the tile's first pixel
+    edges = tris.edges.index_select(0, pair_tri)  # (P, 3, 3)
+    a, b = edges[..., 0], edges[..., 1]
+    edge_origin = a * first_x.to(a.dtype) + (b * first_y.to(a.dtype) + edges[..., 2])
+    # An edge function's greatest value over the tile's centres, exactly: where it is not
+    # positive, no centre of the tile is inside (about half the pairs of a 1.3k-face sphere
+    # at 1024x1024).
+    best = edge_origin + (a.clamp(min=0) + b.clamp(min=0)) * (TILE - 1)
     kept = torch.nonzero((best > 0).all(dim=1)).squeeze(1)
+    # The depth planes on each tile's first centre, in _plane_value's steps.
+    planes = tris.depth_planes.index_select(0, pair_tri)  # (P, 2, 3)
+    depth_origin = planes[..., 0] * (first_x.double() + 0.5) + (planes[..., 1] * (first_y.double() + 0.5)
+                                                               + planes[..., 2])
     tile = (tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x
     tile, by_tile = torch.sort(tile.index_select(0, kept), stable=True)  # each tile's triangles stay in order
     kept = kept.index_select(0, by_tile)
-    return tile, pair_tri.index_select(0, kept), origin.index_select(0, kept)
+    return tile, pair_tri.index_select(0, kept), edge_origin.index_select(0, kept), depth_origin.index_select(0, kept)
 
 
 def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, *, height: int, width: int,
@@ -720,15 +758,15 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     device = key.device
     tiles_x, tiles_y = -(-width // TILE), -(-height // TILE)
     nearest = torch.full((batch_size * tiles_y * tiles_x, TILE * TILE), NEVER, dtype=torch.int64, device=device)
-    offsets = torch.arange(TILE * TILE, device=device)
-    dx, dy = (offsets % TILE).double()[:, None], (offsets // TILE).double()[:, None]
+    centres = torch.arange(TILE * TILE, device=device)
+    offsets = torch.stack([centres % TILE, centres // TILE])[:, :, None]  # (2, TILE * TILE, 1): column, row
     per_call = max(1, chunk_pixels // (TILE * TILE))  # tiles per call (no candidate is stored)
     tile_box = tris.box.index_select(0, chosen) // TILE  # the tiles each box overlaps
     count = _box_cells(tile_box)
     sizes = torch.bincount(_starts(count) // chunk_pixels).tolist()
     groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
     for index, group in enumerate(groups):
-        tile, pair_tri, pair_origin = _tile_pairs(tris, *group, tiles_x, tiles_y)
+        tile, pair_tri, edge_origin, depth_origin = _tile_pairs(tris, *group, tiles_x, tiles_y)
         if not len(tile):  # no tile of the group's boxes has a centre inside its triangles
             continue
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
@@ -745,10 +783,13 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
                 slot = torch.arange(step, step + size, device=device)
                 pair = (start[:, None] + torch.where(slot < listed[:, None], slot, 0)).flatten()  # (n * size,)
                 tri = pair_tri.index_select(0, pair)
+                n = len(part)
                 found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys,
-                                     tris.planes.index_select(0, tri).view(len(part), size, 5, 3),
-                                     pair_origin.index_select(0, pair).view(len(part), size, 5),
-                                     tri.view(len(part), size), dx, dy, near.index_select(0, image)[:, None, None],
+                                     tris.edges.index_select(0, tri).view(n, size, 3, 3),
+                                     edge_origin.index_select(0, pair).view(n, size, 3),
+                                     tris.depth_planes.index_select(0, tri).view(n, size, 2, 3),
+                                     depth_origin.index_select(0, pair).view(n, size, 2), tri.view(n, size), offsets,
+                                     near.index_select(0, image)[:, None, None],
                                      far.index_select(0, image)[:, None, None])
                 if index or step:  # tiles may hold an earlier group's or call's keys
                     found = torch.minimum(nearest.index_select(0, at), found)
