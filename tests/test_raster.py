@@ -497,3 +497,21 @@ def test_an_edge_between_corners_far_outside_the_image_has_no_crack():
         pixels = [(int(y), int(x)) for x, y in on_diagonal if 0 < x < size and 0 < y < size]
         assert len(pixels) >= 3
         assert [int(fragments.coverage[0, 0, row, column]) for row, column in pixels] == [1] * len(pixels), screen
+
+
+def test_edge_functions_in_int64_as_on_a_gpu_give_the_same_fragments(drawn_by, monkeypatch):
+    """The edge functions GPUs evaluate in int64 and CPUs in float64 are the same integers:
+    a soup of triangles and a closed sphere (with its fill-rule ties), drawn with int64 edges
+    on the CPU, give bitwise the fragments and coverage of the float64 ones."""
+    rng = np.random.default_rng(3)
+    camera = tp.Camera.look_at(torch.tensor([[0.2, 0.4, 3.0]], dtype=torch.float64), fov_y=50.0)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    scenes = [_batch(*_random_soup(rng)), _batch(sphere.vertices, sphere.faces)]
+    for meshes in scenes:
+        fragments = {}
+        for dtype in (torch.float64, torch.int64):
+            monkeypatch.setattr(raster, "edge_dtype", lambda device, dtype=dtype: dtype)
+            fragments[dtype] = rasterize_meshes(meshes, camera, 61, 67, count_coverage=drawn_by == "rows")
+        for name in ("face_id", "bary", "depth", "coverage"):
+            a, b = (getattr(fragments[dtype], name) for dtype in fragments)
+            assert (a is None and b is None) or torch.equal(a, b), name
