@@ -17,7 +17,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
 
-DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+#: The devices the device-parametrised tests run on: CUDA is skipped where there is none.
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),
+                                                                 reason="no CUDA device"))]
 
 #: (rtol, atol) of a dtype's results against the float64 reference. float32 and float64
 #: start from torch.testing.assert_close's defaults; the half types are evaluated in float32

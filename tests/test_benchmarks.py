@@ -21,10 +21,12 @@ def script(name: str) -> dict:
 
 
 def test_the_driver_runs_every_measurement_script(capsys):
-    """benchmark.py lists every script of the folder, each with the arguments of its page section."""
+    """benchmark.py lists every script of the folder, each with the arguments of its page
+    section; all but the GPU check, which runs where there is a GPU."""
     DRIVER["main"](["--list"])
     listed = capsys.readouterr().out.splitlines()
-    scripts = {path.stem for path in BENCHMARKS.glob("*.py") if not path.stem.startswith("_")} - {"benchmark"}
+    scripts = {path.stem for path in BENCHMARKS.glob("*.py") if not path.stem.startswith("_")} - {"benchmark",
+                                                                                                  "cuda_check"}
     assert scripts == set(QUICK) and len(listed) == len(QUICK)
     assert "python examples/benchmarks/benchmark_render.py --sizes 128 256 1024 --batches 1 8 --repeats 9" in listed
     assert all(Path(line.split()[1]).is_file() for line in listed)
@@ -121,3 +123,18 @@ def test_the_c_loop_leaves_the_process_floating_point_state_alone():
     build()
     assert torch.tensor(1e-40, dtype=torch.float32).item() != 0.0  # a denormal survives
     assert 5e-324 > 0.0 and 2.2250738585072014e-308 / 2 != 0.0
+
+
+def test_the_cuda_check_runs_its_table_on_the_cpu(capsys, monkeypatch):
+    """The GPU check's timings and syncs, with the CPU standing in for the GPU (its tests are
+    skipped here: without CUDA, ``-k cuda`` selects only skipped ones); without CUDA, asked
+    for CUDA, it says so and exits 2."""
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    main = script("cuda_check")["main"]
+    assert main(["--device", "cpu", "--size", "16", "--repeats", "1", "--no-tests"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("| render", "| relight",
+                                                                                       "| antialiased"))]
+    assert len(rows) == 3 and all(int(row.rstrip(" |").rsplit("|", 1)[1]) > 0 for row in rows)
+    if not torch.cuda.is_available():
+        assert main(["--no-tests"]) == 2
+        assert "no CUDA device" in capsys.readouterr().err
