@@ -103,23 +103,27 @@ def test_opengl_two_sided_and_the_rendered_gbuffer(tmp_path):
 
 
 def test_dynamic_lights_relight_with_other_lights(tmp_path):
+    """Other lights, each sample its own, at batch sizes other than the export example's (2):
+    the batch stays dynamic with the lights as inputs."""
     scene = _scene()
     model = export_shading(scene, tmp_path / "dynamic.onnx", dynamic_lights=True)
-    gbuffer = synthetic_gbuffer(2, 6, 8, seed=3)
     other = json.loads(json.dumps(LIGHTS))
     for light in other[1:]:
         for key in ("position", "direction"):
             if key in light:
                 light[key] = (np.asarray(light[key]) * [1.3, -0.7, 1.1]).tolist()
         light["diffuse"] = 0.25
-    other_lights = tp.parse_lights(other, dtype=torch.float32)
-    inputs = {name: t.numpy() for name, t in zip(model.gbuffer_names, model.example_inputs(gbuffer))}
-    for name, kind, field, _ in model.light_specs:
-        value = getattr(getattr(other_lights, kind), field)
-        inputs[name] = value.expand(2, *value.shape[1:]).contiguous().numpy()
-    got = run_onnxruntime(tmp_path / "dynamic.onnx", inputs)
-    expected = tp.PhongShading(other_lights, material_terms=model.shading.material_terms)(gbuffer)
-    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-6)
+    for batch in (1, 3):
+        gbuffer = synthetic_gbuffer(batch, 6, 8, seed=3)
+        variants = [tp.parse_lights(other if b % 2 else LIGHTS, dtype=torch.float32) for b in range(batch)]
+        inputs = {name: t.numpy() for name, t in zip(model.gbuffer_names, model.example_inputs(gbuffer))}
+        for name, kind, field, _ in model.light_specs:
+            inputs[name] = torch.cat([getattr(getattr(lights, kind), field) for lights in variants]).numpy()
+        got = run_onnxruntime(tmp_path / "dynamic.onnx", inputs)
+        for b, lights in enumerate(variants):
+            sample = gbuffer.replace(**{name: value[b:b + 1] for name, value in gbuffer.fields().items()})
+            expected = tp.PhongShading(lights, material_terms=model.shading.material_terms)(sample)
+            np.testing.assert_allclose(got[b:b + 1], expected.numpy(), rtol=1e-5, atol=1e-6)
     assert "point_position" in model.input_names and "spot_cutoff" in model.input_names
 
 

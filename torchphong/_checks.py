@@ -54,11 +54,11 @@ def check_same_lights(group: str, shapes: dict[str, Sequence[int]]) -> None:
 def check_same_batch(what: str, shapes: dict[str, Sequence[int]]) -> None:
     """Raise unless the fields' batch sizes agree (each 1, which broadcasts, or one ``B``),
     naming two that disagree and their shapes."""
-    batched = {name: tuple(shape) for name, shape in shapes.items() if shape[0] != 1}
-    sizes = {shape[0] for shape in batched.values()}
-    if len(sizes) > 1:
-        first = next(iter(batched.items()))
-        other = next((name, shape) for name, shape in batched.items() if shape[0] != first[1][0])
+    batched = [(name, tuple(shape)) for name, shape in shapes.items() if shape[0] != 1]
+    # Compared pairwise, not hashed: traced (torch.export), the batch sizes are symbols.
+    first = batched[0] if batched else None
+    other = next(((name, shape) for name, shape in batched[1:] if shape[0] != first[1][0]), None)
+    if other is not None:
         raise InputError(f"{what}: batch sizes disagree: {first[0]} has shape {first[1]} but {other[0]} has "
                          f"{other[1]} (each must be 1 or the same B)")
 
