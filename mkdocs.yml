@@ -38,6 +38,10 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
+  # The example scripts shown whole on the pages, from the files themselves.
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
   - pymdownx.arithmatex:
       generic: true
 
