@@ -13,6 +13,7 @@ import pytest
 import torch
 
 import torchphong as tp
+from torchphong.exr_gbuffer import load_mapping
 
 
 def test_analytic_sphere_example(tmp_path, monkeypatch):
@@ -165,3 +166,22 @@ def test_gallery_page_shows_the_gem_scene_as_it_is():
     page = Path("docs/gallery.md").read_text()
     shown = page[page.index("```json") + len("```json"):].split("```")[0]
     assert json.loads(shown) == json.loads(Path("examples/gallery/gem.json").read_text())
+
+
+def test_the_sample_exr_frames_read_back_as_their_gbuffers(tmp_path):
+    """The EXR frames that examples/sample_exr.py writes read back, by their pass names alone
+    and through the mapping it writes, as the sphere G-buffers they hold, eye included."""
+    pytest.importorskip("OpenEXR")
+    namespace = runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples" / "sample_exr.py"))
+    namespace["main"]([str(tmp_path / "exr"), "--frames", "2", "--size", "24", "--mapping", str(tmp_path / "m.json")])
+    mapping = load_mapping(tmp_path / "m.json")
+    for frame in range(2):
+        eye = namespace["eye_of"](frame, 2)
+        expected = tp.sphere_gbuffer(eye=eye, height=24, width=24, kd=(0.8, 0.3, 0.2), ks=(0.5, 0.5, 0.5),
+                                     dtype=torch.float32)
+        for read in (tp.load_gbuffer(tmp_path / "exr" / f"frame_{frame:04d}.exr"),
+                     tp.load_gbuffer(tmp_path / "exr" / f"frame_{frame:04d}.exr", mapping)):
+            for name in ("position", "normal", "kd", "ks", "mask"):
+                torch.testing.assert_close(getattr(read, name), getattr(expected, name), rtol=1e-6, atol=1e-6)
+            torch.testing.assert_close(read.eye.double(), torch.tensor([eye], dtype=torch.float64), rtol=1e-5,
+                                       atol=1e-5)
