@@ -150,3 +150,39 @@ def _inventory(path: Path) -> list[str]:
     """The object lines of a Sphinx inventory (``objects.inv``): ``name domain:role priority uri name``."""
     header_and_body = path.read_bytes().split(b"\n", 4)
     return zlib.decompress(header_and_body[4]).decode().splitlines()
+
+
+#: The pages that quote the benchmarks page's measurements.
+QUOTING = ("README.md", "docs/comparison.md")
+#: A measurement quoted with a unit, and the numbers on the benchmarks page it may quote:
+#: those printed with the same unit or in a table's cell (whose column names the unit),
+#: seconds also in milliseconds.
+NUMBER = r"(?<![\d.])(\d+(?:\.\d+)?)"
+QUOTE = re.compile(NUMBER + r"\s?(ms|s|x|MB|frames/s)\b")
+
+
+def _measured(page: str) -> dict[str, list[float]]:
+    with_unit = {unit: [float(n) for n in re.findall(NUMBER + r"\s?" + unit + r"\b", page)]
+                 for unit in ("ms", "s", "x")}
+    cells = [float(n) for n in re.findall(r"\|\s*" + NUMBER + r"(?=[\s(|])", page)]
+    return {"x": with_unit["x"] + cells, "ms": with_unit["ms"] + cells + [1000 * v for v in with_unit["s"] + cells
+                                                                       if v < 10],
+            "s": with_unit["s"] + cells, "MB": cells, "frames/s": cells}
+
+
+def test_every_quoted_measurement_is_on_the_benchmarks_page():
+    """Each time, ratio, rate or size that the README and the comparison page quote is one of
+    the benchmarks page's numbers of its kind (`_measured`), as printed or rounded: no
+    figure there is left over from an earlier run."""
+    measured = _measured((ROOT / "docs" / "benchmarks.md").read_text())
+
+    def on_the_page(quoted: str, unit: str) -> bool:
+        value, digits = float(quoted), len(quoted.split(".")[1]) if "." in quoted else 0
+        # Rounded to the quoted digits, or to two significant figures (14 for 13.8).
+        return any(round(c, digits) == value or float(f"{c:.2g}") == value for c in measured[unit])
+
+    for name in QUOTING:
+        quotes = QUOTE.findall((ROOT / name).read_text())
+        assert quotes, name
+        stale = [f"{number} {unit}" for number, unit in quotes if not on_the_page(number, unit)]
+        assert not stale, f"{name} quotes figures the benchmarks page does not have: {stale}"
