@@ -1,4 +1,4 @@
-"""A render, its gradients and a relight on every device (``cuda`` where there is one,
+"""A render, its gradients and a relight on each accelerator (``cuda`` where there is one,
 skipped where not), against the same on the CPU: the checks a GPU run starts with
 (``examples/benchmarks/cuda_check.py`` runs them with its timings)."""
 
@@ -10,10 +10,18 @@ import trimesh
 
 import torchphong as tp
 
+from .conftest import DEVICES
+
 LIGHTS = [{"type": "ambient", "color": 0.05}, {"type": "point", "position": [1, 2, 3], "color": 1},
           {"type": "spot", "position": [-2, 2, 2], "direction": [1, -1, -1], "cutoff": 30, "exponent": 4,
            "color": 0.8}]
 EYES = [[0.0, 0.5, 3.0], [3.0, 0.5, 0.3]]
+
+
+@pytest.fixture(params=[device for device in DEVICES if device != "cpu"])
+def device(request) -> str:
+    """The devices other than the CPU, which is the reference here."""
+    return request.param
 
 
 def _render(device: str, antialias: bool, shading: str):

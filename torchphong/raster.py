@@ -578,7 +578,8 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     element.
 
     Returns:
-        ``(edges, depth_planes, bary_over_w)``: ``(T, 3, 3)`` int64, ``(T, 2, 3)`` and ``(T, 9)``.
+        ``(edges, depth_planes, bary_over_w)``: ``(T, 3, 3)`` (`edge_dtype`), ``(T, 2, 3)`` and
+        ``(T, 9)``.
     """
     x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
     ws, depths = clip_w.unbind(1), depth.unbind(1)
