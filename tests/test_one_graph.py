@@ -127,7 +127,7 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     meshes, cameras = module.meshes, module.cameras.for_images(3)
     clip, depth = cameras.project(meshes.vertices, meshes.vertex_batch)
     raster_args = (clip, depth, meshes.faces, meshes.face_batch, cameras.near.double(), cameras.far.double(), 3,
-                   SIZE, SIZE, False, 1 << 18, False)
+                   SIZE, SIZE, False, 1 << 18, False, False)
     torch.library.opcheck(torch.ops.torchphong.rasterize.default, raster_args)
     fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(meshes, cameras, SIZE, SIZE)
     x, y, in_front = antialiasing.screen_corners(clip, meshes.faces, SIZE, SIZE)

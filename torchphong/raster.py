@@ -21,14 +21,17 @@ It reads top to bottom as the classic steps:
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with integer edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
-5. **Depth test**: the view depth from two planes over the screen (``sum_i l_i d_i / w_i``
-   and ``sum_i l_i / w_i`` for screen barycentrics ``l``), evaluated in the same steps
-   either way a triangle is drawn (`_plane_value`), so the fragments are the same
-   bits whichever way; the nearest fragment wins, ties to the lower face index, by a
-   minimum of packed (depth bits, triangle) keys; fragments outside ``[near, far]`` are
-   discarded.
-6. **Perspective-correct barycentrics** of each pixel's winner (`_winner_bary`),
-   from the exact (unsnapped) screen positions: snapping decides coverage only.
+5. **Depth test**: the view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i`` for the
+   screen barycentrics ``l`` of the exact (unsnapped) corners, in float32 (`_depth`): the
+   integer edge functions, corrected to the exact corners by small planes, weighted. The
+   same steps either way a triangle is drawn, so the fragments are the same bits whichever
+   way; the nearest fragment wins, ties to the lower face index, by a minimum of packed
+   (depth bits, triangle) keys; fragments outside ``[near, far]`` are discarded.
+6. **Perspective-correct barycentrics** of each pixel's winner (`_winner_bary`), in
+   float32 from the same corrected edge functions: snapping decides coverage only.
+
+Float64 is kept to the per-triangle set-up (clipping, projection, the planes) and to each
+row's span; what runs per candidate pixel is integer or float32.
 
 The output [`Fragments`][] name, per pixel, the face hit and its barycentrics with
 respect to that *original* face (clipping is invisible to the caller). Nothing here is
@@ -59,12 +62,12 @@ SUBPIXEL = 256
 #: Default bound on the candidate (triangle, pixel) pairs examined at once; memory is
 #: about 200 bytes per candidate.
 DEFAULT_CHUNK_PIXELS = 1 << 18
-#: Pixels are grouped in square tiles of TILE x TILE centres (see `_plane_value`); a
+#: Pixels are grouped in square tiles of TILE x TILE centres (see `_tile_keys`); a
 #: power of two.
 TILE = 8
 #: Triangles whose pixel box holds at least this many centres are drawn tile by tile
 #: (where that kernel is compiled); smaller ones on the centres of their rows.
-TILED_MIN_PIXELS = 64
+TILED_MIN_PIXELS = 1024
 #: The most triangles per tile that one call of the tile kernel tests; a tile with more takes
 #: several calls.
 TILE_TRIANGLES = 64
@@ -325,25 +328,32 @@ _compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
 NEVER = torch.iinfo(torch.int64).max
 
 
-def _plane_value(origin: Tensor, a: Tensor, b: Tensor, dx: Tensor, dy: Tensor) -> Tensor:
-    """A plane ``a x + b y + c`` at the centre offset ``(dx, dy)`` pixels from the first centre
-    of its tile, from its value ``origin`` there. Both ways of drawing (row spans and tiles)
-    evaluate the depth planes in exactly these steps, so a triangle gives the same depth
-    bits either way. (The edge functions are integers, so their steps do not matter.)"""
-    return origin + a * dx + b * dy
+def _depth(edges: Sequence[Tensor], terms: Sequence[Tensor], u: Tensor, v: Tensor) -> Tensor:
+    """Step 5 at candidates: the view depth, float32, ``sum_i e_i d_i / w_i / sum_i e_i / w_i``
+    for the exact corners' edge functions ``e_i``, from `_Triangles`' ``depth_terms``.
+
+    ``edges``: the three snapped edge functions (integers, `edge_dtype`); ``terms``: the 12
+    depth terms of the candidates' triangles (numerator, then denominator); ``u, v``: float32,
+    each centre's offset in pixels from its triangle's box's first centre. Rows and tiles
+    evaluate it in these steps, so a triangle gives the same depth bits either way. Inside a
+    triangle the weighted edge functions are positive and the corrections small, so float32
+    keeps the depth to about 1e-7.
+    """
+    e = [edge.to(torch.float32) for edge in edges]
+    numerator, denominator = ((w0 * e[0] + w1 * e[1] + w2 * e[2]) + (a * u + (b * v + c))
+                              for w0, w1, w2, a, b, c in (terms[:6], terms[6:]))
+    return numerator / denominator
 
 
-def _keys(edges: Sequence[Tensor], numerator: Tensor, denominator: Tensor, tri: Tensor, near: Tensor,
-          far: Tensor) -> Tensor:
-    """Steps 4 and 5 at candidates: the depth-test key, ``(depth float32 bits << 32) | tri``, or
+def _keys(edges: Sequence[Tensor], depth: Tensor, tri: Tensor, near: Tensor, far: Tensor) -> Tensor:
+    """Step 4 and the depth test's key at candidates: ``(depth float32 bits << 32) | tri``, or
     `NEVER` outside the triangle or ``[near, far]``.
 
     ``edges``: the three edge functions (integers, positive inside, the top-left rule folded in);
-    ``numerator / denominator`` the view depth (each affine in screen space).
+    ``depth``: float32 (`_depth`).
     """
     inside = torch.minimum(torch.minimum(edges[0], edges[1]), edges[2]) > 0
-    depth = numerator / denominator
-    bits = depth.float().view(torch.int32).to(torch.int64)  # positive floats sort as their bits
+    bits = depth.view(torch.int32).to(torch.int64)  # positive floats sort as their bits
     return torch.where(inside & (depth >= near) & (depth <= far), (bits << 32) | tri, NEVER)
 
 
@@ -353,13 +363,14 @@ def _counted(name: str, eager: Callable, compiled: Callable, *args):
     return eager(*args)
 
 
-def _row_keys(edges: Tensor, depth_planes: Tensor, tri_near: Tensor, tri_far: Tensor, row_tri: Tensor,
-              row_y: Tensor, row_start: Tensor, row_of: Tensor) -> tuple[Tensor, Tensor]:
+def _row_keys(edges: Tensor, depth_terms: Tensor, origins: Tensor, tri_near: Tensor, tri_far: Tensor,
+              row_tri: Tensor, row_y: Tensor, row_start: Tensor, row_of: Tensor) -> tuple[Tensor, Tensor]:
     """`_keys` of ``N`` candidates on row spans, and their columns: ``(N,)`` each.
 
     Args:
-        edges, depth_planes: ``(T, 9)`` and ``(T, 6)`` the triangles' edge functions and
-            depth planes (`_Triangles`), ``a, b, c`` of each;
+        edges, depth_terms: ``(T, 9)`` and ``(T, 12)`` the triangles' edge functions, ``a, b,
+            c`` of each, and depth terms (`_Triangles`); origins: ``(T, 2)`` int64 the
+            column and row of their boxes' first centres;
             tri_near, tri_far: ``(T,)`` the clipping distances of each triangle's image.
         row_tri, row_y: ``(R,)`` each row's triangle and its row of pixels; row_start:
             ``(R,)`` the column of its first candidate minus that candidate's index.
@@ -370,17 +381,13 @@ def _row_keys(edges: Tensor, depth_planes: Tensor, tri_near: Tensor, tri_far: Te
     edge = _plane_columns(edges, tri)  # (9, N), exact integers
     column, row = px.to(edges.dtype), y.to(edges.dtype)
     inside = [edge[3 * i] * column + (edge[3 * i + 1] * row + edge[3 * i + 2]) for i in range(3)]
-    plane = _plane_columns(depth_planes, tri)
-    a, b, c = (plane[k::3] for k in range(3))  # 3 x (2, N)
-    centre_x, centre_y = px.double() + 0.5, y.double() + 0.5
-    dx, dy = (px & (TILE - 1)).double(), (y & (TILE - 1)).double()  # % TILE (a power of two), vectorised
-    depth = [_plane_value(a[k] * (centre_x - dx) + (b[k] * (centre_y - dy) + c[k]), a[k], b[k], dx, dy)
-             for k in range(2)]
-    return _keys(inside, *depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
+    x0, y0 = _plane_columns(origins, tri)
+    depth = _depth(inside, _plane_columns(depth_terms, tri), (px - x0).float(), (y - y0).float())
+    return _keys(inside, depth, tri, tri_near.index_select(0, tri), tri_far.index_select(0, tri)), px
 
 
-def _tile_keys(edge: Tensor, edge_origin: Tensor, plane: Tensor, origin: Tensor, tri: Tensor, offsets: Tensor,
-               tile_near: Tensor, tile_far: Tensor) -> Tensor:
+def _tile_keys(edge: Tensor, edge_origin: Tensor, depth_terms: Tensor, box_offset: Tensor, tri: Tensor,
+               offsets: Tensor, tile_near: Tensor, tile_far: Tensor) -> Tensor:
     """The nearest `_keys` at the ``TILE x TILE`` centres of ``n`` tiles, over ``K``
     triangles each: ``(n, TILE * TILE)``.
 
@@ -388,53 +395,70 @@ def _tile_keys(edge: Tensor, edge_origin: Tensor, plane: Tensor, origin: Tensor,
     the nearest key in a register: no candidate is written to memory.
 
     Args:
-        edge, plane: ``(n, K, 3, 3)`` and ``(n, K, 2, 3)`` the triangles' edge functions and
-            depth planes (`_Triangles`); edge_origin, origin: ``(n, K, 3)`` and ``(n, K, 2)``
-            their values on the tile's first centre (`_tile_pairs`); tri: ``(n, K)`` the
-            triangles.
+        edge, depth_terms: ``(n, K, 3, 3)`` and ``(n, K, 2, 6)`` the triangles' edge
+            functions and depth terms (`_Triangles`); edge_origin, box_offset: ``(n, K, 3)``
+            the edge functions' values on the tile's first centre and ``(n, K, 2)`` float32
+            that centre's offset from the triangle's box's first centre (`_tile_pairs`);
+            tri: ``(n, K)`` the triangles.
         offsets: ``(2, TILE * TILE, 1)`` int64, the centres' columns and rows in the tile.
         tile_near, tile_far: ``(n, 1, 1)`` the clipping distances of each tile's image.
     """
-    edge, edge_origin, plane, origin = edge[:, None], edge_origin[:, None], plane[:, None], origin[:, None]
+    edge, edge_origin, depth_terms, box_offset = (t[:, None] for t in (edge, edge_origin, depth_terms, box_offset))
     dx, dy = offsets.to(edge.dtype)  # (TILE * TILE, 1) each
-    inside = [_plane_value(edge_origin[..., i], edge[..., i, 0], edge[..., i, 1], dx, dy)
-              for i in range(3)]  # 3 x (n, TILE * TILE, K)
-    depth = [_plane_value(origin[..., k], plane[..., k, 0], plane[..., k, 1], dx.double(), dy.double())
-             for k in range(2)]
-    return _keys(inside, *depth, tri[:, None], tile_near, tile_far).amin(dim=2)
+    inside = [edge_origin[..., i] + edge[..., i, 0] * dx + edge[..., i, 1] * dy
+              for i in range(3)]  # 3 x (n, TILE * TILE, K), exact
+    u, v = (box_offset[..., k] + offsets[k].float() for k in range(2))  # exact: small integers
+    depth = _depth(inside, depth_terms.flatten(-2).unbind(-1), u, v)
+    return _keys(inside, depth, tri[:, None], tile_near, tile_far).amin(dim=2)
 
 
 def _winner_bary(tris: _Triangles, tri: Tensor, hit: Tensor, height: int, width: int) -> list[Tensor]:
     """Step 6 at the ``M`` pixels ``hit`` (flat indices) won by triangles ``tri`` ``(M,)``:
-    ``3 x (M,)`` float64 perspective-correct barycentrics in the winner's face.
+    ``3 x (M,)`` perspective-correct barycentrics in the winner's face, in the dtype of
+    `_Triangles`' ``bary_terms``.
 
     A quantity affine over the 3D triangle is not affine over its perspective image;
     ``value / w`` is (``w`` the clip w, the view depth under perspective). So the 3D
-    barycentrics are ``(l_i / w_i) / sum_j (l_j / w_j)``, from the planes of ``l_i / w_i``
-    over the screen (`_Triangles`), ``l`` the exact screen barycentrics.
+    barycentrics are ``(e_i / w_i) / sum_j (e_j / w_j)``, for the exact corners' edge
+    functions ``e_i`` (proportional to the screen barycentrics): the snapped ones, exact,
+    plus their corrections (`_Triangles`' ``bary_terms``), each term positive or small.
     """
-    # Rows and columns in float64 (exact below 2^52): integer division is not vectorised.
-    row = torch.floor((hit.double() + 0.5) / width)  # the row among all images' rows
-    px = hit.double() - row * width + 0.5
-    py = row - torch.floor((row + 0.5) / height) * height + 0.5
-    plane = tris.bary_over_w.index_select(0, tri)  # (M, 9)
-    weighted = [plane[:, i] * px + (plane[:, 3 + i] * py + plane[:, 6 + i]) for i in range(3)]
+    edge = tris.edges.index_select(0, tri)  # (M, 3, 3)
+    column, row = _pixel_of(hit, height, width, edge.dtype)
+    snapped = [edge[:, i, 0] * column + (edge[:, i, 1] * row + edge[:, i, 2]) for i in range(3)]  # exact
+    origin = tris.box.index_select(0, tri)
+    terms = tris.bary_terms.index_select(0, tri)  # (M, 3, 4)
+    u, v = (column - origin[:, 0]).to(terms.dtype), (row - origin[:, 2]).to(terms.dtype)
+    weighted = [(snapped[i].to(terms.dtype) + (terms[:, i, 0] * u + (terms[:, i, 1] * v + terms[:, i, 2])))
+                * terms[:, i, 3] for i in range(3)]
     total = weighted[0] + weighted[1] + weighted[2]
     bary = [value / total for value in weighted]
     if tris.corner_bary is None:
         return bary
     # Clipped triangles: back to the barycentrics of their face.
-    corner = tris.corner_bary.index_select(0, tri)  # (M, 3 corners, 3)
+    corner = tris.corner_bary.index_select(0, tri).to(terms.dtype)  # (M, 3 corners, 3)
     return [bary[0] * corner[:, 0, j] + bary[1] * corner[:, 1, j] + bary[2] * corner[:, 2, j] for j in range(3)]
+
+
+def _pixel_of(flat: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """The column and the row in its image of each flat pixel index ``flat`` ``(M,)`` of a
+    ``B x height x width`` batch, in ``dtype`` (`edge_dtype`; a float type holds them
+    exactly, and divides as vectors where integers do not)."""
+    if not dtype.is_floating_point:
+        row = flat // width
+        return flat - row * width, row % height
+    flat = flat.to(dtype)
+    row = torch.floor((flat + 0.5) / width)  # the row among all images' rows
+    return flat - row * width, row - torch.floor((row + 0.5) / height) * height
 
 
 def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
     """Step 6 from the depth-test keys ``(P,)`` of ``P`` pixels, at the covered ones only:
-    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` float64 and
-    ``(P,)`` float32 (0 on the background)."""
+    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` (`_winner_bary`'s
+    dtype) and ``(P,)`` float32 (0 on the background)."""
     hit = torch.nonzero(key != NEVER).squeeze(1)
     tri = key.index_select(0, hit) & 0xFFFFFFFF
-    bary = torch.zeros(3, len(key), dtype=tris.bary_over_w.dtype, device=key.device)
+    bary = torch.zeros(3, len(key), dtype=tris.bary_terms.dtype, device=key.device)
     bary.index_copy_(1, hit, torch.stack(_winner_bary(tris, tri, hit, height, width)))
     face = torch.full_like(key, -1).index_copy_(0, hit, tris.source.index_select(0, tri))
     depth = torch.where(face >= 0, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
@@ -470,12 +494,13 @@ class _Triangles:
             of the snapped corners at the centre of pixel ``(i, j)``, in units of
             1/SUBPIXEL^2 square pixels: times the orientation, so positive inside; edge ``i``
             opposite corner ``i``; the top-left rule folded into ``c``.
-        depth_planes: ``(T, 2, 3)`` the ``(a, b, c)`` of ``a x + b y + c`` over the screen
-            (``x, y`` in pixels, centres at halves): the numerator and denominator of the
-            view depth ``sum_i l_i d_i / w_i / sum_i l_i / w_i``.
-        bary_over_w: ``(T, 9)`` the screen barycentrics of the exact corners, each over its
-            corner's clip ``w`` (see `_winner_bary`): the ``a`` of each of the three,
-            then their ``b``, then their ``c``.
+        depth_terms: ``(T, 2, 6)`` float32, the numerator and denominator of the view depth
+            (`_depth`): each the weights of the three edge functions, then the ``(a, b, c)``
+            of its correction plane over the offset from the box's first centre.
+        bary_terms: ``(T, 3, 4)`` float32 (float64 for float64 barycentrics), per edge the
+            ``(a, b, c)`` of the plane that corrects it to the exact corners' edge function
+            (over that offset), and the reciprocal clip ``w`` of the corner opposite
+            (`_winner_bary`).
         box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
             snapped triangle's bounding box holds (at least one: the others are not drawn).
         source, image: ``(T,)`` the face each came from and the image it is drawn into.
@@ -484,8 +509,8 @@ class _Triangles:
     """
 
     edges: Tensor
-    depth_planes: Tensor
-    bary_over_w: Tensor
+    depth_terms: Tensor
+    bary_terms: Tensor
     box: Tensor
     source: Tensor
     image: Tensor
@@ -537,8 +562,10 @@ _compiled_screen_corners = compile_lazily(_screen_corners, dynamic=True)
 
 
 def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
-                      width: int, near: Tensor, far: Tensor, cull_backfaces: bool) -> _Triangles:
-    """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`)."""
+                      width: int, near: Tensor, far: Tensor, cull_backfaces: bool,
+                      bary_dtype: torch.dtype) -> _Triangles:
+    """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`; its ``bary_terms`` in
+    ``bary_dtype``)."""
     # 1. Clip to the near plane and the guard band; drop what lies wholly beyond far.
     corners_depth = face_corners(verts_depth, faces)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
@@ -557,42 +584,60 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     order = torch.nonzero(drawn).squeeze(1)
     if corner_bary is not None:
         order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
-    edges, depth_planes, bary_over_w = run_kernel(
+    edges, depth_terms, bary_terms = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        exact_area, clip[..., 3].contiguous(), depth)
+        clip[..., 3].contiguous(), depth, box)
     box = box.index_select(0, order).to(torch.int64)  # within the image where drawn
     source = source.index_select(0, order)
-    return _Triangles(edges=edges, depth_planes=depth_planes, bary_over_w=bary_over_w, box=box, source=source,
-                      image=face_batch.index_select(0, source),
+    return _Triangles(edges=edges, depth_terms=depth_terms, bary_terms=bary_terms.to(bary_dtype), box=box,
+                      source=source, image=face_batch.index_select(0, source),
                       corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
 
 
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
-                     exact_area: Tensor, clip_w: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The edge functions, depth planes and barycentric planes of the triangles ``order`` ``(T,)`` (see
-    `_Triangles`), from the screen corners of all: ``x, y`` snapped and ``exact_x,
-    exact_y`` ``(N, 3)``, the areas ``(N,)`` of both, and ``clip_w, depth`` ``(N, 3)``.
+                     clip_w: Tensor, depth: Tensor, box: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The per-triangle set-up of the triangles ``order`` ``(T,)`` (see `_Triangles`), from the
+    screen corners of all: ``x, y`` snapped and ``exact_x, exact_y`` ``(N, 3)``, the snapped
+    corners' area ``(N,)``, ``clip_w, depth`` ``(N, 3)`` and the boxes ``(N, 4)``. In float64;
+    what the pixels read is stored in float32 (the edge functions in `edge_dtype`).
 
     Column by column (each a ``(T,)`` tensor, stacked at the end): compiled, that is one
     loop over the triangles, where ``(T, 3, 3)`` expressions redo their shared terms per
     element.
 
     Returns:
-        ``(edges, depth_planes, bary_over_w)``: ``(T, 3, 3)`` (`edge_dtype`), ``(T, 2, 3)`` and
-        ``(T, 9)``.
+        ``(edges, depth_terms, bary_terms)``: ``(T, 3, 3)`` (`edge_dtype`), ``(T, 2, 6)`` float32
+        and ``(T, 3, 4)`` float64.
     """
-    x, y, exact_x, exact_y, clip_w, depth = (t.index_select(0, order) for t in (x, y, exact_x, exact_y, clip_w, depth))
-    ws, depths = clip_w.unbind(1), depth.unbind(1)
+    x, y, exact_x, exact_y, clip_w, depth, box = (t.index_select(0, order)
+                                                  for t in (x, y, exact_x, exact_y, clip_w, depth, box))
+    orientation = torch.sign(area.index_select(0, order))
     snapped = [(t * SUBPIXEL).to(torch.int64).unbind(1) for t in (x, y)]  # exact: multiples of 1/SUBPIXEL
-    edges = _integer_edges(*snapped, torch.sign(area.index_select(0, order)).to(torch.int64))
-    bary = _edge_planes(exact_x.unbind(1), exact_y.unbind(1), 1.0 / exact_area.index_select(0, order))
-    per_w = [[coef / ws[i] for coef in bary[i]] for i in range(3)]  # l_i / w_i is affine in screen space
-    numerator = [per_w[0][k] * depths[0] + per_w[1][k] * depths[1] + per_w[2][k] * depths[2] for k in range(3)]
-    denominator = [per_w[0][k] + per_w[1][k] + per_w[2][k] for k in range(3)]
-    depth_planes = torch.stack(numerator + denominator, dim=1).view(-1, 2, 3)
-    bary_over_w = torch.stack([per_w[i][k] for k in range(3) for i in range(3)], dim=1)
+    edges = _integer_edges(*snapped, orientation.to(torch.int64))
+    # Each exact edge function less the snapped one (with its tie-breaking 1), as a plane over
+    # the offset (u, v) from the box's first centre (x0, y0): small, so float32 holds it.
+    x0, y0 = box[:, 0], box[:, 2]
+    exact_x, exact_y = exact_x.unbind(1), exact_y.unbind(1)
+    correction = []
+    for i, (a, b, c) in enumerate(edges):
+        ax, ay, bx, by = exact_x[(i + 1) % 3], exact_y[(i + 1) % 3], exact_x[(i + 2) % 3], exact_y[(i + 2) % 3]
+        scale = orientation * SUBPIXEL**2
+        exact_a, exact_b = -(by - ay) * scale, (bx - ax) * scale
+        exact_there = ((bx - ax) * (y0 + 0.5 - ay) - (by - ay) * (x0 + 0.5 - ax)) * scale
+        snapped_there = a.double() * x0 + (b.double() * y0 + c.double())  # exact: an integer below 2^53
+        correction.append([exact_a - a.double(), exact_b - b.double(), exact_there - snapped_there])
+    # The view depth is sum_i e_i d_i / w_i over sum_i e_i / w_i for the exact edge functions
+    # e_i (proportional to the screen barycentrics): each a weighted sum of the snapped ones
+    # and one plane that sums their corrections.
+    ws, depths = clip_w.unbind(1), depth.unbind(1)
+    depth_terms = []
+    for weight in ([depths[i] / ws[i] for i in range(3)], [1.0 / ws[i] for i in range(3)]):
+        depth_terms += weight + [weight[0] * correction[0][k] + weight[1] * correction[1][k]
+                                 + weight[2] * correction[2][k] for k in range(3)]
+    bary_terms = [term for i in range(3) for term in (*correction[i], 1.0 / ws[i])]
     edges = torch.stack([coef for edge in edges for coef in edge], dim=1).view(-1, 3, 3)
-    return edges.to(edge_dtype(edges.device)), depth_planes, bary_over_w
+    return (edges.to(edge_dtype(edges.device)), torch.stack(depth_terms, dim=1).float().view(-1, 2, 6),
+            torch.stack(bary_terms, dim=1).view(-1, 3, 4))
 
 
 def edge_dtype(device: torch.device) -> torch.dtype:
@@ -632,7 +677,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     (and counted into ``coverage``); fragments that ``discard`` says fail their alpha test
     take no part in the depth test."""
     device = key.device
-    edges, depth_planes = tris.edges.reshape(-1, 9), tris.depth_planes.reshape(-1, 6)
+    edges, depth_terms, origins = tris.edges.reshape(-1, 9), tris.depth_terms.reshape(-1, 12), tris.box[:, 0::2]
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
     box = tris.box.index_select(0, chosen)
     y0 = box[:, 2]
@@ -657,14 +702,14 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         row_start = item_x0[lo:hi] - _starts(counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
         rows = (row_tri, row_y, row_start, row_of)
-        frag_key, px = row_keys(edges, depth_planes, tri_near, tri_far, *rows)
+        frag_key, px = row_keys(edges, depth_terms, origins, tri_near, tri_far, *rows)
         pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
         if discard is not None:
             frag_key = _alpha_tested(tris, discard, frag_key, row_tri.index_select(0, row_of), pixel, height, width)
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
             unclipped = torch.full_like(tri_near, torch.inf)
-            inside = _row_keys(edges, depth_planes, -unclipped, unclipped, *rows)[0] != NEVER
+            inside = _row_keys(edges, depth_terms, origins, -unclipped, unclipped, *rows)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
@@ -722,9 +767,9 @@ def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tens
     """The (triangle, tile) pairs of the triangles ``members`` ``(S,)``, whose boxes overlap
     the tiles ``tile_box`` ``(S, 4)`` (``count`` ``(S,)`` tiles each), less those whose tile
     lies wholly outside an edge of the triangle, sorted by tile with each tile's triangles
-    in order: ``(tile, pair_tri, edge_origin, depth_origin)``, ``(P,)``, ``(P,)``, and
-    ``(P, 3)`` (`edge_dtype`) and ``(P, 2)`` the values of the triangle's edge functions and depth
-    planes on the tile's first centre."""
+    in order: ``(tile, pair_tri, edge_origin, box_offset)``, ``(P,)``, ``(P,)``, ``(P, 3)``
+    (`edge_dtype`) the values of the triangle's edge functions on the tile's first centre, and
+    ``(P, 2)`` float32 that centre's offset from the triangle's box's first centre."""
     pair_tri = torch.repeat_interleave(members, count)  # in triangle order
     pairs = len(pair_tri)
     within = _index_in_group(count, pairs)
@@ -740,14 +785,11 @@ def _tile_pairs(tris: _Triangles, members: Tensor, tile_box: Tensor, count: Tens
     # at 1024x1024).
     best = edge_origin + (a.clamp(min=0) + b.clamp(min=0)) * (TILE - 1)
     kept = torch.nonzero((best > 0).all(dim=1)).squeeze(1)
-    # The depth planes on each tile's first centre, in _plane_value's steps.
-    planes = tris.depth_planes.index_select(0, pair_tri)  # (P, 2, 3)
-    depth_origin = planes[..., 0] * (first_x.double() + 0.5) + (planes[..., 1] * (first_y.double() + 0.5)
-                                                               + planes[..., 2])
+    box_offset = (torch.cat([first_x, first_y], dim=1) - tris.box.index_select(0, pair_tri)[:, 0::2]).float()
     tile = (tris.image.index_select(0, pair_tri) * tiles_y + tile_y) * tiles_x + tile_x
     tile, by_tile = torch.sort(tile.index_select(0, kept), stable=True)  # each tile's triangles stay in order
     kept = kept.index_select(0, by_tile)
-    return tile, pair_tri.index_select(0, kept), edge_origin.index_select(0, kept), depth_origin.index_select(0, kept)
+    return tile, pair_tri.index_select(0, kept), edge_origin.index_select(0, kept), box_offset.index_select(0, kept)
 
 
 def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, *, height: int, width: int,
@@ -767,7 +809,7 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
     sizes = torch.bincount(_starts(count) // chunk_pixels).tolist()
     groups = [group for group in zip(*(t.split(sizes) for t in (chosen, tile_box, count))) if len(group[0])]
     for index, group in enumerate(groups):
-        tile, pair_tri, edge_origin, depth_origin = _tile_pairs(tris, *group, tiles_x, tiles_y)
+        tile, pair_tri, edge_origin, box_offset = _tile_pairs(tris, *group, tiles_x, tiles_y)
         if not len(tile):  # no tile of the group's boxes has a centre inside its triangles
             continue
         tiles, per_tile = torch.unique_consecutive(tile, return_counts=True)
@@ -788,8 +830,8 @@ def _draw_tiles(tris: _Triangles, chosen: Tensor, key: Tensor, batch_size: int, 
                 found = run_compiled("raster.tiles", _tile_keys, _compiled_tile_keys,
                                      tris.edges.index_select(0, tri).view(n, size, 3, 3),
                                      edge_origin.index_select(0, pair).view(n, size, 3),
-                                     tris.depth_planes.index_select(0, tri).view(n, size, 2, 3),
-                                     depth_origin.index_select(0, pair).view(n, size, 2), tri.view(n, size), offsets,
+                                     tris.depth_terms.index_select(0, tri).view(n, size, 2, 6),
+                                     box_offset.index_select(0, pair).view(n, size, 2), tri.view(n, size), offsets,
                                      near.index_select(0, image)[:, None, None],
                                      far.index_select(0, image)[:, None, None])
                 if index or step:  # tiles may hold an earlier group's or call's keys
@@ -833,8 +875,9 @@ def rasterize(
             on (triangle, tile) pairs tile by tile, and on tiles per call of the tile kernel.
         count_coverage: also count the triangles covering each pixel centre (for tests of
             the fill rule: a closed mesh culled to its front faces covers each centre once).
-        dtype: of the fragments' ``bary`` and ``depth`` (None: ``verts_clip``'s). The
-            barycentrics are computed in float64; the depth is the depth test's, float32.
+        dtype: of the fragments' ``bary`` and ``depth`` (None: ``verts_clip``'s). The depth
+            is the depth test's, float32; the barycentrics are computed in float64 for a
+            float64 ``dtype``, else in float32 (to about 1e-7).
         discard: an alpha test (`Discard`): the fragments that fail it take no part
             in the depth test, so what lies behind them shows. Eager, on rows of pixels
             (traced, a graph break).
@@ -851,7 +894,8 @@ def rasterize(
         nearest = partial(torch.compiler.disable(_nearest) if tracing() else _nearest, discard=discard)
     face, bary, depth, coverage = nearest(
         verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
-        far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage)
+        far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage,
+        dtype == torch.float64)
     shape = (batch_size, height, width)
     return Fragments(
         face_id=face.view(shape).unsqueeze(1),
@@ -864,29 +908,30 @@ def rasterize(
 
 def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor,
                       far: Tensor, batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int,
-                      count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                      count_coverage: bool, float64_bary: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Steps 1-6 ([`rasterize`][]'s arguments, its clip coordinates, depths and clipping
     distances in float64), as flat images of ``P = batch_size * height * width`` pixels:
     ``(face, bary, depth, coverage)``, ``(P,)`` int64 (-1 on the background), ``(3, P)``
-    float64, ``(P,)`` float32 and ``(P,)`` int64 (``(0,)`` without ``count_coverage``).
+    float32 (float64 with ``float64_bary``), ``(P,)`` float32 and ``(P,)`` int64 (``(0,)`` without ``count_coverage``).
 
     Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
     follow from its arguments, however many triangles cover however many pixels.
     """
     return _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width, cull_backfaces,
-                    chunk_pixels, count_coverage)
+                    chunk_pixels, count_coverage, float64_bary)
 
 
 def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
              batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int, count_coverage: bool,
-             discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+             float64_bary: bool, discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
     left out of the depth test (all drawn on rows then)."""
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
         tris = _screen_triangles(verts_clip, verts_depth, faces, face_batch, height=height, width=width, near=near,
-                                 far=far, cull_backfaces=cull_backfaces)
+                                 far=far, cull_backfaces=cull_backfaces,
+                                 bary_dtype=torch.float64 if float64_bary else torch.float32)
         pixels = batch_size * height * width
         key = torch.full((pixels,), NEVER, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels if count_coverage else 0, dtype=torch.int64, device=device)
@@ -916,9 +961,10 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
 def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,
                               near: Tensor, far: Tensor, batch_size: int, height: int, width: int,
                               cull_backfaces: bool, chunk_pixels: int,
-                              count_coverage: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                              count_coverage: bool, float64_bary: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     pixels = batch_size * height * width
-    return (verts_clip.new_empty(pixels, dtype=torch.int64), verts_clip.new_empty(3, pixels, dtype=torch.float64),
+    bary_dtype = torch.float64 if float64_bary else torch.float32
+    return (verts_clip.new_empty(pixels, dtype=torch.int64), verts_clip.new_empty(3, pixels, dtype=bary_dtype),
             verts_clip.new_empty(pixels, dtype=torch.float32),
             verts_clip.new_empty(pixels if count_coverage else 0, dtype=torch.int64))
 
