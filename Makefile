@@ -26,9 +26,10 @@ demo: $(RUNTIME)
 	@echo "wrote out/demo.png (and its G-buffer, out/demo.npz)"
 
 # pytest exits 5 when it collects no tests; that is not a failure of the suite. The tests run in
-# one process per core (pytest-xdist), each computing with one thread (tests/conftest.py).
+# one process per core (pytest-xdist), each computing with one thread (tests/conftest.py); tests
+# that share an expensive fixture (an ONNX export, a wheel, a Ray) are grouped into one process.
 test: $(DEVELOPMENT)
-	$(BIN)/python -m pytest -q -n auto torchphong tests; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup torchphong tests; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; else exit $$rc; fi
 
 docs: $(DEVELOPMENT)
 	$(BIN)/mkdocs build --strict

@@ -87,6 +87,7 @@ def exported(tmp_path_factory):
     return folder, image
 
 
+@pytest.mark.xdist_group("onnx_examples")  # one export for both (--dist loadgroup)
 def test_onnx_relight_example_needs_no_torch(exported):
     folder, image = exported
     script = ("import runpy, sys; sys.argv = ['onnx_relight.py', sys.argv[1], sys.argv[2], '-o', sys.argv[3]]; "
@@ -103,6 +104,7 @@ def test_onnx_relight_example_needs_no_torch(exported):
     assert (png.int() - srgb8(image[0]).int()).abs().max() <= 1
 
 
+@pytest.mark.xdist_group("onnx_examples")  # one export for both (--dist loadgroup)
 def test_onnx_srgb_chain_example(exported):
     folder, image = exported
     namespace = runpy.run_path("examples/onnx_srgb_chain.py")

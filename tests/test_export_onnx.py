@@ -24,6 +24,9 @@ from . import reference
 onnx = pytest.importorskip("onnx")
 onnxruntime = pytest.importorskip("onnxruntime")
 
+#: The module's models are exported once: its tests run in one worker (``--dist loadgroup``).
+pytestmark = pytest.mark.xdist_group("onnx_models")
+
 from torchphong.export.export_shading import (  # noqa: E402
     check_onnxruntime,
     export_shading,
@@ -63,6 +66,19 @@ def full(tmp_path_factory):
     return path, export_shading(_scene(), path)
 
 
+@pytest.fixture(scope="module")
+def two_sided(tmp_path_factory):
+    """The other model the tests share: OpenGL's convention, two-sided, on a coloured
+    background: ``(scene file, scene, model file, model)``."""
+    folder = tmp_path_factory.mktemp("two_sided")
+    scene_file, path = folder / "scene.json", folder / "two_sided.onnx"
+    scene_file.write_text(json.dumps({"image": {"width": 24, "height": 20, "background": [0.1, 0.2, 0.3]},
+                                      "meshes": [MESH], "lights": LIGHTS, "convention": "opengl",
+                                      "two_sided": True}))
+    scene = tp.load_scene(scene_file)
+    return scene_file, scene, path, export_shading(scene, path)
+
+
 def test_inputs_are_what_the_scene_needs(full):
     path, model = full
     graph_inputs = [i.name for i in onnx.load(str(path)).graph.input]
@@ -87,18 +103,15 @@ def test_matches_pytorch_and_the_float64_reference(full, batch, height, width):
         assert np.quantile(relative, 0.999) < 1e-4 and np.isfinite(got).all()
 
 
-def test_opengl_two_sided_and_the_rendered_gbuffer(tmp_path):
+def test_opengl_two_sided_and_the_rendered_gbuffer(two_sided, tmp_path):
     """The model, run on the G-buffer ``render --gbuffer`` wrote, reproduces the image to 1e-4."""
-    scene_json = {"image": {"width": 24, "height": 20, "background": [0.1, 0.2, 0.3]}, "meshes": [MESH],
-                  "lights": LIGHTS, "convention": "opengl", "two_sided": True}
-    (tmp_path / "scene.json").write_text(json.dumps(scene_json))
-    assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / "image.npy"), "--shading", "phong",
+    scene_file, _, path, model = two_sided
+    assert main(["render", str(scene_file), "-o", str(tmp_path / "image.npy"), "--shading", "phong",
                  "--gbuffer", str(tmp_path / "g.npz")]) == 0
-    model = export_shading(tp.load_scene(tmp_path / "scene.json"), tmp_path / "shade.onnx")
     with np.load(tmp_path / "g.npz") as arrays:
         inputs = {name: (arrays[name] if name == "eye" else arrays[name].transpose(2, 0, 1))[None].astype(np.float32)
                   for name in model.input_names}
-    rgb = run_onnxruntime(tmp_path / "shade.onnx", inputs)[0].transpose(1, 2, 0)
+    rgb = run_onnxruntime(path, inputs)[0].transpose(1, 2, 0)
     np.testing.assert_allclose(rgb, np.load(tmp_path / "image.npy"), rtol=0, atol=1e-4)
 
 
@@ -184,17 +197,15 @@ def test_light_positions_keep_their_precision(tmp_path):
     assert nodes[True] == nodes[False] - 3
 
 
-@pytest.mark.parametrize("background", [(0.0, 0.0, 0.0), (0.1, 0.2, 0.3)])
-def test_background_is_exact_over_garbage(full, tmp_path, capfd, background):
+@pytest.mark.parametrize("background", [(0.0, 0.0, 0.0), (0.1, 0.2, 0.3)], ids=["black", "coloured"])
+def test_background_is_exact_over_garbage(full, two_sided, capfd, background):
     """Background pixels are the background exactly, whether they hold zeros (the arithmetic
     compositing) or NaN and infinities (the ``where`` the model falls back to); hit pixels
     are the same either way. The model survives ``onnx.compose``'s renaming, and
-    onnxruntime loads it without a warning. (A black background is the default: the
-    module's model.)"""
-    scene = _scene(image={"width": 8, "height": 8, "background": list(background)})
-    path, model = full if background == (0.0, 0.0, 0.0) else (tmp_path / "m.onnx", None)
-    model = model or export_shading(scene, path)
-    capfd.readouterr()  # what the exporter printed; from here on, only onnxruntime's loading and runs
+    onnxruntime loads it without a warning. (Black, the default: the module's one-sided
+    model; coloured: its two-sided one.)"""
+    (path, model), scene = (full, _scene()) if background == (0.0, 0.0, 0.0) else (two_sided[2:], two_sided[1])
+    capfd.readouterr()  # from here on, only onnxruntime's loading and runs
     prefixed = onnx.compose.add_prefix(onnx.load(str(path)), "chained/")
     onnx.checker.check_model(prefixed)
     prefixed_session = onnxruntime.InferenceSession(prefixed.SerializeToString(), providers=["CPUExecutionProvider"])
@@ -238,19 +249,18 @@ def test_highlights_write_no_subnormal_numbers(tmp_path):
     np.testing.assert_allclose(rgb, exact, atol=1e-4, rtol=0)
 
 
-def test_two_sided_models_flip_normals_that_face_away(full, tmp_path):
+def test_two_sided_models_flip_normals_that_face_away(full, two_sided):
     """Two-sided shading of normals turned away from the eye is the shading of the normals
-    themselves (seen from outside, a closed sphere has none turned away, so flip them all);
-    the one-sided model of the same scene (the module's) shades them differently."""
+    themselves (seen from outside, a closed sphere has none turned away, so flip them all),
+    as PyTorch shades them; a one-sided model shades them differently."""
     _, gbuffer = tp.render_with_gbuffer(_scene(), shading="phong")
     flipped = gbuffer.replace(normal=-gbuffer.normal)
-    models = {True: (tmp_path / "two_sided.onnx", None), False: full}
     images = {}
-    for two_sided, (path, model) in models.items():
-        model = model or export_shading(_scene(two_sided=True), path)
+    for sides, (path, model) in (("two", two_sided[2:]), ("one", full)):
         for name, g in (("front", gbuffer), ("flipped", flipped)):
             inputs = {n: t.numpy() for n, t in zip(model.input_names, model.example_inputs(g))}
-            images[two_sided, name] = run_onnxruntime(path, inputs)
-    np.testing.assert_allclose(images[True, "flipped"], images[True, "front"], rtol=0, atol=1e-5)
-    np.testing.assert_allclose(images[False, "front"], images[True, "front"], rtol=0, atol=1e-5)
-    assert np.abs(images[False, "flipped"] - images[True, "front"]).max() > 0.1
+            images[sides, name] = run_onnxruntime(path, inputs)
+    np.testing.assert_allclose(images["two", "flipped"], images["two", "front"], rtol=0, atol=1e-5)
+    expected = scene_shading(two_sided[1])(gbuffer.to(dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(images["two", "front"], expected, rtol=0, atol=1e-5)
+    assert np.abs(images["one", "flipped"] - images["one", "front"]).max() > 0.1

@@ -42,6 +42,7 @@ def wheel(tmp_path_factory) -> Path:
     return built
 
 
+@pytest.mark.xdist_group("wheel")  # one build for both (--dist loadgroup)
 def test_wheel_ships_the_export_stage_inside_the_package(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     assert "torchphong/export/export_shading.py" in names and "torchphong/py.typed" in names
@@ -51,6 +52,7 @@ def test_wheel_ships_the_export_stage_inside_the_package(wheel):
     assert "License-Expression: MIT" in text and f"Version: {torchphong.__version__}" in text
 
 
+@pytest.mark.xdist_group("wheel")  # one build for both (--dist loadgroup)
 def test_wheel_installs_into_a_clean_venv_and_renders_a_scene_elsewhere(wheel, tmp_path):
     """The wheel alone in a new venv (its dependencies seen through the test's own site-packages,
     which hold no torchphong) renders a scene that lives outside the repository."""

@@ -21,6 +21,9 @@ pytest.importorskip("ray.data")
 
 from torchphong.ray_relight import run_relight_on_ray  # noqa: E402
 
+#: One local Ray for the module: its tests run in one worker (``--dist loadgroup``).
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 @pytest.fixture(scope="module")
 def local_ray():
