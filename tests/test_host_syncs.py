@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 import torchphong as tp
-from torchphong.antialias import WALK_CHECKS
+from torchphong.antialias import WALK_CHECKS, edge_neighbours
 from torchphong.host_syncs import HostSyncs
 
 
@@ -32,9 +32,11 @@ def test_what_counts_as_a_host_sync():
 
 @pytest.mark.parametrize("backward", [False, True], ids=["forward", "backward"])
 def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch):
-    """Eager (compiled kernels hide their operations), two views: a hard render's count is the
-    same for every mesh and size; antialiasing adds five, and one for each of the outline
-    walk's checks that its longest walk reaches (a dense mesh at a small size walks longest)."""
+    """Eager (compiled kernels hide their operations), two views, each configuration's second
+    frame (the first reads the lights' attenuation and works out the mesh's edge
+    neighbours, which later frames reuse): a hard render's count is the same for every mesh
+    and size, at most 4; antialiasing adds four, and one for each of the outline walk's checks
+    that its longest walk reaches (a dense mesh at a small size walks longest)."""
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
     cameras = tp.Camera.look_at(torch.tensor([[0.0, 0.5, 3.0], [3.0, 0.5, 0.0]]))
@@ -42,14 +44,55 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch)
     for subdivisions, size in ((1, 16), (3, 16), (3, 64), (2, 128), (6, 24)):
         meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=subdivisions))
         for antialiased in (False, True):
-            vertices = meshes.vertices.clone().requires_grad_(backward)
-            with HostSyncs() as syncs:
-                image = tp.Renderer(lights, antialias=antialiased)(meshes.replace(vertices=vertices).extend(2),
-                                                                  cameras, size, size)
+            renderer = tp.Renderer(lights, antialias=antialiased)
+
+            def frame():
+                vertices = meshes.vertices.clone().requires_grad_(backward)
+                image = renderer(meshes.replace(vertices=vertices).extend(2), cameras, size, size)
                 if backward:
                     image.sum().backward()
+
+            frame()
+            with HostSyncs() as syncs:
+                frame()
             counts[antialiased].add(syncs.total)
     (hard,) = counts[False]
-    assert hard <= 10
-    assert all(hard + 5 + 1 <= count <= hard + 5 + len(WALK_CHECKS) for count in counts[True]), counts
+    assert hard <= 4
+    assert all(hard + 4 + 1 <= count <= hard + 4 + len(WALK_CHECKS) for count in counts[True]), counts
     assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
+
+
+def test_what_the_host_read_is_kept_until_the_tensor_changes():
+    """Facts read once per tensor (`torchphong._host_facts`): a second read asks the device
+    nothing; an in-place change (a new version) is read anew, as are new tensors."""
+    point = tp.lights.PointLights(torch.zeros(2, 1, 3), diffuse=torch.ones(1, 1, 3),
+                                  attenuation=torch.tensor([[[1.0, 0.0, 0.5]]]).expand(2, 1, 3).clone())
+    with HostSyncs() as first:
+        assert point.fixed().known_attenuation == ((1.0, 0.0, 0.5),)
+    with HostSyncs() as again:
+        assert point.fixed().known_attenuation == ((1.0, 0.0, 0.5),)
+    assert (first.total, again.total) == (1, 0)
+    point.attenuation[1, 0, 2] = 0.25  # the two batch elements differ now
+    assert point.fixed().known_attenuation is None
+
+    meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=1), material={"kd": 0.5})
+    camera = tp.Camera.look_at([0.0, 0.0, 3.0])
+    fragments = tp.renderer.rasterize_meshes(meshes, camera, 16, 16)
+    kd = lambda: tp.renderer.gbuffer_from_fragments(fragments, meshes, camera, ["kd"]).kd[0, 0]  # noqa: E731
+    assert set(kd()[fragments.mask[0, 0]].tolist()) == {0.5}  # one value, every covered pixel
+    meshes.materials["kd"][:6] = 0.9  # in place: no longer one value
+    assert kd().max() > 0.5
+
+    hit, _ = tp.raster.covered(fragments)
+    fragments.mask[0, 0, 8] = False  # a row fewer
+    fewer, _ = tp.raster.covered(fragments)
+    assert len(fewer) == len(hit) - int(fragments.face_id[0, 0, 8].ge(0).sum())
+
+    clip = torch.rand(len(meshes.vertices), 4, dtype=torch.float64)
+    faces = meshes.faces.clone()
+    before = edge_neighbours(clip, faces, meshes.welded)
+    with HostSyncs() as unchanged:
+        again = edge_neighbours(clip, faces, meshes.welded)
+    assert unchanged.total == 0 and again is before
+    faces[0] = faces[0, [1, 2, 0]]  # in place: face 0's edges renumbered
+    torch.testing.assert_close(edge_neighbours(clip, faces, meshes.welded)[0], before[0, [1, 2, 0]])

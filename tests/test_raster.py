@@ -397,9 +397,10 @@ def test_camera_projection_matches_kornia():
         torch.testing.assert_close(depth, -view[:, 2], rtol=1e-12, atol=1e-12)
 
 
-def test_triangles_that_hold_no_pixel_centre_get_no_planes():
+def test_triangles_that_hold_no_pixel_centre_get_no_candidates():
     """A triangle whose box holds no pixel centre of the image (between centres, or off the
-    image) is dropped before its set-up, and the others are drawn as before."""
+    image) keeps its place with an empty box, so no centre is a candidate of it, and the
+    others are drawn as before."""
     def corners(points):  # screen pixels (x right, y down) of a 4 x 3 image -> clip, w = 1
         return [[2 * x / 4 - 1, 1 - 2 * y / 3, 0.0, 1.0] for x, y in points]
 
@@ -412,7 +413,7 @@ def test_triangles_that_hold_no_pixel_centre_get_no_planes():
                    far=torch.tensor([10.0], dtype=torch.float64), cull_backfaces=False, bary_dtype=torch.float32)
     tris = raster._screen_triangles(clip, torch.ones(9, dtype=torch.float64), faces, torch.zeros(3, dtype=torch.int64),
                                     **options)
-    assert tris.source.tolist() == [2]
+    assert sorted(zip(tris.source.tolist(), raster._box_cells(tris.box).tolist())) == [(0, 0), (1, 0), (2, 12)]
     fragments = rasterize(clip, torch.ones(9), faces, torch.zeros(3, dtype=torch.int64), batch_size=1,
                           height=3, width=4, near=options["near"], far=options["far"])
     assert set(fragments.face_id.unique().tolist()) == {-1, 2} and int(fragments.mask.sum()) == 6

@@ -82,17 +82,15 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     mesh's own topology, `welded`); without it, vertices
     are welded by clip position.
 
-    It is worked out once for the last ``faces`` (and ``welded``) seen, compared by value so
-    that a scene rendered again reuses it. Without ``welded`` it is kept while the vertices
-    it welded still coincide: a fitting loop that moves the vertices reuses it.
+    It is worked out once for the last ``faces`` (and ``welded``) seen, and reused for the
+    same tensors unchanged, or else for equal values (one host read): a scene rendered again
+    reuses it. Without ``welded`` it is kept while the vertices it welded still coincide: a
+    fitting loop that moves the vertices reuses it.
     """
     points = clip.detach()
-    cached = _NEIGHBOURS.get("faces")
-    if cached is not None and cached.shape == faces.shape and cached.device == faces.device \
-            and len(points) == len(_NEIGHBOURS["welded"]) and torch.equal(cached, faces) \
-            and (torch.equal(welded, _NEIGHBOURS["welded"]) if welded is not None
-                 else bool((points == points[_NEIGHBOURS["welded"]]).all())):
+    if _NEIGHBOURS and _same_topology(points, faces, welded):
         return _NEIGHBOURS["neighbour"]
+    given_welded = welded
     welded = weld(points) if welded is None else welded
     corner = welded[faces]  # (F, 3)
     a = torch.stack([corner[:, i] for i, _ in _EDGES], dim=1)
@@ -107,12 +105,32 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     neighbour = torch.full_like(keys, -1)
     neighbour[first], neighbour[second] = second // 3, first // 3
     neighbour = neighbour.view(-1, 3)
-    _NEIGHBOURS.update(faces=faces.clone(), welded=welded, neighbour=neighbour)
+    _NEIGHBOURS.update(faces=faces.clone(), welded=welded.clone(), neighbour=neighbour,
+                       given=[(t, t._version) for t in (faces, given_welded) if t is not None and not t.is_inference()])
     return neighbour
 
 
-#: `edge_neighbours`' last answer: a copy of the ``faces`` it is for, each vertex's
-#: welded representative (``weld``) and the neighbours.
+def _same_topology(points: Tensor, faces: Tensor, welded: Tensor | None) -> bool:
+    """Whether `_NEIGHBOURS` holds the answer for ``faces`` and ``welded`` (`edge_neighbours`):
+    the tensors it was worked out from, unchanged (no host read), or equal values (one read);
+    without ``welded``, while the vertices ``points`` it welded still coincide (one read)."""
+    cached = _NEIGHBOURS
+    if cached["faces"].shape != faces.shape or cached["faces"].device != faces.device \
+            or len(points) != len(cached["welded"]):
+        return False
+    inputs = [t for t in (faces, welded) if t is not None]
+    if welded is not None and len(cached["given"]) == 2 and all(
+            t is given and not t.is_inference() and t._version == version
+            for t, (given, version) in zip(inputs, cached["given"])):
+        return True
+    same = [(cached["faces"] == faces).all(), (welded == cached["welded"]).all() if welded is not None
+            else (points == points[cached["welded"]]).all()]
+    return bool(torch.stack(same).all())
+
+
+#: `edge_neighbours`' last answer: copies of the ``faces`` it is for and of each vertex's
+#: welded representative (``weld``), the neighbours, and the tensors given with their
+#: versions.
 _NEIGHBOURS: dict = {}
 
 

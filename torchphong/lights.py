@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from ._checks import InputError, check_light_field, check_same_batch, check_same_lights
 from ._numerics import one_minus_cosine, power_of_cosine, reciprocal, step, unit, unit_and_length
+from ._host_facts import remembered
 from ._pinned import pinned
 from ._tracing import tracing
 from .vectors import Vectors
@@ -297,6 +298,13 @@ class DirectionalLights(LightGroup):
         return -unit(vector_per_point(self.direction[:, k], points), safe_gradients=safe_gradients), None
 
 
+def _shared_rows(attenuation: Tensor) -> tuple[tuple[float, float, float], ...] | None:
+    """The ``(L, 3)`` rows of ``attenuation`` ``(B, L, 3)`` as numbers when every batch element
+    has the same, else None (one host read)."""
+    rows = attenuation.tolist()
+    return tuple(tuple(map(float, light)) for light in rows[0]) if all(row == rows[0] for row in rows[1:]) else None
+
+
 class PointLights(LightGroup):
     """Omnidirectional lights at ``position`` with ``1 / (a + b d + c d^2)`` attenuation.
 
@@ -341,12 +349,14 @@ class PointLights(LightGroup):
     def fixed(self) -> PointLights:
         """A copy that knows its attenuation coefficients as numbers (the same buffers), so
         that [`attenuation`][] leaves out zero terms; itself when some field is learned
-        or the coefficients differ across the batch."""
+        or the coefficients differ across the batch. The host reads the coefficients once
+        (one host sync), and again only after they change (`torchphong._host_facts`)."""
         learned = any(t.requires_grad for t in (*self.buffers(), *self.parameters()))
-        if learned or not bool((self.attenuation == self.attenuation[:1]).all()):
+        known = None if learned else remembered(self.attenuation, "shared attenuation", _shared_rows)
+        if known is None:
             return self
         copy = type(self)(**{name: getattr(self, name) for name in self._fields})
-        copy.known_attenuation = tuple(tuple(float(v) for v in row) for row in self.attenuation[0].tolist())
+        copy.known_attenuation = known
         return copy
 
     def _towards(self, points: Vectors, k: int, safe_gradients: bool) -> tuple[Vectors, Tensor]:

@@ -17,6 +17,9 @@ from ._checks import InputError
 
 #: The material terms: the three reflectances and the emission (shininess goes with ``ks``).
 MATERIAL_TERMS = ("ka", "kd", "ks", "ke")
+#: The host fact (`torchphong._host_facts`) that a per-vertex material ``(V, C)`` is one value
+#: at every vertex.
+UNIFORM = "one value at every vertex"
 #: The exponent used when a material has ``ks`` but no shininess ([docs/scene-file.md](scene-file.md)).
 DEFAULT_SHININESS = 1.0
 

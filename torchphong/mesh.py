@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, shape_text
+from ._host_facts import carry, remember
 from ._numerics import unit_rows
 from ._pinned import pinned
 from ._tracing import tracing
@@ -29,7 +30,7 @@ from . import gltf_uv
 from .raster import face_corners
 from .limits import check_limit
 from .gltf_material import METALLIC_ROUGHNESS
-from .materials import MATERIAL_TERMS
+from .materials import MATERIAL_TERMS, UNIFORM
 from .normal_maps import NORMAL_MAP
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
                          obj_materials, resolver, triangulated_polygons)
@@ -531,8 +532,9 @@ class MeshBatch:
         copied, copied_faces = torch.cat(vertex_order), torch.cat(face_order)
         pick = lambda t: None if t is None else t[copied]  # noqa: E731
         at_rest = self.rest_vertices is self.vertices  # then so are the copies (None: their vertices)
+        materials = self._materials_through(lambda value: value[copied])  # copies of one value are one value
         return MeshBatch(self.vertices[copied], torch.cat(faces), torch.cat(vertex_image), torch.cat(face_image),
-                         {name: value[copied] for name, value in self.materials.items()}, self.batch_size * count,
+                         materials, self.batch_size * count,
                          pick(self.uv), {name: (maps, index[copied_faces]) for name, (maps, index) in self.textures.items()},
                          torch.cat(welded), pick(self.rest_normals), None if at_rest else pick(self.rest_vertices),
                          self.carry_normals)
@@ -590,6 +592,8 @@ class MeshBatch:
         else:
             present.discard("alpha")
         materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
+        for values in materials.values():  # known now, so that a frame need not ask the device
+            remember(values, UNIFORM, bool((values == values[:1]).all()))
         packed_textures = {}
         for name, maps in textures.items():
             if name not in present and name != NORMAL_MAP:
@@ -645,12 +649,21 @@ class MeshBatch:
         fast copies to a GPU; itself where pinning is not available (no GPU)."""
         return self._map(pinned)
 
+    def _materials_through(self, change: Callable[[Tensor], Tensor]) -> dict[str, Tensor]:
+        """Every material through ``change``, which keeps a material of one value one value:
+        what the host knows of that (`torchphong._host_facts`) goes with it."""
+        materials = {name: change(value) for name, value in self.materials.items()}
+        for name, value in materials.items():
+            carry(self.materials[name], value, UNIFORM)
+        return materials
+
     def _map(self, move: Callable[[Tensor], Tensor]) -> MeshBatch:
         """Every tensor of the batch through ``move`` (rest vertices that are the vertices stay so)."""
         optional = lambda t: None if t is None else move(t)  # noqa: E731
         at_rest = self.rest_vertices is self.vertices
+        materials = self._materials_through(move)  # moved or cast, one value stays one value
         return MeshBatch(move(self.vertices), move(self.faces), move(self.vertex_batch), move(self.face_batch),
-                         {k: move(v) for k, v in self.materials.items()}, self.batch_size, optional(self.uv),
+                         materials, self.batch_size, optional(self.uv),
                          {k: (tuple(move(m) for m in maps), move(index)) for k, (maps, index) in self.textures.items()},
                          move(self.welded), optional(self.rest_normals),
                          None if at_rest else optional(self.rest_vertices), self.carry_normals)

@@ -50,6 +50,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
+from ._host_facts import remember, remembered
 from ._operators import operator
 from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
@@ -324,6 +325,8 @@ def _row_span_pixels(edges: Tensor, row_tri: Tensor, row_y: Tensor, width: int) 
 
 _compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
 
+#: The host fact (`torchphong._host_facts`) of a mask: the flat indices of its covered pixels.
+_COVERED = "covered pixels"
 #: Sentinel depth-test key of a pixel no triangle reached.
 NEVER = torch.iinfo(torch.int64).max
 
@@ -452,22 +455,26 @@ def _pixel_of(flat: Tensor, height: int, width: int, dtype: torch.dtype) -> tupl
     return flat - row * width, row - torch.floor((row + 0.5) / height) * height
 
 
-def _winners_covered(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+def _winners_covered(tris: _Triangles, key: Tensor, height: int,
+                     width: int) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """Step 6 from the depth-test keys ``(P,)`` of ``P`` pixels, at the covered ones only:
-    ``(face, bary, depth)``, ``(P,)`` int64 (-1 on the background), ``(3, P)`` (`_winner_bary`'s
-    dtype) and ``(P,)`` float32 (0 on the background)."""
+    ``(face, bary, depth, hit)``, ``(P,)`` int64 (-1 on the background), ``(3, P)``
+    (`_winner_bary`'s dtype), ``(P,)`` float32 (0 on the background) and ``(N,)`` the flat
+    indices of the ``N`` covered pixels."""
     hit = torch.nonzero(key != NEVER).squeeze(1)
     tri = key.index_select(0, hit) & 0xFFFFFFFF
     bary = torch.zeros(3, len(key), dtype=tris.bary_terms.dtype, device=key.device)
     bary.index_copy_(1, hit, torch.stack(_winner_bary(tris, tri, hit, height, width)))
     face = torch.full_like(key, -1).index_copy_(0, hit, tris.source.index_select(0, tri))
     depth = torch.where(face >= 0, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
-    return face, bary, depth
+    return face, bary, depth, hit
 
 
-def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int,
+                         width: int) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """`_winners_covered` as one loop over every pixel (for ``torch.compile``): the
-    same values, without gathering the covered pixels and scattering back."""
+    same values, without gathering the covered pixels and scattering back, and so without
+    their list (None)."""
     hit = key != NEVER
     tri = torch.where(hit, key & 0xFFFFFFFF, 0)
     # Channel by channel: a (3, P) expression would be one loop per channel, each redoing the gathers.
@@ -475,7 +482,7 @@ def _winners_every_pixel(tris: _Triangles, key: Tensor, height: int, width: int)
                         _winner_bary(tris, tri, torch.arange(len(key), device=key.device), height, width)])
     face = torch.where(hit, tris.source.index_select(0, tri), -1)
     depth = torch.where(hit, (key >> 32).to(torch.int32).view(torch.float32), 0.0)
-    return face, bary, depth
+    return face, bary, depth, None
 
 
 # Each a few fused loops where eager takes a dozen passes; compiled on request (see
@@ -487,7 +494,8 @@ _compiled_winners = compile_lazily(_winners_every_pixel, dynamic=True)
 
 @dataclass(frozen=True)
 class _Triangles:
-    """The ``T`` triangles to draw, in screen space, in the order of their source faces.
+    """The ``T`` triangles in screen space: those drawn, in the order of their source faces,
+    then those not drawn, each with an empty box.
 
     Attributes:
         edges: ``(T, 3, 3)`` (`edge_dtype`), the ``(a, b, c)`` of the edge functions ``a i + b j + c``
@@ -502,7 +510,8 @@ class _Triangles:
             (over that offset), and the reciprocal clip ``w`` of the corner opposite
             (`_winner_bary`).
         box: ``(T, 4)`` int64 ``x0, x1, y0, y1`` of the pixel centres the
-            snapped triangle's bounding box holds (at least one: the others are not drawn).
+            snapped triangle's bounding box holds; ``0, -1, 0, -1`` (none) for a triangle
+            not drawn.
         source, image: ``(T,)`` the face each came from and the image it is drawn into.
         corner_bary: ``(T, 3, 3)`` barycentrics of each corner in its face, or None when no
             triangle was clipped.
@@ -565,29 +574,29 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
                       width: int, near: Tensor, far: Tensor, cull_backfaces: bool,
                       bary_dtype: torch.dtype) -> _Triangles:
     """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`; its ``bary_terms`` in
-    ``bary_dtype``)."""
-    # 1. Clip to the near plane and the guard band; drop what lies wholly beyond far.
+    ``bary_dtype``). A triangle not drawn (facing away under culling, degenerate, holding no
+    pixel centre, or wholly beyond far) keeps its place with an empty box, so that it has no
+    candidate: dropping it would make the host wait for the count of those drawn."""
+    # 1. Clip to the near plane and the guard band.
     corners_depth = face_corners(verts_depth, faces)
-    beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
-    kept = torch.nonzero(~beyond).squeeze(1)
-    kept_faces = faces.index_select(0, kept)
-    clip, depth, source, corner_bary = _clip(
-        face_corners(verts_clip, kept_faces), corners_depth.index_select(0, kept),
-        near.index_select(0, face_batch.index_select(0, kept)), height, width)
-    source = kept.index_select(0, source)
+    clip, depth, source, corner_bary = _clip(face_corners(verts_clip, faces), corners_depth,
+                                             near.index_select(0, face_batch), height, width)
 
     # 2. Screen space.
     x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
         "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces)
-    # In the order of the source faces (clipping appends its pieces): the depth test's
-    # ties then go to the lower face.
-    order = torch.nonzero(drawn).squeeze(1)
-    if corner_bary is not None:
-        order = order.index_select(0, torch.argsort(source.index_select(0, order), stable=True))
+    beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
+    hidden = ~(drawn & ~beyond.index_select(0, source))[:, None]
+    x, y, exact_x, exact_y = (t.masked_fill(hidden, 0.0) for t in (x, y, exact_x, exact_y))  # finite planes
+    box = torch.where(hidden, box.new_tensor([0.0, -1.0, 0.0, -1.0]), box)
+    # Those drawn first (their tables stay as compact as if the others were dropped), in the
+    # order of the source faces (clipping appends its pieces): the depth test's ties then go
+    # to the lower face.
+    order = torch.argsort(source + hidden[:, 0] * len(faces), stable=True)
     edges, depth_terms, bary_terms = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        clip[..., 3].contiguous(), depth, box)
-    box = box.index_select(0, order).to(torch.int64)  # within the image where drawn
+        clip[..., 3].masked_fill(hidden, 1.0), depth, box)
+    box = box.index_select(0, order).to(torch.int64)  # within the image, or empty
     source = source.index_select(0, order)
     return _Triangles(edges=edges, depth_terms=depth_terms, bary_terms=bary_terms.to(bary_dtype), box=box,
                       source=source, image=face_batch.index_select(0, source),
@@ -681,7 +690,7 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
     box = tris.box.index_select(0, chosen)
     y0 = box[:, 2]
-    rows = box[:, 3] - y0 + 1  # at least one: every drawn triangle's box holds a centre
+    rows = box[:, 3] - y0 + 1  # none for a triangle not drawn
     total_rows = int(rows.sum())
     item_tri = torch.repeat_interleave(chosen, rows, output_size=total_rows)
     item_y = torch.repeat_interleave(y0, rows, output_size=total_rows) + _index_in_group(rows, total_rows)
@@ -889,21 +898,24 @@ def rasterize(
     if chunk_pixels < width:
         raise InputError(f"chunk_pixels must be at least the image width {width}, got {chunk_pixels}")
     device = verts_clip.device
-    nearest = _RASTERIZE if tracing() else nearest_fragments  # (torchphong._operators)
+    nearest = _RASTERIZE if tracing() else _nearest  # (torchphong._operators)
     if discard is not None:  # the test is Python's to call: eagerly (traced, a graph break)
         nearest = partial(torch.compiler.disable(_nearest) if tracing() else _nearest, discard=discard)
-    face, bary, depth, coverage = nearest(
+    face, bary, depth, coverage, *hit = nearest(
         verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
         far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage,
         dtype == torch.float64)
     shape = (batch_size, height, width)
-    return Fragments(
+    fragments = Fragments(
         face_id=face.view(shape).unsqueeze(1),
         bary=bary.view(3, *shape).transpose(0, 1).to(dtype, memory_format=torch.contiguous_format),
         depth=depth.view(shape).unsqueeze(1).to(dtype),
         mask=(face >= 0).view(shape).unsqueeze(1),
         coverage=coverage.view(shape).unsqueeze(1) if count_coverage else None,
     )
+    if hit and hit[0] is not None:  # the winners' list: `covered` needs not look for them again
+        remember(fragments.mask, _COVERED, hit[0])
+    return fragments
 
 
 def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor,
@@ -918,14 +930,16 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     follow from its arguments, however many triangles cover however many pixels.
     """
     return _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width, cull_backfaces,
-                    chunk_pixels, count_coverage, float64_bary)
+                    chunk_pixels, count_coverage, float64_bary)[:4]
 
 
 def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
              batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int, count_coverage: bool,
-             float64_bary: bool, discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+             float64_bary: bool,
+             discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
     """`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
-    left out of the depth test (all drawn on rows then)."""
+    left out of the depth test (all drawn on rows then), and the flat indices of the covered
+    pixels where the winners were found among them only (else None)."""
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
@@ -951,11 +965,11 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
 
         # 6. The winners' perspective-correct barycentrics, in their faces.
         if len(tris.source) == 0:  # nothing drawn (the compiled loop would gather from empty tables)
-            face, bary, depth = _winners_covered(tris, key, height, width)
+            face, bary, depth, hit = _winners_covered(tris, key, height, width)
         else:
-            face, bary, depth = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key, height,
-                                           width)
-        return face, bary, depth, coverage
+            face, bary, depth, hit = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key,
+                                                height, width)
+        return face, bary, depth, coverage, hit
 
 
 def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,
@@ -992,13 +1006,14 @@ def face_values(values: Tensor, fragments: Fragments) -> Tensor:
 
 
 def covered(fragments: Fragments) -> tuple[Tensor, Tensor]:
-    """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each.
+    """``(hit, face)``: the flat indices ``(N,)`` of the covered pixels and the face hit at each
+    (found once per mask: `torchphong._host_facts`).
     Traced, every pixel, so that shapes do not depend on the data (face 0 on the background;
     [`scatter_hits`][] leaves it out)."""
     if tracing():
         face = fragments.face_id.reshape(-1)
         return torch.arange(len(face), device=face.device), face.clamp(min=0)
-    hit = torch.nonzero(fragments.mask.reshape(-1)).squeeze(1)
+    hit = remembered(fragments.mask, _COVERED, lambda mask: torch.nonzero(mask.reshape(-1)).squeeze(1))
     return hit, fragments.face_id.reshape(-1).index_select(0, hit)
 
 

@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from ._checks import check_choice
+from ._host_facts import known, remember
 from ._numerics import unit_field
 from ._tracing import tracing
 from .alpha import alpha_test
@@ -21,7 +22,7 @@ from .camera import Camera
 from .compiled import run_stage, sharing_cores
 from .gbuffer import MATERIAL_FIELDS, GBuffer
 from .lights import Lights
-from .materials import MATERIAL_TERMS
+from .materials import MATERIAL_TERMS, UNIFORM
 from .mesh import MeshBatch, face_normals
 from .normal_maps import NORMAL_MAP, mapped_normals, vertex_tangents
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
@@ -75,17 +76,15 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         per_vertex["normal"] = meshes.vertex_normals
     if normal_mapped:
         per_vertex["tangent"], per_vertex["bitangent"] = vertex_tangents(meshes.vertices, meshes.faces, meshes.uv)
-    for name in MATERIAL_FIELDS:
-        if name in fields:
-            values = meshes.materials.get(name)
-            if values is None and name == "ke":
-                continue
-            if values is None:
-                out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
-            elif not values.requires_grad and not tracing() and bool((values == values[:1]).all()):
-                out[name] = covered * values[0].view(1, -1, 1, 1)
-            else:
-                per_vertex[name] = values
+    materials = {name: meshes.materials.get(name) for name in MATERIAL_FIELDS if name in fields}
+    for name, uniform in _uniform_materials(materials).items():
+        values = materials[name]
+        if values is None:
+            out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
+        elif uniform:
+            out[name] = covered * values[0].view(1, -1, 1, 1)
+        else:
+            per_vertex[name] = values
     if per_vertex:
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
@@ -113,6 +112,26 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     if "eye" in fields:
         out["eye"] = camera.eye.to(device=meshes.vertices.device, dtype=dtype)
     return GBuffer(**out)
+
+
+def _uniform_materials(materials: dict[str, Tensor | None]) -> dict[str, bool]:
+    """Which of the per-vertex ``materials`` ``(V, C)`` (None: no mesh has the term) are one
+    value at every vertex and not learned; an emission no mesh has is left out. What the host
+    does not know yet of them (`torchphong._host_facts`) it reads at once (one host sync).
+    Traced, none is (the graph does not depend on the values)."""
+    present = {name: values for name, values in materials.items() if values is not None}
+    uniform = {name: False for name, values in present.items() if values.requires_grad or tracing()}
+    unknown = []
+    for name, values in present.items():
+        if name not in uniform:
+            found, uniform[name] = known(values, UNIFORM)
+            unknown += [] if found else [name]
+    if unknown:
+        read = torch.stack([(present[name] == present[name][:1]).all() for name in unknown]).tolist()
+        for name, same in zip(unknown, read):
+            remember(present[name], UNIFORM, same)
+            uniform[name] = same
+    return {name: uniform.get(name, False) for name, values in materials.items() if values is not None or name != "ke"}
 
 
 class Renderer(nn.Module):

@@ -6,7 +6,8 @@ Counts them with :class:`torchphong.host_syncs.HostSyncs` (on the CPU: the count
 GPU run would wait for) in a render of 2 views of an icosphere, hard and antialiased,
 forward alone and forward with the backward of a loss to the vertices, over mesh sizes
 and image sizes; each configuration rendered once before it is counted (its first render
-works out the mesh's edge neighbours, which later renders reuse). Eager
+reads the lights' attenuation and works out the mesh's edge neighbours, which later renders
+reuse; see torchphong._host_facts). Eager
 (``TORCHPHONG_COMPILE=0``): compiled kernels would hide the operations inside them.
 """
 

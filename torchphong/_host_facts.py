@@ -1,0 +1,67 @@
+"""What the host has read of a tensor, kept with the tensor until it changes.
+
+Reading a tensor's values on the host (``tolist()``, ``item()``, the size of a ``nonzero``)
+makes a GPU wait for the host (`torchphong.host_syncs`). A fact read once is kept on the
+tensor with its version counter, so the next frame that passes the same tensor asks the
+device nothing; an in-place change bumps the version, and the fact is read anew. An
+inference tensor has no version counter: its facts are not kept.
+
+Examples:
+    >>> import torch
+    >>> x = torch.tensor([2.0, 2.0])
+    >>> remembered(x, "same", lambda t: bool((t == t[0]).all()))
+    True
+    >>> x[1] = 3.0  # in place: the version changes
+    >>> remembered(x, "same", lambda t: bool((t == t[0]).all()))
+    False
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from torch import Tensor
+
+from ._tracing import tracing
+
+T = TypeVar("T")
+_ATTRIBUTE = "_torchphong_facts"
+
+
+def known(tensor: Tensor, fact: str) -> tuple[bool, Any]:
+    """``(True, value)`` when ``fact`` about ``tensor`` was kept at its current version, else
+    ``(False, None)``."""
+    if tracing() or tensor.is_inference():
+        return False, None
+    version, value = getattr(tensor, _ATTRIBUTE, {}).get(fact, (None, None))
+    return (True, value) if version == tensor._version else (False, None)
+
+
+def remember(tensor: Tensor, fact: str, value: Any) -> None:
+    """Keep ``value`` as ``fact`` about ``tensor`` at its current version (not on inference
+    tensors, nor while tracing)."""
+    if tracing() or tensor.is_inference():
+        return
+    facts = getattr(tensor, _ATTRIBUTE, None)
+    if facts is None:
+        facts = {}
+        setattr(tensor, _ATTRIBUTE, facts)
+    facts[fact] = (tensor._version, value)
+
+
+def remembered(tensor: Tensor, fact: str, read: Callable[[Tensor], T]) -> T:
+    """``fact`` about ``tensor``: as kept, or ``read(tensor)`` (then kept)."""
+    found, value = known(tensor, fact)
+    if not found:
+        value = read(tensor)
+        remember(tensor, fact, value)
+    return value
+
+
+def carry(source: Tensor, target: Tensor, fact: str) -> None:
+    """Keep on ``target`` what is known of ``fact`` about ``source`` (for a fact that the
+    operation from one to the other preserves)."""
+    found, value = known(source, fact)
+    if found:
+        remember(target, fact, value)
