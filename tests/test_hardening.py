@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import torchphong as tp
@@ -599,6 +599,7 @@ def light_counts(variants: list) -> list[dict[str, int]]:
 
 @settings(max_examples=300, deadline=None)
 @given(value=LIGHTS_FILES)
+@example(value="\n")  # a path holding a newline, printed escaped
 def test_fuzzed_lights_files_load_as_written_or_raise_one_line(value):
     """Any lights file: its variants, each with as many lights of each kind as it lists and
     every value finite; or an InputError of one line."""

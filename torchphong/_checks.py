@@ -26,6 +26,13 @@ def shape_text(value: object) -> str:
     return str(tuple(value.shape)) if isinstance(value, Tensor) else type(value).__name__
 
 
+def path_text(path: object) -> str:
+    """A file name for a one-line message: as it is, or quoted with escapes where it holds a
+    character that does not print (a newline, say)."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)
+
+
 def check_vectors(name: str, x: Tensor, *, dim: int = 1, size: int = 3) -> None:
     """Raise unless ``x`` is a floating tensor with ``size`` entries along ``dim``."""
     if not x.is_floating_point():

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import InputError
+from ._checks import InputError, path_text
 from .limits import check_limit, maximum
 
 
@@ -23,21 +23,21 @@ def read_json_file(path: str | os.PathLike, what: str) -> Any:
         InputError: naming the file: missing, not a regular file (a FIFO or a device would
             block or never end), too large, not UTF-8, not JSON, or nested too deeply.
     """
-    path = Path(path)
+    path, name = Path(path), path_text(path)
     try:
         if not stat.S_ISREG(path.stat().st_mode):
-            raise InputError(f"{path}: cannot read {what} JSON (not a regular file)")
+            raise InputError(f"{name}: cannot read {what} JSON (not a regular file)")
         with open(path, "rb") as f:
             data = f.read(maximum("json_bytes") + 1)
     except (OSError, ValueError) as error:  # ValueError: a name with a NUL byte
-        raise InputError(f"{path}: cannot read {what} JSON ({getattr(error, 'strerror', None) or error})") from None
-    check_limit("json_bytes", len(data), f"{path}: {what} JSON")
+        raise InputError(f"{name}: cannot read {what} JSON ({getattr(error, 'strerror', None) or error})") from None
+    check_limit("json_bytes", len(data), f"{name}: {what} JSON")
     try:
         return json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"{path}: cannot read {what} JSON ({error})") from None
+        raise InputError(f"{name}: cannot read {what} JSON ({error})") from None
     except RecursionError:
-        raise InputError(f"{path}: cannot read {what} JSON (nested too deeply)") from None
+        raise InputError(f"{name}: cannot read {what} JSON (nested too deeply)") from None
 
 
 #: The largest magnitude of a coordinate (positions, directions, transforms, the camera):
