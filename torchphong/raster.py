@@ -300,27 +300,32 @@ def _plane_columns(planes: Tensor, tri: Tensor) -> Tensor:
 def _row_span_pixels(edges: Tensor, row_tri: Tensor, row_y: Tensor, width: int) -> tuple[Tensor, Tensor]:
     """The first column and the number of the pixel centres of the rows ``row_y`` ``(R,)``
     that their triangles ``row_tri`` ``(R,)`` span, from the triangles' integer edge
-    functions ``(T, 9)`` (`_Triangles`; with a margin: the inside test decides): ``(R,)``
-    int64 each. Per row, in float64.
+    functions ``(T, 9)`` (`_Triangles`): ``(R,)`` int64 each. Per row, in the edges' type:
+    exactly in int64; in float64 with a margin (the inside test decides).
 
     On the row, edge ``a i + b j + c > 0`` bounds the column ``i`` from below where
     ``a > 0``, from above where ``a < 0``, and holds everywhere or nowhere where ``a = 0``.
     """
     edge = _plane_columns(edges, row_tri)  # (9, R): a, b, c of each edge
     row = row_y.to(edges.dtype)
-    below, above, holds = [], [], []  # per edge (R,): the lower and upper bounds, and a = 0 edges' verdict
+    exact = not edges.dtype.is_floating_point
+    below, above, holds = [], [], []  # per edge (R,): the bounds on the column, and a = 0 edges' verdict
     for a, b, c in (edge[3 * i:3 * i + 3] for i in range(3)):
         on_row = b * row + c  # exact
-        crossing = -on_row.double() / torch.where(a == 0, 1, a).double()  # the column where a sloped edge is 0
-        below.append(torch.where(a > 0, crossing, -torch.inf))
-        above.append(torch.where(a < 0, crossing, torch.inf))
+        divisor = torch.where(a == 0, 1, a)
+        if exact:  # a i + on_row > 0: i >= floor(-on_row / a) + 1 for a > 0, i <= ceil(-on_row / a) - 1 for a < 0
+            quotient = torch.div(-on_row, divisor, rounding_mode="floor")
+            first, last = quotient + 1, quotient - (quotient * divisor == -on_row).to(quotient.dtype)
+        else:  # the column where a sloped edge is 0, either side of it within a margin
+            crossing = -on_row / divisor
+            first, last = torch.ceil(crossing - 1e-6), torch.floor(crossing + 1e-6)
+        below.append(torch.where(a > 0, first, -(2 * width)))
+        above.append(torch.where(a < 0, last, 2 * width))
         holds.append((a != 0) | (on_row > 0))
-    lo = torch.maximum(torch.maximum(below[0], below[1]), below[2])
-    hi = torch.minimum(torch.minimum(above[0], above[1]), above[2])
+    lo = torch.maximum(torch.maximum(below[0], below[1]), below[2]).clamp(0, width).to(torch.int64)
+    hi = torch.minimum(torch.minimum(above[0], above[1]), above[2]).clamp(-1, width - 1).to(torch.int64)
     open_row = holds[0] & holds[1] & holds[2]
-    first = torch.ceil(lo - 1e-6).clamp(0, width).to(torch.int64)
-    last = torch.floor(hi + 1e-6).clamp(-1, width - 1).to(torch.int64)
-    return first, torch.where(open_row, (last - first + 1).clamp(min=0), 0)
+    return lo, torch.where(open_row, (hi - lo + 1).clamp(min=0), 0)
 
 
 _compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
