@@ -51,7 +51,15 @@ def _model_lights(lights: Lights) -> Lights:
 
 
 def scene_shading(scene: Scene) -> PhongShading:
-    """The scene's shading stage, reading only the material terms its meshes have."""
+    """The scene's shading stage, reading only the material terms its meshes have.
+
+    Examples:
+        >>> import torchphong as tp
+        >>> scene = tp.load_scene({"meshes": [{"primitive": "icosphere", "material": {"kd": 0.8}}],
+        ...                        "lights": [{"type": "directional", "direction": [0, -1, -1], "color": 1}]})
+        >>> scene_shading(scene).requires  # a diffuse scene: no position, eye or specular terms
+        ('normal', 'mask', 'kd')
+    """
     return PhongShading(_model_lights(scene.lights), convention=scene.convention, two_sided=scene.two_sided,
                         background=scene.background, material_terms=MeshBatch.pack([scene.meshes]).material_terms,
                         specular_power=scene.specular_power)
@@ -59,7 +67,13 @@ def scene_shading(scene: Scene) -> PhongShading:
 
 def synthetic_gbuffer(batch: int = 2, height: int = 5, width: int = 7, *, seed: int = 0,
                       dtype: torch.dtype = torch.float32) -> GBuffer:
-    """A random G-buffer with every shading field (a third of it background)."""
+    """A random G-buffer with every shading field (a third of it background).
+
+    Examples:
+        >>> gbuffer = synthetic_gbuffer(2, 5, 7, seed=1)
+        >>> gbuffer.batch_size, gbuffer.height, gbuffer.width, gbuffer.kd.dtype
+        (2, 5, 7, torch.float32)
+    """
     generator = torch.Generator().manual_seed(seed)
 
     def rand(*shape: int) -> torch.Tensor:
@@ -107,6 +121,21 @@ def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: boo
 
     ``dtype`` float16 gives a model with float16 G-buffer inputs and output (its
     arithmetic runs in float32, as the PyTorch stage's does); lights inputs stay float32.
+
+    Examples:
+        >>> import tempfile, torchphong as tp
+        >>> scene = tp.load_scene({"meshes": [{"primitive": "icosphere", "material": {"kd": 0.8}}],
+        ...                        "lights": [{"type": "directional", "direction": [0, -1, -1], "color": 1}]})
+        >>> path = tempfile.mkdtemp() + "/diffuse.onnx"
+        >>> model = export_shading(scene, path)
+        >>> model.input_names
+        ['normal', 'mask', 'kd']
+        >>> gbuffer = synthetic_gbuffer(2, 5, 7)
+        >>> check_onnxruntime(path, model, gbuffer) < 1e-5  # onnxruntime against PyTorch
+        True
+        >>> inputs = {name: t.numpy() for name, t in zip(model.input_names, model.example_inputs(gbuffer))}
+        >>> run_onnxruntime(path, inputs).shape
+        (2, 3, 5, 7)
     """
     if dtype not in (torch.float32, torch.float16):
         raise InputError(f"ONNX models are float32 or float16, got {dtype}")
@@ -132,7 +161,19 @@ def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: boo
 
 
 def run_onnxruntime(path: str | os.PathLike, inputs: dict[str, np.ndarray], *, threads: int | None = None) -> np.ndarray:
-    """The model's ``rgb`` for named numpy ``inputs`` (CPU)."""
+    """The model's ``rgb`` for named numpy ``inputs`` (CPU).
+
+    Examples:
+        >>> import tempfile, onnx
+        >>> from onnx import TensorProto, helper
+        >>> doubled = helper.make_graph([helper.make_node("Add", ["x", "x"], ["rgb"])], "doubled",
+        ...                             [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+        ...                             [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, [1])])
+        >>> path = tempfile.mkdtemp() + "/doubled.onnx"
+        >>> onnx.save(helper.make_model(doubled, opset_imports=[helper.make_opsetid("", OPSET)]), path)
+        >>> run_onnxruntime(path, {"x": np.array([1.5], dtype=np.float32)}).tolist()
+        [3.0]
+    """
     import onnxruntime
 
     options = onnxruntime.SessionOptions()
@@ -143,7 +184,8 @@ def run_onnxruntime(path: str | os.PathLike, inputs: dict[str, np.ndarray], *, t
 
 
 def check_onnxruntime(path: str | os.PathLike, model: ShadingModel, gbuffer: GBuffer) -> float:
-    """Largest ``|onnxruntime - PyTorch| / max(1, |PyTorch|)`` of the model on ``gbuffer``."""
+    """Largest ``|onnxruntime - PyTorch| / max(1, |PyTorch|)`` of the model on ``gbuffer``
+    (used in the example of `export_shading`: it needs an exported model)."""
     inputs = model.example_inputs(gbuffer)
     with torch.inference_mode():
         expected = model(*inputs).double().numpy()

@@ -50,6 +50,17 @@ class ShadingModel(nn.Module):
     Args:
         shading: the scene's [`PhongShading`][torchphong.shading.PhongShading].
         dynamic_lights: take the light fields as inputs (after the G-buffer inputs).
+
+    Examples:
+        >>> import torchphong as tp
+        >>> from torchphong.export import scene_shading, synthetic_gbuffer
+        >>> scene = tp.load_scene({"meshes": [{"primitive": "icosphere", "material": {"kd": 0.8}}],
+        ...                        "lights": [{"type": "point", "position": [1, 2, 3], "color": 1}]})
+        >>> model = ShadingModel(scene_shading(scene), dynamic_lights=True)
+        >>> model.input_names  # the G-buffer's fields, then the lights'
+        ['position', 'normal', 'mask', 'kd', 'point_position', 'point_attenuation', 'point_diffuse', 'point_specular']
+        >>> model(*model.example_inputs(synthetic_gbuffer(2, 5, 7))).shape
+        torch.Size([2, 3, 5, 7])
     """
 
     def __init__(self, shading: PhongShading, *, dynamic_lights: bool = False) -> None:

@@ -8,7 +8,16 @@ from torch import Tensor
 
 
 class InputError(ValueError):
-    """Bad input from a user: a file, a key, a shape or a value. The CLI maps it to exit 2."""
+    """Bad input from a user: a file, a key, a shape or a value. The CLI maps it to exit 2.
+
+    Examples:
+        >>> import torchphong as tp
+        >>> try:
+        ...     tp.parse_lights([{"type": "laser"}])
+        ... except tp.InputError as error:  # also a ValueError
+        ...     print(error)
+        lights[0].type: unknown light type 'laser' (one of ambient, directional, point, spot)
+    """
 
 
 class DamagedFile(InputError):

@@ -125,6 +125,11 @@ class Camera:
         clip_from_view: ``(B, 4, 4)`` (OpenGL conventions).
         eye: ``(B, 3)`` world-space camera positions.
         near, far: ``(B,)`` clipping distances along the viewing axis.
+
+    Examples:
+        >>> camera = Camera.look_at([0.0, 0.0, 3.0])  # looking at the origin, y up, 60 degrees
+        >>> camera.eye.tolist(), camera.view_from_world.shape, camera.near.tolist(), camera.far.tolist()
+        ([[0.0, 0.0, 3.0]], torch.Size([1, 4, 4]), [0.01], [100.0])
     """
 
     view_from_world: Tensor

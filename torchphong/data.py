@@ -72,6 +72,15 @@ class GBufferDataset(Dataset):
 
     Raises:
         InputError: no frames found, or a source that does not exist.
+
+    Examples:
+        >>> import tempfile, torchphong as tp
+        >>> folder = tempfile.mkdtemp()
+        >>> for name in ("a", "b"):
+        ...     tp.sphere_gbuffer(height=8, width=8).save(f"{folder}/{name}.npz")
+        >>> frames = GBufferDataset(folder)
+        >>> len(frames), frames[0].normal.shape
+        (2, torch.Size([1, 3, 8, 8]))
     """
 
     def __init__(self, sources: str | os.PathLike | Sequence[str | os.PathLike], *,

@@ -105,6 +105,14 @@ class GBuffer:
         eye: ``(B, 3)`` camera position in world space.
         bary: ``(B, 3, H, W)`` perspective-correct barycentrics in that face (from the
             rasterizer; an extra array in files); 0 on the background.
+
+    Examples:
+        >>> import torchphong as tp
+        >>> gbuffer = tp.sphere_gbuffer(height=8, width=8)
+        >>> gbuffer.batch_size, gbuffer.height, gbuffer.width, gbuffer.normal.shape
+        (1, 8, 8, torch.Size([1, 3, 8, 8]))
+        >>> gbuffer.rows(2, 4).position.shape  # rows 2 and 3
+        torch.Size([1, 3, 2, 8])
     """
 
     position: Tensor | None = None
@@ -416,6 +424,14 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None,
 
     Raises:
         InputError: naming the file and the missing or malformed array.
+
+    Examples:
+        >>> import tempfile, torchphong as tp
+        >>> path = tempfile.mkdtemp() + "/frame.npz"
+        >>> tp.sphere_gbuffer(height=8, width=8).save(path)
+        >>> gbuffer = tp.load_gbuffer(path, fields=["normal", "kd"])
+        >>> gbuffer.normal.shape, gbuffer.position is None
+        (torch.Size([1, 3, 8, 8]), True)
     """
     settle_malloc_thresholds()  # a frame's arrays are megabytes, taken and freed frame after frame
     wanted = set(CHANNELS) if fields is None else {*fields, "mask"}

@@ -278,6 +278,11 @@ class DirectionalLights(LightGroup):
         ambient: RGB intensities `(B, L, 3)`, or None when absent.
         diffuse: likewise.
         specular: likewise.
+
+    Examples:
+        >>> light = DirectionalLights(torch.tensor([[[0.0, -1.0, 0.0]]]), diffuse=torch.ones(1, 1, 3))
+        >>> light.count, light.direction.shape
+        (1, torch.Size([1, 1, 3]))
     """
 
     _fields = ("direction", "ambient", "diffuse", "specular")
@@ -384,6 +389,12 @@ class SpotLights(PointLights):
         diffuse: as [`PointLights`][].
         specular: as [`PointLights`][].
         attenuation: as [`PointLights`][].
+
+    Examples:
+        >>> spot = SpotLights(torch.tensor([[[0.0, 2.0, 0.0]]]), torch.tensor([[[0.0, -1.0, 0.0]]]),
+        ...                   torch.tensor([[30.0]]), exponent=torch.tensor([[4.0]]), diffuse=torch.ones(1, 1, 3))
+        >>> spot.count, spot.cutoff.tolist(), spot.attenuation.tolist()  # inverse-square by default
+        (1, [[30.0]], [[[0.0, 0.0, 1.0]]])
     """
 
     _fields = PointLights._fields + ("direction", "cutoff", "exponent")

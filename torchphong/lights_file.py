@@ -127,6 +127,12 @@ def parse_lights(
         dtype: of the light tensors; float64 by default, which holds JSON numbers exactly.
             Lights are cast per use to the dtype of the points they shade (see
             `torchphong.lights.offset_to` for why float64 positions help float32 shading).
+
+    Examples:
+        >>> lights = parse_lights([{"type": "point", "position": [1, 2, 3], "color": 1},
+        ...                        {"type": "directional", "direction": [0, -1, 0], "diffuse": 0.5}])
+        >>> lights.point.count, lights.directional.diffuse.tolist()
+        (1, [[[0.5, 0.5, 0.5]]])
     """
     check_choice("convention", convention, CONVENTIONS)
     if not isinstance(entries, list):
@@ -181,6 +187,11 @@ def load_light_variants(
         convention: sets the default attenuation; when None, the file's own ``convention``
             key if it is an object that has one, else ``"lecture"``.
         dtype: of the light tensors (default float64, see [`parse_lights`][]).
+
+    Examples:
+        >>> variants = load_light_variants([[{"type": "ambient", "color": 0.1}], [{"type": "ambient", "color": 0.3}]])
+        >>> len(variants), variants[1].ambient.color.tolist()
+        (2, [[[0.3, 0.3, 0.3]]])
     """
     variants, options, where = read_lights_json(source)
     convention = convention or options.get("convention", "lecture")

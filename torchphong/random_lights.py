@@ -71,6 +71,13 @@ class RandomLights:
     Args:
         entries: the spec's lights list; convention: as for a lights file; seed: the job's seed.
         count: variants per sample; where: the name to give in errors.
+
+    Examples:
+        >>> spec = RandomLights([{"type": "point", "position": {"uniform": [[-1, 1, 2], [1, 2, 3]]}, "color": 1}],
+        ...                     count=2, seed=7)
+        >>> first, again = spec.lights("frame_0001", 0), spec.lights("frame_0001", 0)
+        >>> bool(torch.equal(first.point.position, again.point.position))  # the same draw, whatever the order
+        True
     """
 
     def __init__(self, entries: Any, *, count: int = 1, seed: int = 0, convention: str = "lecture",

@@ -123,6 +123,14 @@ def relight(
 
     Returns:
         ``(B, 3, H, W)`` linear RGB, unclamped, in the G-buffer's dtype.
+
+    Examples:
+        >>> import torchphong as tp
+        >>> gbuffer = tp.sphere_gbuffer(height=16, width=16, ks=(0.5,) * 3, shininess=20.0)
+        >>> lights = tp.parse_lights([{"type": "directional", "direction": [0, 0, -1], "color": 1}])
+        >>> image = tp.relight(gbuffer, lights)
+        >>> image.shape, bool((image[..., 0, 0] == 0).all())  # a corner is background: black
+        (torch.Size([1, 3, 16, 16]), True)
     """
     if gbuffer.mask is None:
         raise InputError("G-buffer has no 'mask', which shading needs")

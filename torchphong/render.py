@@ -49,6 +49,14 @@ def render(scene: Scene, *, shading: str | None = None, device: torch.device | s
             box filter): the image is rendered ``s`` times larger and average-pooled.
         antialias: overrides the scene's ``"antialias"``: antialiased silhouette and
             occlusion edges (`torchphong.antialias`).
+
+    Examples:
+        >>> import torchphong as tp
+        >>> scene = tp.load_scene({"image": {"width": 32, "height": 24}, "meshes": [{"primitive": "icosphere"}],
+        ...                        "lights": [{"type": "point", "position": [1, 2, 3], "color": 1}]})
+        >>> image = tp.render(scene)
+        >>> image.shape, image.dtype
+        (torch.Size([1, 3, 24, 32]), torch.float32)
     """
     check_limit("pixels", scene.width * scene.height * samples_per_pixel, "samples_per_pixel: pixels to render")
     side = samples_per_side(samples_per_pixel)
@@ -64,6 +72,14 @@ def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: tor
     The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
     shading, the renormalised interpolated vertex normal otherwise. ``antialias`` as for
     [`render`][] (the image only: the G-buffer is the hard rasterization's).
+
+    Examples:
+        >>> import torchphong as tp
+        >>> scene = tp.load_scene({"image": {"width": 32, "height": 24}, "meshes": [{"primitive": "icosphere"}],
+        ...                        "lights": [{"type": "point", "position": [1, 2, 3], "color": 1}]})
+        >>> image, gbuffer = tp.render_with_gbuffer(scene)
+        >>> image.shape, gbuffer.normal.shape, gbuffer.face_id.dtype
+        (torch.Size([1, 3, 24, 32]), torch.Size([1, 3, 24, 32]), torch.int64)
     """
     renderer, meshes = _setup(scene, shading, device, dtype, antialias)
     return renderer.with_gbuffer(meshes, scene.camera, scene.height, scene.width)

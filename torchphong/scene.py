@@ -49,6 +49,12 @@ class Scene:
         lights: the [`Lights`][torchphong.lights.Lights].
         convention, two_sided, specular_power, antialias: as in [docs/lighting.md](lighting.md) and
             [docs/scene-file.md](scene-file.md).
+
+    Examples:
+        >>> scene = load_scene({"meshes": [{"primitive": "box", "material": {"kd": [0.8, 0.2, 0.2]}}],
+        ...                     "lights": [{"type": "directional", "direction": [0, -1, -1], "color": 1}]})
+        >>> (scene.width, scene.height), scene.camera.eye.shape, scene.meshes[0][1]["kd"]
+        ((256, 256), torch.Size([1, 3]), [0.8, 0.2, 0.2])
     """
 
     width: int
@@ -211,6 +217,12 @@ def load_scene(source: str | os.PathLike | dict) -> Scene:
 
     Raises:
         InputError (a ValueError): naming the key or file that is wrong.
+
+    Examples:
+        >>> scene = load_scene({"image": {"width": 32, "height": 24}, "meshes": [{"primitive": "icosphere"}],
+        ...                     "lights": [{"type": "point", "position": [1, 2, 3], "color": 1}]})
+        >>> scene.width, scene.height, scene.shading, scene.lights.point.count
+        (32, 24, 'phong', 1)
     """
     if isinstance(source, dict):
         return parse_scene(source)

@@ -342,6 +342,15 @@ class GouraudShading(_MeshShading):
         - Input: [`Fragments`][], the [`MeshBatch`][torchphong.mesh.MeshBatch]
           and ``eye`` ``(B, 3)``.
         - Output: ``(B, 3, H, W)``.
+
+    Examples:
+        >>> import trimesh, torchphong as tp
+        >>> meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=1), material={"kd": 0.8})
+        >>> camera = tp.Camera.look_at([0.0, 0.0, 3.0])
+        >>> fragments = tp.renderer.rasterize_meshes(meshes, camera, 16, 16)
+        >>> lights = tp.parse_lights([{"type": "directional", "direction": [0, 0, -1], "color": 1}])
+        >>> GouraudShading(lights)(fragments, meshes, camera.eye).shape
+        torch.Size([1, 3, 16, 16])
     """
 
     def forward(self, fragments: Fragments, meshes: MeshBatch, eye: Tensor) -> Tensor:
@@ -356,6 +365,15 @@ class FlatShading(_MeshShading):
     geometric normal (and the mean of its corners' materials).
 
     Shape: as [`GouraudShading`][].
+
+    Examples:
+        >>> import trimesh, torchphong as tp
+        >>> meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=1), material={"kd": 0.8})
+        >>> camera = tp.Camera.look_at([0.0, 0.0, 3.0])
+        >>> fragments = tp.renderer.rasterize_meshes(meshes, camera, 16, 16)
+        >>> lights = tp.parse_lights([{"type": "directional", "direction": [0, 0, -1], "color": 1}])
+        >>> FlatShading(lights)(fragments, meshes, camera.eye).shape
+        torch.Size([1, 3, 16, 16])
     """
 
     requires = ("face_id", "mask")
