@@ -1,11 +1,10 @@
-"""torchphong.export: the ONNX model of the shading stage ([docs/onnx.md](onnx.md)).
+"""``torchphong.export``: the ONNX model of the shading stage ([docs/onnx.md](onnx.md)); it
+needs the ``export`` extra (``pip install 'torchphong[export]'``: onnx and onnxscript).
 
-Shipped as ``torchphong.export`` (see ``package-dir`` in pyproject.toml).
-
-- `torchphong.export.shading_model`: [`ShadingModel`][export.ShadingModel], the shading stage over
-  plain tensors (static or dynamic lights).
-- `torchphong.export.export_shading`: `export_shading` (pinned exporter and
-  opset, dynamic batch/height/width, metadata) and the onnxruntime check.
+- [`ShadingModel`][export.ShadingModel]: the shading stage over plain tensors (static or
+  dynamic lights).
+- `export_shading`: the model written to a file (pinned exporter and opset, dynamic batch,
+  height and width, metadata); `check_onnxruntime` and `run_onnxruntime` run it.
 """
 
 from .export_shading import OPSET, check_onnxruntime, export_shading, run_onnxruntime, scene_shading, synthetic_gbuffer
