@@ -152,8 +152,8 @@ def _inventory(path: Path) -> list[str]:
     return zlib.decompress(header_and_body[4]).decode().splitlines()
 
 
-#: The pages that quote the benchmarks page's measurements.
-QUOTING = ("README.md", "docs/comparison.md")
+#: The pages that may quote the benchmarks page's measurements: all but that page.
+QUOTING = [page for page in PAGES if page.name != "benchmarks.md"]
 #: A measurement quoted with a unit, and the numbers on the benchmarks page it may quote:
 #: those printed with the same unit or in a table's cell (whose column names the unit),
 #: seconds also in milliseconds.
@@ -171,9 +171,9 @@ def _measured(page: str) -> dict[str, list[float]]:
 
 
 def test_every_quoted_measurement_is_on_the_benchmarks_page():
-    """Each time, ratio, rate or size that the README and the comparison page quote is one of
+    """Each time, ratio, rate or size that the README or a documentation page quotes is one of
     the benchmarks page's numbers of its kind (`_measured`), as printed or rounded: no
-    figure there is left over from an earlier run."""
+    figure there is left over from an earlier run, or measured somewhere else."""
     measured = _measured((ROOT / "docs" / "benchmarks.md").read_text())
 
     def on_the_page(quoted: str, unit: str) -> bool:
@@ -181,8 +181,8 @@ def test_every_quoted_measurement_is_on_the_benchmarks_page():
         # Rounded to the quoted digits, or to two significant figures (14 for 13.8).
         return any(round(c, digits) == value or float(f"{c:.2g}") == value for c in measured[unit])
 
-    for name in QUOTING:
-        quotes = QUOTE.findall((ROOT / name).read_text())
-        assert quotes, name
-        stale = [f"{number} {unit}" for number, unit in quotes if not on_the_page(number, unit)]
-        assert not stale, f"{name} quotes figures the benchmarks page does not have: {stale}"
+    quoting = {page.relative_to(ROOT): QUOTE.findall(page.read_text()) for page in QUOTING}
+    assert quoting[Path("README.md")] and quoting[Path("docs/comparison.md")]  # the check has figures to check
+    stale = {name: [f"{number} {unit}" for number, unit in quotes if not on_the_page(number, unit)]
+             for name, quotes in quoting.items()}
+    assert not any(stale.values()), f"figures the benchmarks page does not have: {stale}"
