@@ -4,7 +4,10 @@ Reading a tensor's values on the host (``tolist()``, ``item()``, the size of a `
 makes a GPU wait for the host (`torchphong.host_syncs`). A fact read once is kept on the
 tensor with its version counter, so the next frame that passes the same tensor asks the
 device nothing; an in-place change bumps the version, and the fact is read anew. An
-inference tensor has no version counter: its facts are not kept.
+inference tensor has no version counter: its facts are not kept. A change made through
+``tensor.data`` goes by another version counter and is not seen: change a tensor in place
+(``tensor.copy_(...)``, under ``torch.no_grad()`` where it requires gradients), or make a
+new one.
 
 Examples:
     >>> import torch
