@@ -28,6 +28,7 @@ from torch import Tensor
 
 from ._autocast import without_autocast
 from ._checks import InputError
+from ._host_facts import known, remember
 from ._operators import operator
 from ._tracing import tracing
 from ._weld import weld
@@ -88,8 +89,12 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     fitting loop that moves the vertices reuses it.
     """
     points = clip.detach()
+    if welded is not None:  # the same tensors, unchanged (`torchphong._host_facts`): no host read
+        found, kept = known(faces, _NEIGHBOURS_FACT)
+        if found and kept[0] is welded and known(welded, _NEIGHBOURS_FACT)[0]:
+            return kept[1]
     if _NEIGHBOURS and _same_topology(points, faces, welded):
-        return _NEIGHBOURS["neighbour"]
+        return _kept_with(faces, welded, _NEIGHBOURS["neighbour"])
     given_welded = welded
     welded = weld(points) if welded is None else welded
     corner = welded[faces]  # (F, 3)
@@ -105,33 +110,37 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     neighbour = torch.full_like(keys, -1)
     neighbour[first], neighbour[second] = second // 3, first // 3
     neighbour = neighbour.view(-1, 3)
-    _NEIGHBOURS.update(faces=faces.clone(), welded=welded.clone(), neighbour=neighbour,
-                       given=[(t, t._version) for t in (faces, given_welded) if t is not None and not t.is_inference()])
+    _NEIGHBOURS.update(faces=faces.clone(), welded=welded.clone(), neighbour=neighbour)
+    return _kept_with(faces, given_welded, neighbour)
+
+
+def _kept_with(faces: Tensor, welded: Tensor | None, neighbour: Tensor) -> Tensor:
+    """``neighbour``, kept with ``faces`` and a given ``welded`` for their next call unchanged."""
+    if welded is not None:
+        remember(faces, _NEIGHBOURS_FACT, (welded, neighbour))
+        remember(welded, _NEIGHBOURS_FACT, None)  # only its version matters
     return neighbour
 
 
 def _same_topology(points: Tensor, faces: Tensor, welded: Tensor | None) -> bool:
-    """Whether `_NEIGHBOURS` holds the answer for ``faces`` and ``welded`` (`edge_neighbours`):
-    the tensors it was worked out from, unchanged (no host read), or equal values (one read);
-    without ``welded``, while the vertices ``points`` it welded still coincide (one read)."""
+    """Whether `_NEIGHBOURS` holds the answer for ``faces`` and ``welded`` (`edge_neighbours`)
+    by value (one host read); without ``welded``, while the vertices ``points`` it welded
+    still coincide."""
     cached = _NEIGHBOURS
     if cached["faces"].shape != faces.shape or cached["faces"].device != faces.device \
             or len(points) != len(cached["welded"]):
         return False
-    inputs = [t for t in (faces, welded) if t is not None]
-    if welded is not None and len(cached["given"]) == 2 and all(
-            t is given and not t.is_inference() and t._version == version
-            for t, (given, version) in zip(inputs, cached["given"])):
-        return True
     same = [(cached["faces"] == faces).all(), (welded == cached["welded"]).all() if welded is not None
             else (points == points[cached["welded"]]).all()]
     return bool(torch.stack(same).all())
 
 
 #: `edge_neighbours`' last answer: copies of the ``faces`` it is for and of each vertex's
-#: welded representative (``weld``), the neighbours, and the tensors given with their
-#: versions.
+#: welded representative (``weld``), and the neighbours.
 _NEIGHBOURS: dict = {}
+#: The host fact (`torchphong._host_facts`) of a ``faces`` tensor: the ``welded`` tensor given
+#: with it and their edge neighbours (and of that ``welded``: the version it was seen at).
+_NEIGHBOURS_FACT = "edge neighbours"
 
 
 def silhouettes(neighbour: Tensor, winding: Tensor) -> Tensor:

@@ -24,6 +24,12 @@ UNIFORM = "one value at every vertex"
 DEFAULT_SHININESS = 1.0
 
 
+def one_value(values: Tensor) -> Tensor:
+    """``()`` bool: whether the per-vertex material ``values`` ``(V, C)`` are one value at every
+    vertex (the fact `UNIFORM`)."""
+    return (values == values[:1]).all()
+
+
 class PhongMaterial(nn.Module):
     """Reflectances and shininess, registered as buffers (``.to()`` and ``state_dict`` work).
 

@@ -30,7 +30,7 @@ from . import gltf_uv
 from .raster import face_corners
 from .limits import check_limit
 from .gltf_material import METALLIC_ROUGHNESS
-from .materials import MATERIAL_TERMS, UNIFORM
+from .materials import MATERIAL_TERMS, UNIFORM, one_value
 from .normal_maps import NORMAL_MAP
 from .mesh_files import (absolute_obj_indices, check_finite_obj_numbers, check_gltf_references, decoded_geometry,
                          obj_materials, resolver, triangulated_polygons)
@@ -593,7 +593,7 @@ class MeshBatch:
             present.discard("alpha")
         materials = {name: torch.cat(columns) for name, columns in per_vertex.items() if name in present}
         for values in materials.values():  # known now, so that a frame need not ask the device
-            remember(values, UNIFORM, bool((values == values[:1]).all()))
+            remember(values, UNIFORM, bool(one_value(values)))
         packed_textures = {}
         for name, maps in textures.items():
             if name not in present and name != NORMAL_MAP:

@@ -632,10 +632,10 @@ def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x:
     # the offset (u, v) from the box's first centre (x0, y0): small, so float32 holds it.
     x0, y0 = box[:, 0], box[:, 2]
     exact_x, exact_y = exact_x.unbind(1), exact_y.unbind(1)
+    scale = orientation * SUBPIXEL**2
     correction = []
     for i, (a, b, c) in enumerate(edges):
         ax, ay, bx, by = exact_x[(i + 1) % 3], exact_y[(i + 1) % 3], exact_x[(i + 2) % 3], exact_y[(i + 2) % 3]
-        scale = orientation * SUBPIXEL**2
         exact_a, exact_b = -(by - ay) * scale, (bx - ax) * scale
         exact_there = ((bx - ax) * (y0 + 0.5 - ay) - (by - ay) * (x0 + 0.5 - ax)) * scale
         snapped_there = a.double() * x0 + (b.double() * y0 + c.double())  # exact: an integer below 2^53
@@ -929,7 +929,8 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     """Steps 1-6 ([`rasterize`][]'s arguments, its clip coordinates, depths and clipping
     distances in float64), as flat images of ``P = batch_size * height * width`` pixels:
     ``(face, bary, depth, coverage)``, ``(P,)`` int64 (-1 on the background), ``(3, P)``
-    float32 (float64 with ``float64_bary``), ``(P,)`` float32 and ``(P,)`` int64 (``(0,)`` without ``count_coverage``).
+    float32 (float64 with ``float64_bary``), ``(P,)`` float32 and ``(P,)`` int64 (``(0,)``
+    without ``count_coverage``).
 
     Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
     follow from its arguments, however many triangles cover however many pixels.

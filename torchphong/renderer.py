@@ -22,7 +22,7 @@ from .camera import Camera
 from .compiled import run_stage, sharing_cores
 from .gbuffer import MATERIAL_FIELDS, GBuffer
 from .lights import Lights
-from .materials import MATERIAL_TERMS, UNIFORM
+from .materials import MATERIAL_TERMS, UNIFORM, one_value
 from .mesh import MeshBatch, face_normals
 from .normal_maps import NORMAL_MAP, mapped_normals, vertex_tangents
 from .raster import DEFAULT_CHUNK_PIXELS, Fragments, face_values, interpolate, rasterize
@@ -76,15 +76,17 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         per_vertex["normal"] = meshes.vertex_normals
     if normal_mapped:
         per_vertex["tangent"], per_vertex["bitangent"] = vertex_tangents(meshes.vertices, meshes.faces, meshes.uv)
-    materials = {name: meshes.materials.get(name) for name in MATERIAL_FIELDS if name in fields}
-    for name, uniform in _uniform_materials(materials).items():
-        values = materials[name]
-        if values is None:
-            out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
-        elif uniform:
-            out[name] = covered * values[0].view(1, -1, 1, 1)
+    asked = [name for name in MATERIAL_FIELDS if name in fields]
+    materials = {name: meshes.materials[name] for name in asked if name in meshes.materials}
+    uniform = _uniform_materials(materials)
+    for name in asked:
+        if name not in materials:
+            if name != "ke":  # a reflectance no mesh has is zeros; no emission is no ke
+                out[name] = covered.new_zeros(covered.shape[0], 1 if name == "shininess" else 3, *covered.shape[2:])
+        elif uniform[name]:
+            out[name] = covered * materials[name][0].view(1, -1, 1, 1)
         else:
-            per_vertex[name] = values
+            per_vertex[name] = materials[name]
     if per_vertex:
         interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
         sizes = [v.shape[1] for v in per_vertex.values()]
@@ -114,24 +116,22 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     return GBuffer(**out)
 
 
-def _uniform_materials(materials: dict[str, Tensor | None]) -> dict[str, bool]:
-    """Which of the per-vertex ``materials`` ``(V, C)`` (None: no mesh has the term) are one
-    value at every vertex and not learned; an emission no mesh has is left out. What the host
-    does not know yet of them (`torchphong._host_facts`) it reads at once (one host sync).
-    Traced, none is (the graph does not depend on the values)."""
-    present = {name: values for name, values in materials.items() if values is not None}
-    uniform = {name: False for name, values in present.items() if values.requires_grad or tracing()}
-    unknown = []
-    for name, values in present.items():
+def _uniform_materials(materials: dict[str, Tensor]) -> dict[str, bool]:
+    """Which of the per-vertex ``materials`` ``(V, C)`` are one value at every vertex and not
+    learned. What the host does not know yet of them (`torchphong._host_facts`) it reads at
+    once (one host sync). Traced, none is (the graph does not depend on the values)."""
+    uniform = {name: False for name, values in materials.items() if values.requires_grad or tracing()}
+    for name, values in materials.items():
         if name not in uniform:
-            found, uniform[name] = known(values, UNIFORM)
-            unknown += [] if found else [name]
+            found, value = known(values, UNIFORM)
+            if found:
+                uniform[name] = value
+    unknown = [name for name in materials if name not in uniform]
     if unknown:
-        read = torch.stack([(present[name] == present[name][:1]).all() for name in unknown]).tolist()
-        for name, same in zip(unknown, read):
-            remember(present[name], UNIFORM, same)
+        for name, same in zip(unknown, torch.stack([one_value(materials[name]) for name in unknown]).tolist()):
+            remember(materials[name], UNIFORM, same)
             uniform[name] = same
-    return {name: uniform.get(name, False) for name, values in materials.items() if values is not None or name != "ke"}
+    return uniform
 
 
 class Renderer(nn.Module):

@@ -368,12 +368,14 @@ class FlatShading(_MeshShading):
 
     Examples:
         >>> import trimesh, torchphong as tp
-        >>> meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=1), material={"kd": 0.8})
-        >>> camera = tp.Camera.look_at([0.0, 0.0, 3.0])
-        >>> fragments = tp.renderer.rasterize_meshes(meshes, camera, 16, 16)
-        >>> lights = tp.parse_lights([{"type": "directional", "direction": [0, 0, -1], "color": 1}])
-        >>> FlatShading(lights)(fragments, meshes, camera.eye).shape
-        torch.Size([1, 3, 16, 16])
+        >>> box, camera = tp.load_mesh(trimesh.creation.box(), material={"kd": 0.8}), tp.Camera.look_at([2.0, 1.5, 3.0])
+        >>> fragments = tp.renderer.rasterize_meshes(box, camera, 24, 24)
+        >>> image = FlatShading(tp.parse_lights([{"type": "point", "position": [1, 3, 2], "color": 1}]))(
+        ...     fragments, box, camera.eye)
+        >>> face = fragments.face_id[0, 0]
+        >>> centre = image[0][:, face == face[12, 12]]  # the pixels of the triangle at the centre
+        >>> bool((centre == centre[:, :1]).all())  # one colour, though a point light is near
+        True
     """
 
     requires = ("face_id", "mask")
