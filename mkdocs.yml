@@ -2,7 +2,13 @@ site_name: torchphong
 site_description: Batched, differentiable, exportable Phong lighting for PyTorch
 docs_dir: docs
 site_dir: out/site
+# Where the site and the code are published: set by whoever publishes them (make docs passes
+# them on), so that the sitemap lists the pages and each page links the repository.
+site_url: !ENV [TORCHPHONG_SITE_URL, null]
+repo_url: !ENV [TORCHPHONG_REPO_URL, null]
 strict: true
+# The API reference's Griffe extension (see plugins) is not a page of the site.
+exclude_docs: package_dirs.py
 
 theme:
   name: material
@@ -54,6 +60,8 @@ plugins:
         python:
           paths: [.]
           options:
+            # export/ is installed as torchphong.export (pyproject.toml): documented by that name.
+            extensions: [docs/package_dirs.py:PackageDirs]
             docstring_style: google
             show_source: false
             show_root_heading: true

@@ -117,7 +117,7 @@ def _metadata(scene: Scene, model: ShadingModel, dtype: torch.dtype) -> dict[str
 def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: bool = False,
                    dtype: torch.dtype = torch.float32) -> ShadingModel:
     """Write the ONNX model of ``scene``'s shading stage to ``path`` (atomically); return the
-    exported [`ShadingModel`][export.shading_model.ShadingModel].
+    exported [`ShadingModel`][torchphong.export.ShadingModel].
 
     ``dtype`` float16 gives a model with float16 G-buffer inputs and output (its
     arithmetic runs in float32, as the PyTorch stage's does); lights inputs stay float32.

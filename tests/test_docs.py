@@ -111,24 +111,36 @@ def test_api_reference_covers_every_public_name():
     reference = (ROOT / "docs" / "api.md").read_text()
     documented = set(re.findall(r"^::: torchphong\.(\w+)", reference, flags=re.M))
     assert set(tp.__all__) <= documented, set(tp.__all__) - documented
-    export_members = re.search(r"^::: export\n(?:    .*\n)*", reference, flags=re.M).group(0)
-    for name in torchphong.export.__all__:
-        assert re.search(rf"\b{name}\b", export_members), name
+    # Under the name users import them by (docs/package_dirs.py), each by its own directive.
+    exported = set(re.findall(r"^::: torchphong\.export\.(?:\w+\.)?(\w+)$", reference, flags=re.M))
+    assert set(torchphong.export.__all__) <= exported, set(torchphong.export.__all__) - exported
 
 
 def test_the_site_builds_strictly(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings")
+    published = {"TORCHPHONG_SITE_URL": "https://docs.example.org/torchphong/",
+                 "TORCHPHONG_REPO_URL": "https://code.example.org/torchphong"}
     done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
-                          cwd=ROOT, capture_output=True, text=True)
+                          cwd=ROOT, capture_output=True, text=True, env={**os.environ, **published})
     assert done.returncode == 0, done.stderr
     site = tmp_path / "site"
     assert (site / "api" / "index.html").is_file()
     pages = {path.relative_to(site): path.read_text() for path in site.rglob("*.html")}
-    external = re.compile(r'<(?:script|link)\b[^>]*\b(?:src|href)="(?:https?:)?//')  # fonts, scripts, styles
+    # Where it is published: the sitemap lists every page there, and every page links the code.
+    listed = set(re.findall(r"<loc>(.*?)</loc>", (site / "sitemap.xml").read_text()))
+    assert listed == {published["TORCHPHONG_SITE_URL"] + str(page.parent).removeprefix(".") + "/" * (page.parent != Path("."))
+                      for page in pages if page.name == "index.html"}
+    assert all(f'href="{published["TORCHPHONG_REPO_URL"]}"' in html for page, html in pages.items())
+    assert not (site / "package_dirs.py").exists()
+    # Fonts, scripts, styles fetched from elsewhere (a canonical link names the page's address, fetches nothing).
+    external = re.compile(r'<(?:script|link)\b(?![^>]*rel="canonical")[^>]*\b(?:src|href)="(?:https?:)?//')
     assert not [page for page, html in pages.items() if external.search(html)], "a page requests outside the site"
     assert not [page for page, html in pages.items() if re.search(r"/(?:work|tmp|home|root)/", html)]  # no machine's paths
-    text = {page: re.sub(r"<[^>]+>", "", html) for page, html in pages.items()}  # what a reader sees
+    text = {page: re.sub(r"<[^>]+>", "", re.sub(r"<script\b.*?</script>", "", html, flags=re.S))
+            for page, html in pages.items()}  # what a reader sees
+    revision = re.compile(r"(?<![\w.])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w+\-.])")  # ad85e6d
+    assert not [(page, m.group(0)) for page, words in text.items() for m in revision.finditer(words)]
     raw_roles = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj|math):(?=\S)")
     assert not [page for page, words in text.items() if raw_roles.search(words)], "a Sphinx role shown as written"
     unresolved = re.compile(r"\]\[(?:[A-Za-z_][\w.]*)?\]")  # a cross-reference that found no object
@@ -141,6 +153,10 @@ def test_the_site_builds_strictly(tmp_path):
     for name in tp.__all__:  # each public name has one entry: its own, not its module's
         entries = [entry for entry in primary if entry.split(".")[-1] == name and entry.count(".") <= 2]
         assert len(entries) == 1, (name, entries)
+    for name in torchphong.export.__all__:  # under torchphong.export, as imported
+        entries = [entry for entry in primary if entry.split(".")[-1] == name and entry.startswith("torchphong.export.")]
+        assert len(entries) == 1, (name, entries)
+    assert not [entry for entry in primary if entry.startswith("export.")]
     separator = json.loads((site / "search" / "search_index.json").read_text())["config"]["separator"]
     # Search finds a qualified name by its last part: a query is split as the pages are.
     assert re.split(separator, "tp.InputError")[1:] == re.split(separator, "InputError")
