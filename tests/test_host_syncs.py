@@ -35,8 +35,9 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch)
     """Eager (compiled kernels hide their operations), two views, each configuration's second
     frame (the first reads the lights' attenuation and works out the mesh's edge
     neighbours, which later frames reuse): a hard render's count is the same for every mesh
-    and size, at most 4; antialiasing adds four, and one for each of the outline walk's checks
-    that its longest walk reaches (a dense mesh at a small size walks longest)."""
+    and size, at most 4; antialiasing adds two (the pixel pairs that differ, those to walk),
+    and one for each of the outline walk's checks that its longest walk reaches (a dense
+    mesh at a small size walks longest)."""
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
     cameras = tp.Camera.look_at(torch.tensor([[0.0, 0.5, 3.0], [3.0, 0.5, 0.0]]))
@@ -58,7 +59,7 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch)
             counts[antialiased].add(syncs.total)
     (hard,) = counts[False]
     assert hard <= 4
-    assert all(hard + 4 + 1 <= count <= hard + 4 + len(WALK_CHECKS) for count in counts[True]), counts
+    assert all(hard + 2 + 1 <= count <= hard + 2 + len(WALK_CHECKS) for count in counts[True]), counts
     assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
 
 
@@ -96,3 +97,24 @@ def test_what_the_host_read_is_kept_until_the_tensor_changes():
     assert unchanged.total == 0 and again is before
     faces[0] = faces[0, [1, 2, 0]]  # in place: face 0's edges renumbered
     torch.testing.assert_close(edge_neighbours(clip, faces, meshes.welded)[0], before[0, [1, 2, 0]])
+
+
+def test_extending_the_same_batch_again_asks_the_device_nothing():
+    """`MeshBatch.extend`'s copies of a batch's topology are kept with its tensors: the next
+    frame's ``extend`` of the same batch (new vertices, the same faces) hands out the same
+    faces, so their edge neighbours are known too; a change to the batch's faces, or to
+    the faces handed out, is seen."""
+    two = tp.MeshBatch.pack([[(tp.Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=1)), {"kd": 0.5})],
+                             [(tp.Mesh.from_trimesh(trimesh.creation.box()), {"kd": 0.5})]])
+    first = two.extend(3)
+    moved = two.replace(vertices=two.vertices + 1.0)
+    with HostSyncs() as again:
+        second = moved.extend(3)
+    assert again.total == 0  # each image's members were found with a nonzero the first time
+    assert second.faces is first.faces and second.welded is first.welded
+    torch.testing.assert_close(second.vertices, first.vertices + 1.0)
+    first.faces[0] = first.faces[0, [1, 2, 0]]  # the faces handed out, changed in place
+    assert torch.equal(moved.extend(3).faces[0], second.faces[0, [2, 0, 1]])
+    changed = two.faces.clone()
+    changed[0] = changed[0, [1, 2, 0]]
+    assert torch.equal(two.replace(faces=changed).extend(3).faces[0], changed[0])

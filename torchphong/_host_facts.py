@@ -68,3 +68,27 @@ def carry(source: Tensor, target: Tensor, fact: str) -> None:
     found, value = known(source, fact)
     if found:
         remember(target, fact, value)
+
+
+def keep_for(sources: tuple[Tensor, ...], fact: str, value: T, outputs: tuple[Tensor, ...] = ()) -> T:
+    """Keep ``value``, worked out from the tensors ``sources``, for `kept_for` to give back
+    while each of them, and each tensor among ``outputs`` (what ``value`` hands out, which a
+    caller might change in place), is unchanged; returns ``value``."""
+    first, *others = sources
+    remember(first, fact, (tuple(others), tuple(outputs), value))
+    for tensor in (*others, *outputs):
+        remember(tensor, fact, None)  # only its version matters
+    return value
+
+
+def kept_for(sources: tuple[Tensor, ...], fact: str) -> tuple[bool, Any]:
+    """``(True, value)`` where `keep_for` kept ``value`` for these same tensors ``sources``
+    and nothing it names has changed since, else ``(False, None)``."""
+    first, *others = sources
+    found, kept = known(first, fact)
+    if not found:
+        return False, None
+    kept_others, outputs, value = kept
+    same = len(kept_others) == len(others) and all(a is b for a, b in zip(kept_others, others))
+    unchanged = same and all(known(tensor, fact)[0] for tensor in (*others, *outputs))
+    return (True, value) if unchanged else (False, None)

@@ -28,7 +28,7 @@ from torch import Tensor
 
 from ._autocast import without_autocast
 from ._checks import InputError
-from ._host_facts import known, remember
+from ._host_facts import keep_for, kept_for
 from ._operators import operator
 from ._tracing import tracing
 from ._weld import weld
@@ -90,9 +90,9 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
     """
     points = clip.detach()
     if welded is not None:  # the same tensors, unchanged (`torchphong._host_facts`): no host read
-        found, kept = known(faces, _NEIGHBOURS_FACT)
-        if found and kept[0] is welded and known(welded, _NEIGHBOURS_FACT)[0]:
-            return kept[1]
+        found, neighbour = kept_for((faces, welded), _NEIGHBOURS_FACT)
+        if found:
+            return neighbour
     if _NEIGHBOURS and _same_topology(points, faces, welded):
         return _kept_with(faces, welded, _NEIGHBOURS["neighbour"])
     given_welded = welded
@@ -116,10 +116,7 @@ def edge_neighbours(clip: Tensor, faces: Tensor, welded: Tensor | None = None) -
 
 def _kept_with(faces: Tensor, welded: Tensor | None, neighbour: Tensor) -> Tensor:
     """``neighbour``, kept with ``faces`` and a given ``welded`` for their next call unchanged."""
-    if welded is not None:
-        remember(faces, _NEIGHBOURS_FACT, (welded, neighbour))
-        remember(welded, _NEIGHBOURS_FACT, None)  # only its version matters
-    return neighbour
+    return neighbour if welded is None else keep_for((faces, welded), _NEIGHBOURS_FACT, neighbour, (neighbour,))
 
 
 def _same_topology(points: Tensor, faces: Tensor, welded: Tensor | None) -> bool:
@@ -138,8 +135,8 @@ def _same_topology(points: Tensor, faces: Tensor, welded: Tensor | None) -> bool
 #: `edge_neighbours`' last answer: copies of the ``faces`` it is for and of each vertex's
 #: welded representative (``weld``), and the neighbours.
 _NEIGHBOURS: dict = {}
-#: The host fact (`torchphong._host_facts`) of a ``faces`` tensor: the ``welded`` tensor given
-#: with it and their edge neighbours (and of that ``welded``: the version it was seen at).
+#: The host fact (`torchphong._host_facts.keep_for`) of a ``faces`` tensor and the ``welded``
+#: tensor given with it: their edge neighbours.
 _NEIGHBOURS_FACT = "edge neighbours"
 
 
@@ -273,10 +270,10 @@ def antialias(image: Tensor, fragments: Fragments, clip: Tensor, faces: Tensor, 
 
 def outline_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Tensor, in_front: Tensor,
                       neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The pixel pairs whose segment crosses an outline, and the edge it crosses, without
+    """The pixel pairs whose segment may cross an outline, and the edge it crosses, without
     gradient: ``(front, other, crossed)`` ``(K,)`` each, the flat pixel indices of each
     pair's nearer and other pixel, and the edge ``3 * face + edge`` it is antialiased
-    across (`_listed_crossings`' arguments)."""
+    across, -1 for a pair that it found crosses none (`_listed_crossings`' arguments)."""
     return _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)[1:]
 
 
@@ -284,6 +281,8 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
                       neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """`outline_crossings`, and first each pair's index among every pair (the ``B * H *
     (W - 1)`` horizontal ones, then the vertical ones): ``(pair, front, other, crossed)``.
+    The pairs walked are listed, those that meet no edge to antialias across with
+    ``crossed`` -1: listing only the others would cost a host sync.
 
     Args:
         face_id, depth: the fragments' ``(B, 1, H, W)``.
@@ -313,8 +312,7 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     edge_id = crossed.clamp(min=0)
     face, start, end = edge_id // 3, (edge_id + 1) % 3, (edge_id + 2) % 3  # edge i: corners i+1 -> i+2
     steep = (y[face, end] - y[face, start]).abs() >= (x[face, end] - x[face, start]).abs()
-    across = torch.nonzero((crossed >= 0) & (steep == horizontal)).squeeze(1)
-    return tuple(t.index_select(0, across) for t in (pair, front, other, crossed))
+    return pair, front, other, torch.where((crossed >= 0) & (steep == horizontal), crossed, -1)
 
 
 def _ends(front: Tensor, other: Tensor, height: int, width: int, dtype: torch.dtype) -> Tensor:
@@ -331,7 +329,7 @@ def _blend(image: Tensor, planes: Tensor, front: Tensor, other: Tensor, crossed:
     ``(K,)`` shared where its segment crosses the edge ``crossed`` ``(K,)`` of the faces'
     edge ``planes`` ``(F, 3, 3)``: the crossing ``t`` as a function of the planes (the
     gradient's path), and the pixel on the far side of the midpoint takes ``|t - 1/2|`` of
-    the other's colour."""
+    the other's colour. Pairs with ``crossed`` -1 are left alone."""
     flat = image.flatten(2)  # (B, C, H * W)
     _, _, _, _, share, difference = _crossing_shares(image, planes, front, other, crossed)
     into_other = torch.where(share > 0, share, torch.zeros_like(share)) * difference
@@ -344,12 +342,15 @@ def _crossing_shares(image: Tensor, planes: Tensor, front: Tensor, other: Tensor
     """What `_blend` computes per pair before it adds: ``(ends, at_a, at_b, ratio,
     share, difference)``, the segments (`_ends`, ``(K, 3, 2)``), the plane of the edge
     each crosses at its two ends and where along the segment it crosses (``(K,)`` each), the
-    share ``(K, 1)`` (> 0: the edge lies in the other pixel's half) and the colour difference
-    ``(K, C)`` of the front and other pixels."""
+    share ``(K, 1)`` (> 0: the edge lies in the other pixel's half; 0 where ``crossed`` is -1)
+    and the colour difference ``(K, C)`` of the front and other pixels."""
     ends = _ends(front, other, *image.shape[2:], planes.dtype)
-    at_a, at_b = (planes.view(-1, 1, 3).index_select(0, crossed) @ ends).squeeze(1).unbind(1)
+    crosses = crossed >= 0
+    at_a, at_b = (planes.view(-1, 1, 3).index_select(0, crossed.clamp(min=0)) @ ends).squeeze(1).unbind(1)
+    # A pair that crosses nothing gets a finite ratio (0), so that no gradient through it is 0 * inf.
+    at_a, at_b = torch.where(crosses, at_a, 0.0), torch.where(crosses, at_b, -1.0)
     ratio = at_a / (at_a - at_b)
-    share = (ratio.clamp(-END_SLACK, 1 + END_SLACK) - 0.5).unsqueeze(1).to(image.dtype)  # the walk's bounds
+    share = (torch.where(crosses, ratio.clamp(-END_SLACK, 1 + END_SLACK) - 0.5, 0.0)).unsqueeze(1).to(image.dtype)
     flat = image.flatten(2)
     return ends, at_a, at_b, ratio, share, _at_pixels(flat, front) - _at_pixels(flat, other)
 
@@ -372,7 +373,7 @@ def _every_pair(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Te
                 neighbour: Tensor, winding: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """`outline_crossings` at every pixel pair, ``P = B * H * (W - 1) + B * (H - 1) *
     W`` of them (the operator ``torchphong::outline_crossings``): ``(P,)`` each, ``crossed``
-    -1 (and pixel 0 twice) where a pair crosses no outline."""
+    -1 where a pair crosses no outline (and pixel 0 twice where it was not walked)."""
     pair, *crossing = _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
     pairs = _pair_count(face_id)
     every = [face_id.new_zeros(pairs, dtype=torch.int64), face_id.new_zeros(pairs, dtype=torch.int64),

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError, check_choice, shape_text
-from ._host_facts import carry, remember
+from ._host_facts import carry, keep_for, kept_for, remember
 from ._numerics import unit_rows
 from ._pinned import pinned
 from ._tracing import tracing
@@ -512,6 +512,26 @@ class MeshBatch:
             raise InputError(f"MeshBatch.extend: count must be a positive integer, got {count!r}")
         if count == 1:
             return self
+        copied, copied_faces, faces, vertex_image, face_image, welded = self._copies(count)
+        pick = lambda t: None if t is None else t[copied]  # noqa: E731
+        at_rest = self.rest_vertices is self.vertices  # then so are the copies (None: their vertices)
+        materials = self._materials_through(lambda value: value[copied])  # copies of one value are one value
+        return MeshBatch(self.vertices[copied], faces, vertex_image, face_image, materials, self.batch_size * count,
+                         pick(self.uv), {name: (maps, index[copied_faces]) for name, (maps, index) in self.textures.items()},
+                         welded, pick(self.rest_normals), None if at_rest else pick(self.rest_vertices),
+                         self.carry_normals)
+
+    def _copies(self, count: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """`extend`'s topology: the vertex and face each copied vertex and face is a copy of
+        ``(count * V,)``, ``(count * F,)``, and the copies' ``faces``, ``vertex_batch``,
+        ``face_batch`` and ``welded``. Worked out once for these tensors and reused while they
+        are unchanged (`torchphong._host_facts.keep_for`): each frame of a loop that extends
+        the same batch gets the same faces, whose edge neighbours are then known, and asks
+        the device nothing."""
+        sources = (self.faces, self.vertex_batch, self.face_batch, self.welded)
+        found, copies = kept_for(sources, f"copies {count}")
+        if found:
+            return copies
         vertex_order, face_order, faces, welded, vertex_image, face_image = [], [], [], [], [], []
         new_index = torch.zeros_like(self.vertex_batch)  # an old vertex's index in the copy being made
         total = 0
@@ -529,15 +549,8 @@ class MeshBatch:
                 vertex_image.append(torch.full_like(own_vertices, image))
                 face_image.append(torch.full_like(own_faces, image))
                 total += len(own_vertices)
-        copied, copied_faces = torch.cat(vertex_order), torch.cat(face_order)
-        pick = lambda t: None if t is None else t[copied]  # noqa: E731
-        at_rest = self.rest_vertices is self.vertices  # then so are the copies (None: their vertices)
-        materials = self._materials_through(lambda value: value[copied])  # copies of one value are one value
-        return MeshBatch(self.vertices[copied], torch.cat(faces), torch.cat(vertex_image), torch.cat(face_image),
-                         materials, self.batch_size * count,
-                         pick(self.uv), {name: (maps, index[copied_faces]) for name, (maps, index) in self.textures.items()},
-                         torch.cat(welded), pick(self.rest_normals), None if at_rest else pick(self.rest_vertices),
-                         self.carry_normals)
+        copies = tuple(torch.cat(t) for t in (vertex_order, face_order, faces, vertex_image, face_image, welded))
+        return keep_for(sources, f"copies {count}", copies, outputs=copies[2:])
 
     @staticmethod
     def pack(images: Sequence[Sequence[tuple[Mesh, dict[str, Sequence[float] | float]]]]) -> MeshBatch:

@@ -93,8 +93,9 @@ RUNS: dict[str, Run] = {
         "`item()`, `tolist()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, "
         "forward and backward, over mesh and image sizes, each configuration's second frame. A hard frame's "
         "count is 4 for every mesh and size: the clip decision, the rows' total, the chunks' bounds and the "
-        "winners' list; antialiasing adds four and one per check of its outline walk, whose checks come after "
-        "4, 8, 16, ... steps (at most 7: dense meshes at small sizes walk longest).", [],
+        "winners' list; antialiasing adds two, the pixel pairs that show different triangles and those that "
+        "may cross an outline, and one per check of its outline walk, whose checks come after 4, 8, 16, ... "
+        "steps (at most 7: dense meshes at small sizes walk longest).", [],
         ["--subdivisions", "1", "--sizes", "16"]),
     "benchmark_multiview": Run(
         "Multi-view fitting", "`examples/fit_multiview.py` (shape, albedo and a light of the textured barrel "
