@@ -8,7 +8,9 @@ import trimesh
 
 import torchphong as tp
 from torchphong.antialias import WALK_CHECKS, edge_neighbours
+from torchphong._host_facts import known
 from torchphong.host_syncs import HostSyncs
+from torchphong.raster import _COVERED
 
 
 def test_what_counts_as_a_host_sync():
@@ -97,6 +99,23 @@ def test_what_the_host_read_is_kept_until_the_tensor_changes():
     assert unchanged.total == 0 and again is before
     faces[0] = faces[0, [1, 2, 0]]  # in place: face 0's edges renumbered
     torch.testing.assert_close(edge_neighbours(clip, faces, meshes.welded)[0], before[0, [1, 2, 0]])
+
+
+def test_a_fact_is_kept_with_the_memory_that_views_share():
+    """Kept with a tensor's storage and where it lies there: another view of the same memory
+    lying alike (a compiled graph hands each operator its own view of one buffer) knows it;
+    a view of other elements, or the memory changed in place, does not."""
+    face = torch.tensor([3, -1, 0, 2, -1, 1])
+    bary = torch.rand(1, 3, 2, 3)
+    tp.raster.fragments_of(face.view(1, 1, 2, 3), bary)
+    with HostSyncs() as shared:
+        fragments = tp.raster.fragments_of(face.view(1, 1, 2, 3), bary)
+        hit, _ = tp.raster.covered(fragments)
+    assert shared.total == 0 and hit.tolist() == [0, 2, 3, 5]
+    assert known(face, _COVERED)[0]  # the flat face ids, as the rasterizer's operator returns them
+    assert not known(face[1:], _COVERED)[0] and not known(face.view(2, 3), _COVERED)[0]
+    face[1] = 4  # in place
+    assert tp.raster.covered(tp.raster.fragments_of(face.view(1, 1, 2, 3), bary))[0].tolist() == [0, 1, 2, 3, 5]
 
 
 def test_extending_the_same_batch_again_asks_the_device_nothing():

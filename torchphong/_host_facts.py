@@ -1,13 +1,14 @@
 """What the host has read of a tensor, kept with the tensor until it changes.
 
 Reading a tensor's values on the host (``tolist()``, ``item()``, the size of a ``nonzero``)
-makes a GPU wait for the host (`torchphong.host_syncs`). A fact read once is kept on the
-tensor with its version counter, so the next frame that passes the same tensor asks the
-device nothing; an in-place change bumps the version, and the fact is read anew. An
-inference tensor has no version counter: its facts are not kept. A change made through
-``tensor.data`` goes by another version counter and is not seen: change a tensor in place
-(``tensor.copy_(...)``, under ``torch.no_grad()`` where it requires gradients), or make a
-new one.
+makes a GPU wait for the host (`torchphong.host_syncs`). A fact read once is kept with the
+tensor's memory (its storage, and where in it the tensor lies) and its version counter, so
+the next frame that passes the same tensor, or another view of that memory as it is (as a
+compiled graph passes one buffer to several operators), asks the device nothing; an in-place
+change bumps the version, and the fact is read anew. An inference tensor has no version
+counter: its facts are not kept. A change made through ``tensor.data`` goes by another
+version counter and is not seen: change a tensor in place (``tensor.copy_(...)``, under
+``torch.no_grad()`` where it requires gradients), or make a new one.
 
 Examples:
     >>> import torch
@@ -24,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+import torch
 from torch import Tensor
 
 from ._tracing import tracing
@@ -32,25 +34,43 @@ T = TypeVar("T")
 _ATTRIBUTE = "_torchphong_facts"
 
 
+def _place(tensor: Tensor) -> tuple:
+    """Where ``tensor`` lies in its storage, and as what: two tensors of one storage with
+    equal places hold the same elements."""
+    return tensor.storage_offset(), tuple(tensor.shape), tuple(tensor.stride()), tensor.dtype
+
+
+def _facts(tensor: Tensor) -> dict:
+    """The facts kept with ``tensor``'s storage (Python keeps the storage's object, and so its
+    attributes, for as long as the storage lives)."""
+    storage = tensor.untyped_storage()
+    facts = getattr(storage, _ATTRIBUTE, None)
+    if facts is None:
+        facts = {}
+        setattr(storage, _ATTRIBUTE, facts)
+    return facts
+
+
+def _keeps(tensor: Tensor) -> bool:
+    """Whether facts about ``tensor`` are kept: not while tracing, nor for an inference tensor
+    (no version counter) or one without a storage of its own (sparse, say)."""
+    return not tracing() and not tensor.is_inference() and tensor.layout == torch.strided
+
+
 def known(tensor: Tensor, fact: str) -> tuple[bool, Any]:
-    """``(True, value)`` when ``fact`` about ``tensor`` was kept at its current version, else
-    ``(False, None)``."""
-    if tracing() or tensor.is_inference():
+    """``(True, value)`` when ``fact`` about ``tensor`` (its memory, as it lies there) was kept
+    at its current version, else ``(False, None)``."""
+    if not _keeps(tensor):
         return False, None
-    version, value = getattr(tensor, _ATTRIBUTE, {}).get(fact, (None, None))
+    version, value = _facts(tensor).get((fact, _place(tensor)), (None, None))
     return (True, value) if version == tensor._version else (False, None)
 
 
 def remember(tensor: Tensor, fact: str, value: Any) -> None:
     """Keep ``value`` as ``fact`` about ``tensor`` at its current version (not on inference
     tensors, nor while tracing)."""
-    if tracing() or tensor.is_inference():
-        return
-    facts = getattr(tensor, _ATTRIBUTE, None)
-    if facts is None:
-        facts = {}
-        setattr(tensor, _ATTRIBUTE, facts)
-    facts[fact] = (tensor._version, value)
+    if _keeps(tensor):
+        _facts(tensor)[fact, _place(tensor)] = (tensor._version, value)
 
 
 def remembered(tensor: Tensor, fact: str, read: Callable[[Tensor], T]) -> T:
@@ -89,6 +109,11 @@ def kept_for(sources: tuple[Tensor, ...], fact: str) -> tuple[bool, Any]:
     if not found:
         return False, None
     kept_others, outputs, value = kept
-    same = len(kept_others) == len(others) and all(a is b for a, b in zip(kept_others, others))
+    same = len(kept_others) == len(others) and all(_same_memory(a, b) for a, b in zip(kept_others, others))
     unchanged = same and all(known(tensor, fact)[0] for tensor in (*others, *outputs))
     return (True, value) if unchanged else (False, None)
+
+
+def _same_memory(a: Tensor, b: Tensor) -> bool:
+    """Whether ``a`` and ``b`` are one tensor, or views of one storage that lie in it alike."""
+    return a is b or (a.untyped_storage() is b.untyped_storage() and _place(a) == _place(b))

@@ -935,8 +935,11 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
     follow from its arguments, however many triangles cover however many pixels.
     """
-    return _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width, cull_backfaces,
-                    chunk_pixels, count_coverage, float64_bary)[:4]
+    *fragments, hit = _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width,
+                               cull_backfaces, chunk_pixels, count_coverage, float64_bary)
+    if hit is not None:  # the winners' list, for the operators that read the same face ids (`fragments_of`)
+        remember(fragments[0], _COVERED, hit)
+    return tuple(fragments)
 
 
 def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
@@ -1075,8 +1078,14 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
 
 
 def fragments_of(face_id: Tensor, bary: Tensor) -> Fragments:
-    """The [`Fragments`][] that [`covered`][] and `interpolate_at` read (no depth)."""
-    return Fragments(face_id=face_id, bary=bary, depth=bary[:, :0], mask=face_id >= 0)
+    """The [`Fragments`][] that [`covered`][] and `interpolate_at` read (no depth), for an
+    operator given ``face_id`` ``(B, 1, H, W)`` and ``bary`` ``(B, 3, H, W)``. The covered
+    pixels are found once per face ids (`torchphong._host_facts`): the operators of a
+    compiled step, each given a view of the rasterizer's output, share its list of winners."""
+    mask = face_id >= 0
+    hit = remembered(face_id.reshape(-1), _COVERED, lambda flat: torch.nonzero(flat >= 0).squeeze(1))
+    remember(mask, _COVERED, hit)
+    return Fragments(face_id=face_id, bary=bary, depth=bary[:, :0], mask=mask)
 
 
 def _interpolated(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
