@@ -154,10 +154,15 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
 
 
 def test_the_texture_operator_samples_as_eager_code():
+    """One operator for every textured term (the UVs at the covered pixels found once):
+    each term's image as eager code samples it."""
     barrel = tp.load_mesh(GALLERY / "barrel.obj").extend(2)
     fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(barrel, views(2), 24, 24)
-    maps, face_texture = barrel.textures["kd"]
-    args = (list(maps), face_texture, barrel.uv, barrel.faces, fragments.face_id, fragments.bary)
-    torch.library.opcheck(torch.ops.torchphong.texture_image.default, args)
-    expected = texture_images(barrel.textures, ["kd"], barrel.uv, barrel.faces, fragments)["kd"]
-    torch.testing.assert_close(torch.ops.torchphong.texture_image(*args), expected, rtol=0, atol=0)
+    terms = ["kd", "ks"]
+    args = ([texture for name in terms for texture in barrel.textures[name][0]],
+            [len(barrel.textures[name][0]) for name in terms], [barrel.textures[name][1] for name in terms],
+            barrel.uv, barrel.faces, fragments.face_id, fragments.bary)
+    torch.library.opcheck(torch.ops.torchphong.texture_images.default, args)
+    expected = texture_images(barrel.textures, terms, barrel.uv, barrel.faces, fragments)
+    torch.testing.assert_close(torch.ops.torchphong.texture_images(*args),
+                               torch.cat([expected[name] for name in terms], dim=1), rtol=0, atol=0)

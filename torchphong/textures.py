@@ -321,19 +321,34 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
         return {}
     if tracing() and not uv.requires_grad and not any(t.requires_grad for name in names for t in textures[name][0]):
         # Nothing to differentiate: the operator samples the covered pixels, as eager code does.
-        return {name: _TEXTURE_IMAGE(list(textures[name][0]), textures[name][1], uv, faces, fragments.face_id,
-                                     fragments.bary) for name in names}
+        maps = [texture for name in names for texture in textures[name][0]]
+        images = _TEXTURE_IMAGES(maps, [len(textures[name][0]) for name in names],
+                                 [textures[name][1] for name in names], uv, faces, fragments.face_id, fragments.bary)
+        return dict(zip(names, images.split(_channels(maps, [len(textures[name][0]) for name in names]), dim=1)))
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
     return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}
 
 
-def _texture_image(maps: list[Tensor], face_texture: Tensor, uv: Tensor, faces: Tensor, face_id: Tensor,
-                   bary: Tensor) -> Tensor:
-    """One term's `texture_images` at the covered pixels of ``face_id`` ``(B, 1, H, W)``
-    and ``bary`` ``(B, 3, H, W)``, without gradients (the operator ``torchphong::texture_image``)."""
-    return texture_images({"map": (maps, face_texture)}, ["map"], uv, faces, fragments_of(face_id, bary))["map"]
+def _texture_images_at(maps: list[Tensor], counts: list[int], face_textures: list[Tensor], uv: Tensor,
+                       faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
+    """`texture_images` of several terms at the covered pixels of ``face_id`` ``(B, 1, H, W)``
+    and ``bary`` ``(B, 3, H, W)``, without gradients (the operator
+    ``torchphong::texture_images``): term ``i`` has the next ``counts[i]`` textures of
+    ``maps`` and ``face_textures[i]`` ``(F,)``; its image's ``C_i`` channels follow the
+    previous terms': ``(B, sum C_i, H, W)``."""
+    starts = [sum(counts[:i]) for i in range(len(counts))]
+    terms = {str(i): (maps[start:start + count], face_texture)
+             for i, (start, count, face_texture) in enumerate(zip(starts, counts, face_textures))}
+    return torch.cat(list(texture_images(terms, list(terms), uv, faces, fragments_of(face_id, bary)).values()), dim=1)
 
 
-_TEXTURE_IMAGE = operator("texture_image", _texture_image, lambda maps, face_texture, uv, faces, face_id, bary: uv.new_empty(
-    face_id.shape[0], maps[0].shape[0], *face_id.shape[2:]))
+def _channels(maps: list[Tensor], counts: list[int]) -> list[int]:
+    """The channels ``C_i`` of each term's image: those of its first texture."""
+    return [maps[sum(counts[:i])].shape[0] for i in range(len(counts))]
+
+
+_TEXTURE_IMAGES = operator(
+    "texture_images", _texture_images_at,
+    lambda maps, counts, face_textures, uv, faces, face_id, bary: uv.new_empty(
+        face_id.shape[0], sum(_channels(maps, counts)), *face_id.shape[2:]))
