@@ -8,6 +8,7 @@ after a line ``<!-- not run: REASON -->`` is skipped for that reason.
 
 from __future__ import annotations
 
+import builtins
 import json
 import os
 import re
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import torch
 
 import torchphong as tp
 import torchphong.export
@@ -139,6 +141,9 @@ def test_the_site_builds_strictly(tmp_path):
     assert not [page for page, html in pages.items() if re.search(r"/(?:work|tmp|home|root)/", html)]  # no machine's paths
     text = {page: re.sub(r"<[^>]+>", "", re.sub(r"<script\b.*?</script>", "", html, flags=re.S))
             for page, html in pages.items()}  # what a reader sees
+    process_words = re.compile(r"this tree|(?:earlier|a previous|the) revision|slow spell|the tests run|pip finds no",
+                               flags=re.I)  # words of the developers' work, not the user's
+    assert not [(page, m.group(0)) for page, words in text.items() for m in process_words.finditer(words)]
     revision = re.compile(r"(?<![\w.])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w+\-.])")  # ad85e6d
     assert not [(page, m.group(0)) for page, words in text.items() for m in revision.finditer(words)]
     raw_roles = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj|math):(?=\S)")
@@ -157,6 +162,13 @@ def test_the_site_builds_strictly(tmp_path):
         entries = [entry for entry in primary if entry.split(".")[-1] == name and entry.startswith("torchphong.export.")]
         assert len(entries) == 1, (name, entries)
     assert not [entry for entry in primary if entry.startswith("export.")]
+    # A base class shown is one a reader can look up: documented here, or torch's or Python's.
+    bases = re.findall(r'class="doc doc-class-bases">\s*Bases:(.*?)</p>', pages[Path("api/index.html")], flags=re.S)
+    shown = {name for html in bases for name in re.findall(r"\w+", re.sub(r"<[^>]+>", " ", html))}
+    documented = {entry.split(".")[-1] for entry in primary}
+    assert shown and not {name for name in shown if name not in documented
+                          and not hasattr(torch.nn, name) and not hasattr(torch.utils.data, name)
+                          and not hasattr(torch.utils._python_dispatch, name) and not hasattr(builtins, name)}, shown
     separator = json.loads((site / "search" / "search_index.json").read_text())["config"]["separator"]
     # Search finds a qualified name by its last part: a query is split as the pages are.
     assert re.split(separator, "tp.InputError")[1:] == re.split(separator, "InputError")

@@ -105,9 +105,8 @@ RUNS: dict[str, Run] = {
         ["--views", "2", "--size", "16", "--steps", "1", "--fit-views", "2", "--fit-size", "16", "--fit-steps", "1"]),
     "benchmark_textures": Run(
         "Textures", "Loading a glTF with three 2048x2048 textures and a 256x256 Phong frame of it, against the "
-        "same frame without textures, and peak memory; the same measured on an earlier revision, whose textures "
-        "were float64 linear RGB copied and padded on every frame.",
-        ["--repeats", "9", "--compare-before", "Real assets load as their authors meant them"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
+        "same frame without textures, and peak memory.",
+        ["--repeats", "9"], ["--texture-size", "64", "--size", "16", "--repeats", "1"]),
     "benchmark_onnx": Run(
         "The ONNX stage in onnxruntime", "The exported shading stage against the C loop, eager and compiled "
         "PyTorch; node counts of exported graphs; the float16 model's error.",

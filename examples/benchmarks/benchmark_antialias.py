@@ -193,8 +193,7 @@ def fitting_steps(sizes: list[int], repeats: int, views: int = 4) -> None:
         theirs = step(lambda vertices: soft(vertices, sphere.faces))
         print(f"| {size} | {1e3 * mine:.1f} | {1e3 * theirs:.1f} | {theirs / mine:.2f} |")
     if absent:
-        print("\nPyTorch3D is not installed in this run (pip finds no distribution of it for this Python and "
-              "torch here); install it and rerun for its column.")
+        print("\nPyTorch3D was not installed where this ran; install it and rerun for its column.")
 
 
 def main(argv: list[str] | None = None) -> None:

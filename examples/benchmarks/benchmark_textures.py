@@ -91,12 +91,12 @@ def main(argv: list[str] | None = None) -> None:
         asset = Path(folder) / "truck.glb"
         write_truck(asset, args.texture_size)
         megabytes = asset.stat().st_size / 2**20
-        trees = {"this tree": ROOT}
+        trees = {"torchphong": ROOT}
         if args.compare_before:
             other = Path(folder) / "other"
             subprocess.run(["git", "worktree", "add", "--detach", str(other), revision_before(args.compare_before)],
                            cwd=ROOT, check=True, capture_output=True)
-            trees["the earlier revision"] = other
+            trees["the revision before"] = other
         try:
             results = {label: measure(tree, asset, args.size, args.repeats) for label, tree in trees.items()}
         finally:
