@@ -166,3 +166,14 @@ def test_the_texture_operator_samples_as_eager_code():
     expected = texture_images(barrel.textures, terms, barrel.uv, barrel.faces, fragments)
     torch.testing.assert_close(torch.ops.torchphong.texture_images(*args),
                                torch.cat([expected[name] for name in terms], dim=1), rtol=0, atol=0)
+
+
+def test_every_operator_is_kept_out_of_cuda_graphs():
+    """Each operator reads sizes on the host, which a CUDA graph cannot capture: each is
+    tagged so that ``mode="reduce-overhead"`` leaves it out of its graphs."""
+    namespace = torch.ops.torchphong
+    operators = [getattr(namespace, name).default for name in dir(namespace)
+                 if isinstance(getattr(namespace, name, None), torch._ops.OpOverloadPacket)]
+    assert {op.name() for op in operators} >= {"torchphong::rasterize", "torchphong::outline_crossings",
+                                                "torchphong::texture_images", "torchphong::interpolate_backward"}
+    assert all(torch.Tag.cudagraph_unsafe in op.tags for op in operators)

@@ -17,8 +17,13 @@ import torch
 def operator(name: str, function: Callable, fake: Callable, *, backward: Callable | None = None,
              setup_context: Callable | None = None) -> torch._ops.OpOverload:
     """``function`` registered as the operator ``torchphong::name``, with ``fake`` its shapes
-    and ``backward`` (after ``setup_context``) its gradient: ``torch.ops.torchphong.name.default``."""
-    custom = torch.library.custom_op(f"torchphong::{name}", function, mutates_args=())
+    and ``backward`` (after ``setup_context``) its gradient: ``torch.ops.torchphong.name.default``.
+
+    Tagged ``cudagraph_unsafe``: it reads the device's data on the host (sizes that depend on
+    the values), which a CUDA graph cannot capture, so ``torch.compile(mode="reduce-overhead")``
+    keeps it out of its CUDA graphs."""
+    custom = torch.library.custom_op(f"torchphong::{name}", function, mutates_args=(),
+                                     tags=(torch.Tag.cudagraph_unsafe,))
     custom.register_fake(fake)
     if backward is not None:
         custom.register_autograd(backward, setup_context=setup_context)
