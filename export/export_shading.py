@@ -53,6 +53,9 @@ def _model_lights(lights: Lights) -> Lights:
 def scene_shading(scene: Scene) -> PhongShading:
     """The scene's shading stage, reading only the material terms its meshes have.
 
+    Args:
+        scene: from [`load_scene`][torchphong.scene.load_scene].
+
     Examples:
         >>> import torchphong as tp
         >>> scene = tp.load_scene({"meshes": [{"primitive": "icosphere", "material": {"kd": 0.8}}],
@@ -68,6 +71,13 @@ def scene_shading(scene: Scene) -> PhongShading:
 def synthetic_gbuffer(batch: int = 2, height: int = 5, width: int = 7, *, seed: int = 0,
                       dtype: torch.dtype = torch.float32) -> GBuffer:
     """A random G-buffer with every shading field (a third of it background).
+
+    Args:
+        batch: frames ``B``.
+        height: rows ``H``.
+        width: columns ``W``.
+        seed: of the random values.
+        dtype: of every field.
 
     Examples:
         >>> gbuffer = synthetic_gbuffer(2, 5, 7, seed=1)
@@ -119,8 +129,16 @@ def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: boo
     """Write the ONNX model of ``scene``'s shading stage to ``path`` (atomically); return the
     exported [`ShadingModel`][torchphong.export.ShadingModel].
 
-    ``dtype`` float16 gives a model with float16 G-buffer inputs and output (its
-    arithmetic runs in float32, as the PyTorch stage's does); lights inputs stay float32.
+    Args:
+        scene: from [`load_scene`][torchphong.scene.load_scene]: its lights, convention and
+            material terms make the model.
+        path: the ``.onnx`` file to write.
+        dynamic_lights: the lights as the model's inputs, per sample (``B x L x 3``;
+            ``B x L`` for a spot light's cutoff and exponent), instead of the scene's as
+            constants ([docs/onnx.md](onnx.md)).
+        dtype: of the G-buffer inputs and the output: float16 gives a model with float16
+            inputs and output (its arithmetic runs in float32, as the PyTorch stage's
+            does); lights inputs stay float32.
 
     Examples:
         >>> import tempfile, torchphong as tp
@@ -163,6 +181,11 @@ def export_shading(scene: Scene, path: str | os.PathLike, *, dynamic_lights: boo
 def run_onnxruntime(path: str | os.PathLike, inputs: dict[str, np.ndarray], *, threads: int | None = None) -> np.ndarray:
     """The model's ``rgb`` for named numpy ``inputs`` (CPU).
 
+    Args:
+        path: an ``.onnx`` file.
+        inputs: ``{input name: array}``, every input the model has.
+        threads: onnxruntime's intra-op threads (None: its default).
+
     Examples:
         >>> import tempfile, onnx
         >>> from onnx import TensorProto, helper
@@ -185,7 +208,12 @@ def run_onnxruntime(path: str | os.PathLike, inputs: dict[str, np.ndarray], *, t
 
 def check_onnxruntime(path: str | os.PathLike, model: ShadingModel, gbuffer: GBuffer) -> float:
     """Largest ``|onnxruntime - PyTorch| / max(1, |PyTorch|)`` of the model on ``gbuffer``
-    (used in the example of `export_shading`: it needs an exported model)."""
+    (used in the example of `export_shading`: it needs an exported model).
+
+    Args:
+        path: the ``.onnx`` file `export_shading` wrote.
+        model: the [`ShadingModel`][torchphong.export.ShadingModel] it returned.
+        gbuffer: the frames to shade in both."""
     inputs = model.example_inputs(gbuffer)
     with torch.inference_mode():
         expected = model(*inputs).double().numpy()

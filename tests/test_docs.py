@@ -9,6 +9,8 @@ after a line ``<!-- not run: REASON -->`` is skipped for that reason.
 from __future__ import annotations
 
 import builtins
+import importlib.util
+import inspect
 import json
 import os
 import re
@@ -116,6 +118,42 @@ def test_api_reference_covers_every_public_name():
     # Under the name users import them by (docs/package_dirs.py), each by its own directive.
     exported = set(re.findall(r"^::: torchphong\.export\.(?:\w+\.)?(\w+)$", reference, flags=re.M))
     assert set(torchphong.export.__all__) <= exported, set(torchphong.export.__all__) - exported
+
+
+def test_every_parameter_of_a_public_entry_is_documented_on_its_own():
+    """Each parameter of a public function or class (its constructor's, inherited too) has its
+    own entry in the docstring's Args (or, for a dataclass, Attributes) as mkdocstrings
+    parses it: none missing, none squeezed into another's line ("near, far: ...")."""
+    griffe = pytest.importorskip("griffe")
+    spec = importlib.util.spec_from_file_location("package_dirs", ROOT / "docs" / "package_dirs.py")
+    package_dirs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(package_dirs)
+    loader = griffe.GriffeLoader(search_paths=[str(ROOT)], docstring_parser=griffe.Parser.google,
+                                 extensions=griffe.load_extensions(package_dirs.PackageDirs()))
+    loader.load("torchphong")
+    loader.resolve_aliases(implicit=False)
+
+    def documented(obj) -> set[str] | None:
+        sections = obj.docstring.parse(griffe.Parser.google) if obj.docstring else []
+        named = [s for s in sections if s.kind.value in ("parameters", "other parameters", "attributes")]
+        return {item.name for section in named for item in section.value} if named else None
+
+    undocumented = {}
+    for module, names in ((tp, tp.__all__), (torchphong.export, torchphong.export.__all__)):
+        for name in names:
+            entry = getattr(module, name)
+            if not callable(entry) or (isinstance(entry, type) and issubclass(entry, BaseException)):
+                continue
+            parameters = [p.name for p in inspect.signature(entry).parameters.values()
+                          if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+            found = loader.modules_collection[f"{entry.__module__}.{entry.__qualname__}"]
+            names_documented = documented(found)
+            if names_documented is None and isinstance(entry, type) and "__init__" in found.all_members:
+                names_documented = documented(found.all_members["__init__"])
+            missing = set(parameters) - (names_documented or set())
+            if missing:
+                undocumented[name] = sorted(missing)
+    assert not undocumented, undocumented
 
 
 def test_the_site_builds_strictly(tmp_path):

@@ -32,7 +32,23 @@ def sphere_gbuffer(
     dtype: torch.dtype = torch.float64,
 ) -> GBuffer:
     """The G-buffer ``(1, C, H, W)`` of one sphere seen by a pinhole camera (eye outside it),
-    of one material (``ke``: its emission; None, the default, emits no light).
+    of one material.
+
+    Args:
+        center: the sphere's centre, world space.
+        radius: its radius.
+        eye: the camera's position (outside the sphere).
+        target: the point the camera looks at.
+        up: the camera's up direction.
+        fov_y: the vertical field of view, degrees.
+        height: the image's height in pixels.
+        width: the image's width in pixels.
+        ka: the ambient reflectance, linear RGB.
+        kd: the diffuse reflectance.
+        ks: the specular reflectance.
+        shininess: the specular exponent.
+        ke: the emission, linear RGB; None (the default) emits no light.
+        dtype: of every field.
 
     Examples:
         >>> g = sphere_gbuffer(height=8, width=6)

@@ -124,7 +124,8 @@ class Camera:
         view_from_world: ``(B, 4, 4)``.
         clip_from_view: ``(B, 4, 4)`` (OpenGL conventions).
         eye: ``(B, 3)`` world-space camera positions.
-        near, far: ``(B,)`` clipping distances along the viewing axis.
+        near: ``(B,)`` the near clipping distance along the viewing axis.
+        far: ``(B,)`` the far clipping distance along the viewing axis.
 
     Examples:
         >>> camera = Camera.look_at([0.0, 0.0, 3.0])  # looking at the origin, y up, 60 degrees

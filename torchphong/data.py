@@ -42,6 +42,9 @@ def collate(batch: Sequence[Any]) -> Any:
     ([`GBuffer.cat`][torchphong.gbuffer.GBuffer.cat]) and
     lights ([`Lights.cat`][torchphong.lights.Lights.cat]) like tensors, inside tuples, lists and dicts too.
 
+    Args:
+        batch: the samples of one batch, as a dataset returns them.
+
     Examples:
         >>> from torchphong import load_lights, sphere_gbuffer
         >>> frame = sphere_gbuffer(height=4, width=4)

@@ -96,7 +96,9 @@ class GBuffer:
     Attributes:
         position: ``(B, 3, H, W)`` world-space position; 0 off-mask.
         normal: ``(B, 3, H, W)`` unit world-space shading normal; 0 off-mask.
-        ka, kd, ks: ``(B, 3, H, W)`` material reflectances.
+        ka: ``(B, 3, H, W)`` ambient reflectance.
+        kd: ``(B, 3, H, W)`` diffuse reflectance.
+        ks: ``(B, 3, H, W)`` specular reflectance.
         shininess: ``(B, 1, H, W)`` specular exponent.
         ke: ``(B, 3, H, W)`` emission (linear RGB, at least 0); None emits no light.
         mask: ``(B, 1, H, W)`` 1 where a surface was hit, else 0 (the background).
@@ -418,6 +420,9 @@ def load_gbuffer(path: str | os.PathLike, mapping: ChannelMapping | None = None,
     it is read through its channel ``mapping`` (see `torchphong.exr_gbuffer`).
 
     Args:
+        path: a ``.npz`` G-buffer file, or a multi-channel ``.exr``.
+        mapping: for an ``.exr``, which channels hold which field (`torchphong.exr_gbuffer`);
+            None finds them by their usual names. Not used for ``.npz``.
         fields: the fields to read (``mask`` and ``eye`` always are), for example a shading
             stage's [`requires`][torchphong.shading.PhongShading.requires]; the others are None.
             None reads every field.

@@ -124,9 +124,16 @@ def parse_lights(
     """A [`Lights`][torchphong.lights.Lights] from a parsed JSON list of light objects.
 
     Args:
+        entries: the light objects ([docs/lights-file.md](lights-file.md)).
+        convention: ``"lecture"`` or ``"opengl"``; it decides which light keys mean what
+            ([docs/lighting.md](lighting.md)).
         dtype: of the light tensors; float64 by default, which holds JSON numbers exactly.
             Lights are cast per use to the dtype of the points they shade (see
             `torchphong.lights.offset_to` for why float64 positions help float32 shading).
+        where: the name to give the list in errors.
+
+    Raises:
+        InputError: naming the entry and the key that is wrong.
 
     Examples:
         >>> lights = parse_lights([{"type": "point", "position": [1, 2, 3], "color": 1},
@@ -211,6 +218,19 @@ def load_lights(
 ) -> Lights:
     """One variant's [`Lights`][torchphong.lights.Lights] (the first unless ``variant`` says), from
     any of the three forms of a lights file.
+
+    Args:
+        source: a lights file's path, or its parsed JSON: a list of lights, a list of such
+            lists (one per variant), or an object with a ``"lights"`` key (a scene file
+            too) ([docs/lights-file.md](lights-file.md)).
+        convention: ``"lecture"`` or ``"opengl"``; None takes the object's
+            ``"convention"``, else ``"lecture"``.
+        dtype: of the light tensors (default float64, as `parse_lights`).
+        variant: which variant to take (negative counts from the last).
+
+    Raises:
+        InputError: naming the file, the entry and the key that is wrong, or a variant
+            the file does not have.
 
     Examples:
         >>> lights = load_lights([{"type": "point", "position": [0, 2, 0], "color": 1}])

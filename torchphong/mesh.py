@@ -420,7 +420,8 @@ class MeshBatch:
     Attributes:
         vertices: ``(V, 3)`` world-space positions.
         faces: ``(F, 3)`` int64 indices into the packed vertices, counter-clockwise = front.
-        vertex_batch: ``(V,)`` and face_batch: ``(F,)`` int64, the image of each.
+        vertex_batch: ``(V,)`` int64, the image of each vertex.
+        face_batch: ``(F,)`` int64, the image of each face.
         materials: per-vertex ``ka``, ``kd``, ``ks``, the emission ``ke`` ``(V, 3)`` and
             ``shininess`` ``(V, 1)``, and for alpha-tested meshes ``alpha`` and
             ``alpha_cutoff`` ``(V, 1)`` (`torchphong.alpha`); a term no mesh has is

@@ -69,8 +69,16 @@ class RandomLights:
     """``count`` random light variants per sample from a spec (see the module docstring).
 
     Args:
-        entries: the spec's lights list; convention: as for a lights file; seed: the job's seed.
-        count: variants per sample; where: the name to give in errors.
+        entries: the spec's lights list: lights-file entries whose numbers may be
+            distributions (module docstring).
+        count: the light variants drawn per sample.
+        seed: the job's seed; a sample's draws depend on it and the sample's key only.
+        convention: ``"lecture"`` or ``"opengl"``, as for a lights file.
+        where: the name to give the spec in errors.
+
+    Raises:
+        InputError: ``entries`` is not a list of valid entries, or ``count`` is below 1
+            or above the variants limit (`torchphong.limits`).
 
     Examples:
         >>> spec = RandomLights([{"type": "point", "position": {"uniform": [[-1, 1, 2], [1, 2, 3]]}, "color": 1}],

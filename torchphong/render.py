@@ -70,8 +70,15 @@ def render_with_gbuffer(scene: Scene, *, shading: str | None = None, device: tor
     """The image and the full G-buffer of the same rasterization ([docs/gbuffer-file.md](gbuffer-file.md)).
 
     The G-buffer's ``normal`` is the mode's shading normal: the face normal for flat
-    shading, the renormalised interpolated vertex normal otherwise. ``antialias`` as for
-    [`render`][] (the image only: the G-buffer is the hard rasterization's).
+    shading, the renormalised interpolated vertex normal otherwise.
+
+    Args:
+        scene: from [`load_scene`][torchphong.scene.load_scene].
+        shading: overrides the scene's shading mode, as for [`render`][].
+        device: where to render (default cpu).
+        dtype: the precision to render in (default float32).
+        antialias: overrides the scene's ``"antialias"``, as for [`render`][]: the image
+            only (the G-buffer is the hard rasterization's).
 
     Examples:
         >>> import torchphong as tp

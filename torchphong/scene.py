@@ -42,13 +42,19 @@ class Scene:
     """A validated scene: everything ``render`` needs, meshes already loaded.
 
     Attributes:
-        width, height: image size; background: linear RGB.
+        width: the image's width in pixels.
+        height: the image's height in pixels.
+        background: the linear RGB of pixels no mesh covers.
         camera: one [`Camera`][torchphong.camera.Camera] (``B = 1``).
         shading: ``"flat"``, ``"gouraud"`` or ``"phong"``.
         meshes: ``[(mesh, material)]`` with every material key resolved.
         lights: the [`Lights`][torchphong.lights.Lights].
-        convention, two_sided, specular_power, antialias: as in [docs/lighting.md](lighting.md) and
-            [docs/scene-file.md](scene-file.md).
+        convention: ``"lecture"`` (the mirror direction's ``r.v``) or ``"opengl"``
+            ([docs/lighting.md](lighting.md)).
+        two_sided: whether a surface seen from behind is lit as its front.
+        specular_power: how ``(r.v)^n`` is computed: ``"exact"`` or a faster approximation
+            ([docs/scene-file.md](scene-file.md)).
+        antialias: whether silhouette and occlusion edges are antialiased.
 
     Examples:
         >>> scene = load_scene({"meshes": [{"primitive": "box", "material": {"kd": [0.8, 0.2, 0.2]}}],
@@ -214,6 +220,10 @@ def parse_scene(document: Any, *, base: Path = Path(".")) -> Scene:
 
 def load_scene(source: str | os.PathLike | dict) -> Scene:
     """Read and validate a scene file (or a parsed scene); mesh paths are relative to the file.
+
+    Args:
+        source: a scene file's path, or its parsed JSON ([docs/scene-file.md](scene-file.md));
+            a parsed scene's mesh paths are relative to the working directory.
 
     Raises:
         InputError (a ValueError): naming the key or file that is wrong.

@@ -166,6 +166,22 @@ class _Shading(nn.Module):
 
     def __init__(self, lights: Lights, *, convention: str = "lecture", two_sided: bool = False,
                  background: Sequence[float] | Tensor = (0.0, 0.0, 0.0), specular_power: str = "exact") -> None:
+        """A shading mode over a mesh's rasterization.
+
+        Args:
+            lights: the scene's [`Lights`][torchphong.lights.Lights].
+            convention: ``"lecture"`` or ``"opengl"``, the specular term's form
+                ([docs/lighting.md](lighting.md)).
+            two_sided: light a surface seen from behind as its front (normals flipped
+                towards the eye).
+            background: the linear RGB of uncovered pixels (default black).
+            specular_power: ``"exact"`` (default) or an approximation named in
+                `torchphong.specular_power.ERROR_BOUNDS`.
+
+        Raises:
+            InputError: ``lights`` is not a `Lights`, or ``convention`` or
+                ``specular_power`` is not one of its names.
+        """
         super().__init__()
         check_is_lights(lights)
         check_choice("convention", convention, CONVENTIONS)

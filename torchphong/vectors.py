@@ -37,6 +37,11 @@ class Vectors:
     [`scaled`][torchphong.vectors.Vectors.scaled] by a scalar per
     point and [`dot`][torchphong.vectors.Vectors.dot].
 
+    Attributes:
+        x: ``(B, 1, *S)`` the first component.
+        y: ``(B, 1, *S)`` the second component.
+        z: ``(B, 1, *S)`` the third component.
+
     Examples:
         >>> v = Vectors.of(torch.tensor([[3.0, 0.0, 4.0]]).T[None])  # one vector, shape (1, 3, 1)
         >>> v.dot(v).tolist(), (v.scaled(2.0) - v).tensor().flatten().tolist()
