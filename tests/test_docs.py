@@ -111,6 +111,13 @@ def test_no_page_cites_a_document_outside_the_project():
         assert "CONTRACT" not in path.read_text(), path
 
 
+def test_the_development_page_names_every_module_and_example():
+    layout = (ROOT / "docs" / "development.md").read_text()
+    files = [*(ROOT / "torchphong").glob("*.py"), *(ROOT / "export").glob("*.py"), *(ROOT / "examples").glob("*.py")]
+    unnamed = [path.name for path in files if path.name != "__init__.py" and path.name not in layout]
+    assert not unnamed, unnamed
+
+
 def test_api_reference_covers_every_public_name():
     reference = (ROOT / "docs" / "api.md").read_text()
     documented = set(re.findall(r"^::: torchphong\.(\w+)", reference, flags=re.M))
