@@ -59,7 +59,7 @@ PRINTS = {
     "memory_bounds": ["| render 32x32", "| relight 3 x 16x16, batch 2, workers 1 |"],
     "benchmark_specular": ["| exact, shared 32 (squaring) |", "| lyon16, map |"],
     "benchmark_startup": ["| `import torchphong` / `import torch` |", "imported by `import torchphong` among"],
-    "benchmark_textures": ["| this tree |", "three 64x64 textures"],
+    "benchmark_textures": ["| torchphong |", "three 64x64 textures"],
     "benchmark_throughput": ["| 16x16 | npy | no |", "Where a default job's time goes", "| reading and checking |"],
     "benchmark_loops": ["| `tp.render`, 80 faces |", "| `tp.relight`, 4 lights |", "default: ready after"],
     "benchmark_antialias": ["| sphere (silhouette) |", "| antialiasing, forward |", "difference per pixel",
