@@ -137,3 +137,7 @@ def test_extending_the_same_batch_again_asks_the_device_nothing():
     changed = two.faces.clone()
     changed[0] = changed[0, [1, 2, 0]]
     assert torch.equal(two.replace(faces=changed).extend(3).faces[0], changed[0])
+    views = moved.extend(3)
+    twice = views.extend(3)  # the faces handed out, extended in turn
+    worked_out = views.replace(faces=views.faces.clone()).extend(3)  # new tensors: nothing kept
+    assert twice.batch_size == 18 and torch.equal(twice.faces, worked_out.faces)

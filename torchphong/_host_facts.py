@@ -97,7 +97,7 @@ def keep_for(sources: tuple[Tensor, ...], fact: str, value: T, outputs: tuple[Te
     first, *others = sources
     remember(first, fact, (tuple(others), tuple(outputs), value))
     for tensor in (*others, *outputs):
-        remember(tensor, fact, None)  # only its version matters
+        remember(tensor, _seen(fact), None)  # only its version matters
     return value
 
 
@@ -110,8 +110,14 @@ def kept_for(sources: tuple[Tensor, ...], fact: str) -> tuple[bool, Any]:
         return False, None
     kept_others, outputs, value = kept
     same = len(kept_others) == len(others) and all(_same_memory(a, b) for a, b in zip(kept_others, others))
-    unchanged = same and all(known(tensor, fact)[0] for tensor in (*others, *outputs))
+    unchanged = same and all(known(tensor, _seen(fact))[0] for tensor in (*others, *outputs))
     return (True, value) if unchanged else (False, None)
+
+
+def _seen(fact: str) -> str:
+    """The fact that a tensor named by `keep_for`'s ``fact`` was seen at its version (kept
+    apart from ``fact`` itself, which the same tensor may hold as a first source too)."""
+    return fact + " (seen)"
 
 
 def _same_memory(a: Tensor, b: Tensor) -> bool:
