@@ -50,7 +50,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
-from ._host_facts import remember, remembered
+from ._host_facts import carry, remember, remembered
 from ._operators import operator
 from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
@@ -330,7 +330,8 @@ def _row_span_pixels(edges: Tensor, row_tri: Tensor, row_y: Tensor, width: int) 
 
 _compiled_row_span_pixels = compile_lazily(_row_span_pixels, dynamic=True)
 
-#: The host fact (`torchphong._host_facts`) of a mask: the flat indices of its covered pixels.
+#: The host fact (`torchphong._host_facts`) of a mask, or of flat face ids: the flat indices of
+#: its covered pixels.
 _COVERED = "covered pixels"
 #: Sentinel depth-test key of a pixel no triangle reached.
 NEVER = torch.iinfo(torch.int64).max
@@ -906,7 +907,7 @@ def rasterize(
     nearest = _RASTERIZE if tracing() else _nearest  # (torchphong._operators)
     if discard is not None:  # the test is Python's to call: eagerly (traced, a graph break)
         nearest = partial(torch.compiler.disable(_nearest) if tracing() else _nearest, discard=discard)
-    face, bary, depth, coverage, *hit = nearest(
+    face, bary, depth, coverage = nearest(
         verts_clip.detach().double(), verts_depth.detach().double(), faces, face_batch, near.detach().double().to(device),
         far.detach().double().to(device), batch_size, height, width, cull_backfaces, chunk_pixels, count_coverage,
         dtype == torch.float64)
@@ -918,8 +919,7 @@ def rasterize(
         mask=(face >= 0).view(shape).unsqueeze(1),
         coverage=coverage.view(shape).unsqueeze(1) if count_coverage else None,
     )
-    if hit and hit[0] is not None:  # the winners' list: `covered` needs not look for them again
-        remember(fragments.mask, _COVERED, hit[0])
+    carry(face, fragments.mask, _COVERED)  # the winners' list (`_nearest`): `covered` needs not look again
     return fragments
 
 
@@ -935,20 +935,19 @@ def nearest_fragments(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     Traced, it is the operator ``torchphong::rasterize``: one operation whose outputs' shapes
     follow from its arguments, however many triangles cover however many pixels.
     """
-    *fragments, hit = _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width,
-                               cull_backfaces, chunk_pixels, count_coverage, float64_bary)
-    if hit is not None:  # the winners' list, for the operators that read the same face ids (`fragments_of`)
-        remember(fragments[0], _COVERED, hit)
-    return tuple(fragments)
+    return _nearest(verts_clip, verts_depth, faces, face_batch, near, far, batch_size, height, width, cull_backfaces,
+                    chunk_pixels, count_coverage, float64_bary)
 
 
 def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, near: Tensor, far: Tensor,
              batch_size: int, height: int, width: int, cull_backfaces: bool, chunk_pixels: int, count_coverage: bool,
              float64_bary: bool,
-             discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
+             discard: Discard | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """`nearest_fragments`, the fragments that ``discard`` says fail their alpha test
-    left out of the depth test (all drawn on rows then), and the flat indices of the covered
-    pixels where the winners were found among them only (else None)."""
+    left out of the depth test (all drawn on rows then). Where the winners were found among
+    the covered pixels only, their list is kept with ``face`` (`torchphong._host_facts`): the
+    covered pixels of its mask, eagerly, and of the operators that read it, traced
+    (`fragments_of`)."""
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
@@ -978,7 +977,9 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
         else:
             face, bary, depth, hit = run_kernel("raster.winners", _winners_covered, _compiled_winners, tris, key,
                                                 height, width)
-        return face, bary, depth, coverage, hit
+        if hit is not None:
+            remember(face, _COVERED, hit)
+        return face, bary, depth, coverage
 
 
 def _nearest_fragments_shapes(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor,

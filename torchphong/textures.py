@@ -322,9 +322,10 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
     if tracing() and not uv.requires_grad and not any(t.requires_grad for name in names for t in textures[name][0]):
         # Nothing to differentiate: the operator samples the covered pixels, as eager code does.
         maps = [texture for name in names for texture in textures[name][0]]
-        images = _TEXTURE_IMAGES(maps, [len(textures[name][0]) for name in names],
-                                 [textures[name][1] for name in names], uv, faces, fragments.face_id, fragments.bary)
-        return dict(zip(names, images.split(_channels(maps, [len(textures[name][0]) for name in names]), dim=1)))
+        counts = [len(textures[name][0]) for name in names]
+        images = _TEXTURE_IMAGES(maps, counts, [textures[name][1] for name in names], uv, faces, fragments.face_id,
+                                 fragments.bary)
+        return dict(zip(names, images.split(_channels(maps, counts), dim=1)))
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
     return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}
@@ -337,15 +338,19 @@ def _texture_images_at(maps: list[Tensor], counts: list[int], face_textures: lis
     ``torchphong::texture_images``): term ``i`` has the next ``counts[i]`` textures of
     ``maps`` and ``face_textures[i]`` ``(F,)``; its image's ``C_i`` channels follow the
     previous terms': ``(B, sum C_i, H, W)``."""
-    starts = [sum(counts[:i]) for i in range(len(counts))]
     terms = {str(i): (maps[start:start + count], face_texture)
-             for i, (start, count, face_texture) in enumerate(zip(starts, counts, face_textures))}
+             for i, (start, count, face_texture) in enumerate(zip(_term_starts(counts), counts, face_textures))}
     return torch.cat(list(texture_images(terms, list(terms), uv, faces, fragments_of(face_id, bary)).values()), dim=1)
+
+
+def _term_starts(counts: list[int]) -> list[int]:
+    """Where each term's textures start in the one list of them all, given how many each has."""
+    return [sum(counts[:i]) for i in range(len(counts))]
 
 
 def _channels(maps: list[Tensor], counts: list[int]) -> list[int]:
     """The channels ``C_i`` of each term's image: those of its first texture."""
-    return [maps[sum(counts[:i])].shape[0] for i in range(len(counts))]
+    return [maps[start].shape[0] for start in _term_starts(counts)]
 
 
 _TEXTURE_IMAGES = operator(
