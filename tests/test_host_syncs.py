@@ -7,6 +7,7 @@ import torch
 import trimesh
 
 import torchphong as tp
+from torchphong import compiled, raster
 from torchphong.antialias import WALK_CHECKS, edge_neighbours
 from torchphong._host_facts import known
 from torchphong.host_syncs import HostSyncs
@@ -32,20 +33,36 @@ def test_what_counts_as_a_host_sync():
     assert syncs.total == 6
 
 
-@pytest.mark.parametrize("backward", [False, True], ids=["forward", "backward"])
-def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch):
-    """Eager (compiled kernels hide their operations), two views, each configuration's second
-    frame (the first reads the lights' attenuation and works out the mesh's edge
-    neighbours, which later frames reuse): a hard render's count is the same for every mesh
-    and size, at most 4; antialiasing adds two (the pixel pairs that differ, those to walk),
-    and one for each of the outline walk's checks that its longest walk reaches (a dense
-    mesh at a small size walks longest)."""
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+def _as_a_gpu_runs(monkeypatch) -> None:
+    """The renderer's kernels as where they are compiled (``TORCHPHONG_COMPILE=1``), each
+    run as the function it compiles, eagerly: the same operations outside the kernels, and
+    inside them, none that syncs; and no triangle drawn tile by tile, as on a GPU."""
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    monkeypatch.setattr(compiled, "run_compiled", lambda name, eager, kernel, *args: kernel.__wrapped__(*args))
+    monkeypatch.setattr(raster, "TILED_DEVICES", frozenset())
+
+
+@pytest.mark.parametrize(("kernels", "backward"), [("eager", False), ("eager", True), ("as a GPU runs", True)],
+                         ids=["forward", "backward", "as a GPU runs"])
+def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, monkeypatch):
+    """Two views, each configuration's second frame (the first reads the lights'
+    attenuation and works out the mesh's edge neighbours, which later frames reuse), eager
+    and with the kernels a GPU compiles (with a backward: the shading stage compiles where
+    no gradient is wanted): a hard render's count is the same 3 for every mesh
+    and size, a box of large triangles too; antialiasing adds two (the pixel pairs that
+    differ, those to walk), and one for each of the outline walk's checks that its longest
+    walk reaches (a dense mesh at a small size walks longest)."""
+    if kernels == "eager":
+        monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    else:
+        _as_a_gpu_runs(monkeypatch)
     lights = tp.load_lights([{"type": "point", "position": [1, 2, 3], "color": 1}])
     cameras = tp.Camera.look_at(torch.tensor([[0.0, 0.5, 3.0], [3.0, 0.5, 0.0]]))
     counts = {False: set(), True: set()}
-    for subdivisions, size in ((1, 16), (3, 16), (3, 64), (2, 128), (6, 24)):
-        meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=subdivisions))
+    scenes = [(trimesh.creation.icosphere(subdivisions=subdivisions), size)
+              for subdivisions, size in ((1, 16), (3, 16), (3, 64), (2, 128), (6, 24))]
+    for mesh, size in [*scenes, (trimesh.creation.box(), 128)]:
+        meshes = tp.load_mesh(mesh)
         for antialiased in (False, True):
             renderer = tp.Renderer(lights, antialias=antialiased)
 
@@ -59,10 +76,22 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(backward, monkeypatch)
             with HostSyncs() as syncs:
                 frame()
             counts[antialiased].add(syncs.total)
-    (hard,) = counts[False]
-    assert hard <= 4
-    assert all(hard + 2 + 1 <= count <= hard + 2 + len(WALK_CHECKS) for count in counts[True]), counts
+    assert counts[False] == {3}
+    assert all(3 + 2 + 1 <= count <= 3 + 2 + len(WALK_CHECKS) for count in counts[True]), counts
     assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
+
+
+def test_a_scene_that_needs_clipping_reads_the_pieces_sides_and_sizes():
+    """A long box that reaches behind the eye: the frame's first read finds that it needs
+    clipping; the pieces that the near plane cuts, their sides of the guard band and their
+    sizes are read, three more."""
+    renderer = tp.Renderer(tp.load_lights([{"type": "ambient", "color": 1}]))
+    meshes = tp.load_mesh(trimesh.creation.box(extents=(1.0, 1.0, 10.0)))
+    camera = tp.Camera.look_at([0.0, 1.0, 4.0])  # above the top face, which runs on behind the eye
+    renderer(meshes, camera, 32, 32)
+    with HostSyncs() as clipped:
+        fragments = tp.renderer.rasterize_meshes(meshes, camera, 32, 32)
+    assert clipped.total == 3 + 3 and bool(fragments.mask[0, 0, -1].all())  # the top face fills the bottom row
 
 
 def test_what_the_host_read_is_kept_until_the_tensor_changes():

@@ -411,8 +411,8 @@ def test_triangles_that_hold_no_pixel_centre_get_no_candidates():
     faces = torch.arange(9).view(3, 3)
     options = dict(height=3, width=4, near=torch.tensor([0.1], dtype=torch.float64),
                    far=torch.tensor([10.0], dtype=torch.float64), cull_backfaces=False, bary_dtype=torch.float32)
-    tris = raster._screen_triangles(clip, torch.ones(9, dtype=torch.float64), faces, torch.zeros(3, dtype=torch.int64),
-                                    **options)
+    tris, _ = raster._screen_triangles(clip, torch.ones(9, dtype=torch.float64), faces,
+                                       torch.zeros(3, dtype=torch.int64), **options)
     assert sorted(zip(tris.source.tolist(), raster._box_cells(tris.box).tolist())) == [(0, 0), (1, 0), (2, 12)]
     fragments = rasterize(clip, torch.ones(9), faces, torch.zeros(3, dtype=torch.int64), batch_size=1,
                           height=3, width=4, near=options["near"], far=options["far"])
@@ -427,9 +427,9 @@ def test_tiles_wholly_outside_an_edge_get_no_pair():
     points = [(2.3, 1.7), (94.1, 90.2), (90.6, 95.4)]  # screen pixels, x right, y down
     clip = torch.tensor([[2 * x / size - 1, 1 - 2 * y / size, 0.0, 1.0] for x, y in points], dtype=torch.float64)
     one = torch.tensor([1.0], dtype=torch.float64)
-    tris = raster._screen_triangles(clip, torch.ones(3, dtype=torch.float64), torch.arange(3).view(1, 3),
-                                    torch.zeros(1, dtype=torch.int64), height=size, width=size, near=one / 10,
-                                    far=one * 10, cull_backfaces=False, bary_dtype=torch.float32)
+    tris, _ = raster._screen_triangles(clip, torch.ones(3, dtype=torch.float64), torch.arange(3).view(1, 3),
+                                       torch.zeros(1, dtype=torch.int64), height=size, width=size, near=one / 10,
+                                       far=one * 10, cull_backfaces=False, bary_dtype=torch.float32)
     box = tris.box // tile
     tiles = -(-size // tile)
     paired, _, _, _ = raster._tile_pairs(tris, torch.arange(1), box, raster._box_cells(box), tiles, tiles)
@@ -464,8 +464,10 @@ def test_corners_far_outside_the_image_are_clipped_to_the_guard_band_without_cra
                    far=torch.tensor([10.0], dtype=torch.float64))
     fragments = rasterize(clip, torch.tensor(w, dtype=torch.float64), faces, torch.zeros(2, dtype=torch.int64),
                           count_coverage=True, **options)
-    pieces, _, source, _ = raster._clip(raster.face_corners(clip, faces), raster.face_corners(clip[:, 3], faces),
-                                        torch.full((2,), 0.5, dtype=torch.float64), height, width)
+    corners, depths = raster.face_corners(clip, faces), raster.face_corners(clip[:, 3], faces)
+    near = torch.full((2,), 0.5, dtype=torch.float64)
+    clips = raster._clipping_needed(corners, depths, near, height, width).tolist()
+    pieces, _, source, _ = raster._clip(corners, depths, near, height, width, clips)
     x, y = raster.pixel_coordinates(pieces[..., 0], pieces[..., 1], pieces[..., 3], height, width)
     reach = raster.GUARD_BAND * (1 + 1e-9)
     assert len(source) > 2  # the faces were cut into pieces

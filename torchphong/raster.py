@@ -14,10 +14,10 @@ It reads top to bottom as the classic steps:
 3. **Candidates**: for each row of pixel centres a triangle spans, the centres between its
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
    so memory is bounded whatever the size of a triangle or an image. Large triangles
-   (a box of `TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled,
-   instead take every centre of the ``TILE x TILE`` tiles their box overlaps, less the
-   tiles wholly outside one of their edges: one compiled loop per group of tiles keeps
-   each centre's nearest fragment in a register.
+   (a box of `TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled and on
+   the CPU (`TILED_DEVICES`), instead take every centre of the ``TILE x TILE`` tiles their box
+   overlaps, less the tiles wholly outside one of their edges: one compiled loop per group
+   of tiles keeps each centre's nearest fragment in a register.
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with integer edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
@@ -69,6 +69,10 @@ TILE = 8
 #: Triangles whose pixel box holds at least this many centres are drawn tile by tile
 #: (where that kernel is compiled); smaller ones on the centres of their rows.
 TILED_MIN_PIXELS = 1024
+#: The device types where large triangles are drawn tile by tile: the CPU. Its lists of tiles
+#: are read on the host several times a frame, as many as the tiles take: free on a CPU, a
+#: wait each on a GPU, where every triangle is drawn on rows.
+TILED_DEVICES = frozenset({"cpu"})
 #: The most triangles per tile that one call of the tile kernel tests; a tile with more takes
 #: several calls.
 TILE_TRIANGLES = 64
@@ -182,13 +186,22 @@ def _band_reach(height: int, width: int) -> tuple[float, float]:
     return 1.0 + 2.0 * GUARD_BAND / width, 1.0 + 2.0 * GUARD_BAND / height
 
 
-def _clip(clip: Tensor, depth: Tensor, near: Tensor, height: int,
-          width: int) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+def _clipping_needed(clip: Tensor, depth: Tensor, near: Tensor, height: int, width: int) -> Tensor:
+    """``(2,)`` bool: whether triangles ``clip`` ``(F, 3, 4)`` (view depths ``depth``
+    ``(F, 3)``, near distances ``near`` ``(F,)``) need clipping to the near plane, and to the
+    guard band (`_clip`'s ``clips``)."""
+    return torch.stack([(depth < near[:, None]).any(), _reaches_out_of_band(clip, height, width)])
+
+
+def _clip(clip: Tensor, depth: Tensor, near: Tensor, height: int, width: int,
+          clips: Sequence[bool]) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """Step 1: triangles clipped to ``depth >= near`` and to the guard band (`_guard_distances`).
 
     Args:
         clip: ``(F, 3, 4)`` clip coordinates of each face's corners; depth: ``(F, 3)`` their
             view depth; near: ``(F,)`` each face's near distance.
+        clips: whether to clip to the near plane, and to the guard band, as read from
+            `_clipping_needed`.
 
     Returns:
         ``(clip, depth, source, bary)`` of the ``T`` triangles kept: ``(T, 3, 4)``,
@@ -197,14 +210,12 @@ def _clip(clip: Tensor, depth: Tensor, near: Tensor, height: int,
         (every corner is then its face's own corner).
     """
     source = torch.arange(len(clip), device=clip.device)
-    behind = depth < near[:, None]
-    # Whether to clip at all, and to which sides of the band, read at once; a corner behind
-    # the eye has no meaningful distance to the band, so after near clipping the band's
-    # sides are read again. (A crossing lies between its edge's ends: clipping to one side
-    # puts no corner outside another.)
-    clips_near, clips_band = torch.stack([behind.any(), _reaches_out_of_band(clip, height, width)]).tolist()
+    clips_near, clips_band = clips
     if not (clips_near or clips_band):
         return clip, depth, source, None
+    # A corner behind the eye has no meaningful distance to the band, so after near clipping
+    # the band's sides are read again. (A crossing lies between its edge's ends: clipping to
+    # one side puts no corner outside another.)
     bary = torch.eye(3, dtype=clip.dtype, device=clip.device).expand(len(clip), 3, 3)
     if clips_near:
         clip, depth, bary, piece_of = _clip_to(clip, depth, bary, depth - near[:, None], near)
@@ -576,37 +587,81 @@ def _screen_corners(clip: Tensor, height: int, width: int,
 _compiled_screen_corners = compile_lazily(_screen_corners, dynamic=True)
 
 
-def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
-                      width: int, near: Tensor, far: Tensor, cull_backfaces: bool,
-                      bary_dtype: torch.dtype) -> _Triangles:
-    """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`; its ``bary_terms`` in
-    ``bary_dtype``). A triangle not drawn (facing away under culling, degenerate, holding no
-    pixel centre, or wholly beyond far) keeps its place with an empty box, so that it has no
-    candidate: dropping it would make the host wait for the count of those drawn."""
-    # 1. Clip to the near plane and the guard band.
-    corners_depth = face_corners(verts_depth, faces)
-    clip, depth, source, corner_bary = _clip(face_corners(verts_clip, faces), corners_depth,
-                                             near.index_select(0, face_batch), height, width)
+@dataclass(frozen=True)
+class _Drawing:
+    """How a frame's triangles (`_Triangles`, in their order) are drawn, read by the host
+    at once before any is drawn.
 
-    # 2. Screen space.
-    x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
-        "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces)
+    Attributes:
+        rows: ``(T,)`` the rows of pixel centres each triangle is drawn on (`_draw_rows`):
+            its box's, 0 for one not drawn or drawn tile by tile.
+        total_rows: their sum.
+        tiled: ``(S,)`` the triangles drawn tile by tile (`_draw_tiles`).
+    """
+
+    rows: Tensor
+    total_rows: int
+    tiled: Tensor
+
+
+def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch: Tensor, *, height: int,
+                      width: int, near: Tensor, far: Tensor, cull_backfaces: bool, bary_dtype: torch.dtype,
+                      tile_chunk: int | None = None) -> tuple[_Triangles, _Drawing]:
+    """Steps 1 and 2, and each triangle's planes and box (see `_Triangles`; its ``bary_terms`` in
+    ``bary_dtype``), and how they are drawn: those whose box holds `TILED_MIN_PIXELS`
+    centres or more, and `tile_chunk` (``chunk_pixels``) tiles at most, tile by tile where
+    ``tile_chunk`` is given, the others on rows.
+
+    A triangle not drawn (facing away under culling, degenerate, holding no pixel centre, or
+    wholly beyond far) keeps its place with an empty box, so that it has no candidate:
+    dropping it would make the host wait for the count of those drawn. The triangles are
+    first put on the screen unclipped, and whether they need clipping is read with their
+    sizes (one host read); where they do, they are clipped and put on the screen again.
+    """
+    corners_clip, corners_depth = face_corners(verts_clip, faces), face_corners(verts_depth, faces)
+    face_near = near.index_select(0, face_batch)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
-    hidden = ~(drawn & ~beyond.index_select(0, source))[:, None]
+    needed = _clipping_needed(corners_clip, corners_depth, face_near, height, width)
+    clips = (False, False)
+    while True:
+        # 1. Clip to the near plane and the guard band (where it was read that they need it).
+        clip, depth, source, corner_bary = _clip(corners_clip, corners_depth, face_near, height, width, clips)
+        # 2. Screen space.
+        x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
+            "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces)
+        hidden = ~(drawn & ~beyond.index_select(0, source))[:, None]
+        box = torch.where(hidden, box.new_tensor([0.0, -1.0, 0.0, -1.0]), box).to(torch.int64)  # or empty
+        tiled = _drawn_in_tiles(box, tile_chunk)
+        rows = torch.where(tiled, 0, box[:, 3] - box[:, 2] + 1)
+        counts = torch.stack([rows.sum(), tiled.sum()])
+        read = (torch.cat([needed, counts]) if needed is not None else counts).tolist()
+        if needed is None or not any(read[:2]):
+            break
+        clips, needed = tuple(read[:2]), None
+    total_rows, tiled_count = read[-2:]
     x, y, exact_x, exact_y = (t.masked_fill(hidden, 0.0) for t in (x, y, exact_x, exact_y))  # finite planes
-    box = torch.where(hidden, box.new_tensor([0.0, -1.0, 0.0, -1.0]), box)
     # Those drawn first (their tables stay as compact as if the others were dropped), in the
     # order of the source faces (clipping appends its pieces): the depth test's ties then go
     # to the lower face.
     order = torch.argsort(source + hidden[:, 0] * len(faces), stable=True)
     edges, depth_terms, bary_terms = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        clip[..., 3].masked_fill(hidden, 1.0), depth, box)
-    box = box.index_select(0, order).to(torch.int64)  # within the image, or empty
-    source = source.index_select(0, order)
-    return _Triangles(edges=edges, depth_terms=depth_terms, bary_terms=bary_terms.to(bary_dtype), box=box,
-                      source=source, image=face_batch.index_select(0, source),
-                      corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
+        clip[..., 3].masked_fill(hidden, 1.0), depth, box.to(x.dtype))
+    box, source, tiled, rows = (t.index_select(0, order) for t in (box, source, tiled, rows))
+    triangles = _Triangles(edges=edges, depth_terms=depth_terms, bary_terms=bary_terms.to(bary_dtype), box=box,
+                           source=source, image=face_batch.index_select(0, source),
+                           corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
+    # The tiled triangles' indices, without a host read: those tiled sort first.
+    tiled = torch.argsort(~tiled, stable=True)[:tiled_count]
+    return triangles, _Drawing(rows=rows, total_rows=total_rows, tiled=tiled)
+
+
+def _drawn_in_tiles(box: Tensor, tile_chunk: int | None) -> Tensor:
+    """``(T,)`` bool: whether each triangle of pixel boxes ``box`` ``(T, 4)`` is drawn tile by
+    tile (`_screen_triangles`): none without ``tile_chunk``."""
+    if tile_chunk is None:
+        return torch.zeros(len(box), dtype=torch.bool, device=box.device)
+    return (_box_cells(box) >= TILED_MIN_PIXELS) & (_box_cells(box // TILE) <= tile_chunk)
 
 
 def _triangle_planes(order: Tensor, x: Tensor, y: Tensor, area: Tensor, exact_x: Tensor, exact_y: Tensor,
@@ -685,21 +740,17 @@ def _integer_edges(x: Sequence[Tensor], y: Sequence[Tensor], orientation: Tensor
 _compiled_triangle_planes = compile_lazily(_triangle_planes, dynamic=True)
 
 
-def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor | None, *, height: int, width: int,
-               near: Tensor, far: Tensor, chunk_pixels: int, discard: Discard | None = None) -> None:
-    """Steps 3-5 for the triangles ``chosen`` ``(S,)``: the centres on each row of pixels
-    they span, in chunks of about ``chunk_pixels``, min-reduced into ``key`` ``(B*H*W,)``
-    (and counted into ``coverage``); fragments that ``discard`` says fail their alpha test
-    take no part in the depth test."""
+def _draw_rows(tris: _Triangles, rows: Tensor, total_rows: int, key: Tensor, coverage: Tensor | None, *, height: int,
+               width: int, near: Tensor, far: Tensor, chunk_pixels: int, discard: Discard | None = None) -> None:
+    """Steps 3-5 on rows of pixels: the centres on the first ``rows`` ``(T,)`` rows of each
+    triangle's box (all of them, or none: `_Drawing`; ``total_rows`` in all), in chunks of about ``chunk_pixels``,
+    min-reduced into ``key`` ``(B*H*W,)`` (and counted into ``coverage``); fragments that
+    ``discard`` says fail their alpha test take no part in the depth test."""
     device = key.device
     edges, depth_terms, origins = tris.edges.reshape(-1, 9), tris.depth_terms.reshape(-1, 12), tris.box[:, 0::2]
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)
-    box = tris.box.index_select(0, chosen)
-    y0 = box[:, 2]
-    rows = box[:, 3] - y0 + 1  # none for a triangle not drawn
-    total_rows = int(rows.sum())
-    item_tri = torch.repeat_interleave(chosen, rows, output_size=total_rows)
-    item_y = torch.repeat_interleave(y0, rows, output_size=total_rows) + _index_in_group(rows, total_rows)
+    item_tri = torch.repeat_interleave(torch.arange(len(rows), device=device), rows, output_size=total_rows)
+    item_y = torch.repeat_interleave(tris.box[:, 2], rows, output_size=total_rows) + _index_in_group(rows, total_rows)
     item_x0, item_count = run_kernel("raster.spans", _row_span_pixels, _compiled_row_span_pixels, edges, item_tri,
                                      item_y, width)
     boundaries, candidates = _chunks(item_count, chunk_pixels, width)
@@ -716,15 +767,15 @@ def _draw_rows(tris: _Triangles, chosen: Tensor, key: Tensor, coverage: Tensor |
         # column = x0 + (index within the row) = x0 - (row start) + (index within the chunk)
         row_start = item_x0[lo:hi] - _starts(counts)
         row_tri, row_y = item_tri[lo:hi], item_y[lo:hi]
-        rows = (row_tri, row_y, row_start, row_of)
-        frag_key, px = row_keys(edges, depth_terms, origins, tri_near, tri_far, *rows)
+        chunk = (row_tri, row_y, row_start, row_of)
+        frag_key, px = row_keys(edges, depth_terms, origins, tri_near, tri_far, *chunk)
         pixel = ((tris.image.index_select(0, row_tri) * height + row_y) * width).index_select(0, row_of) + px
         if discard is not None:
             frag_key = _alpha_tested(tris, discard, frag_key, row_tri.index_select(0, row_of), pixel, height, width)
         key.scatter_reduce_(0, pixel, frag_key, reduce="amin")
         if coverage is not None:  # inside the triangle, before the depth test
             unclipped = torch.full_like(tri_near, torch.inf)
-            inside = _row_keys(edges, depth_terms, origins, -unclipped, unclipped, *rows)[0] != NEVER
+            inside = _row_keys(edges, depth_terms, origins, -unclipped, unclipped, *chunk)[0] != NEVER
             coverage.index_add_(0, pixel, inside.to(torch.int64))
 
 
@@ -951,25 +1002,23 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
     settle_malloc_thresholds()  # a frame's temporaries stay in the heap for the next frame
     device = verts_clip.device
     with torch.no_grad():
-        tris = _screen_triangles(verts_clip, verts_depth, faces, face_batch, height=height, width=width, near=near,
-                                 far=far, cull_backfaces=cull_backfaces,
-                                 bary_dtype=torch.float64 if float64_bary else torch.float32)
+        # Large triangles tile by tile where that kernel is compiled (eager, it would write
+        # every candidate to memory many times over) and `TILED_DEVICES`; the others on rows
+        # of pixels. (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
+        tiles = not count_coverage and discard is None and device.type in TILED_DEVICES \
+            and kernel_compiles("raster.tiles")
+        tris, drawing = _screen_triangles(verts_clip, verts_depth, faces, face_batch, height=height, width=width,
+                                          near=near, far=far, cull_backfaces=cull_backfaces,
+                                          bary_dtype=torch.float64 if float64_bary else torch.float32,
+                                          tile_chunk=chunk_pixels if tiles else None)
         pixels = batch_size * height * width
         key = torch.full((pixels,), NEVER, dtype=torch.int64, device=device)
         coverage = torch.zeros(pixels if count_coverage else 0, dtype=torch.int64, device=device)
-        # Large triangles tile by tile where that kernel is compiled (eager, it would write
-        # every candidate to memory many times over); the others on rows of pixels.
-        # (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
         options = dict(height=height, width=width, near=near, far=far, chunk_pixels=chunk_pixels)
-        every = torch.arange(len(tris.source), device=device)
-        rows, tiles = every, every[:0]
-        if not count_coverage and discard is None and kernel_compiles("raster.tiles"):
-            tiled = (_box_cells(tris.box) >= TILED_MIN_PIXELS) & (_box_cells(tris.box // TILE) <= chunk_pixels)
-            tiles = torch.nonzero(tiled).squeeze(1)
-            rows = torch.nonzero(~tiled).squeeze(1) if len(tiles) else every
-        _draw_rows(tris, rows, key, coverage if count_coverage else None, **options, discard=discard)
-        if len(tiles):
-            _draw_tiles(tris, tiles, key, batch_size, **options)
+        _draw_rows(tris, drawing.rows, drawing.total_rows, key, coverage if count_coverage else None, **options,
+                   discard=discard)
+        if len(drawing.tiled):
+            _draw_tiles(tris, drawing.tiled, key, batch_size, **options)
 
         # 6. The winners' perspective-correct barycentrics, in their faces.
         if len(tris.source) == 0:  # nothing drawn (the compiled loop would gather from empty tables)

@@ -3,12 +3,13 @@
     python examples/benchmarks/benchmark_host_syncs.py [--subdivisions 2 4 5] [--sizes 64 256]
 
 Counts them with :class:`torchphong.host_syncs.HostSyncs` (on the CPU: the count is what a
-GPU run would wait for) in a render of 2 views of an icosphere, hard and antialiased,
+GPU run would wait for) in a render of 2 views of an icosphere, and of a box of large
+triangles, hard and antialiased,
 forward alone and forward with the backward of a loss to the vertices, over mesh sizes
 and image sizes; each configuration rendered once before it is counted (its first render
 reads the lights' attenuation and works out the mesh's edge neighbours, which later renders
-reuse; see torchphong._host_facts). Eager
-(``TORCHPHONG_COMPILE=0``): compiled kernels would hide the operations inside them.
+reuse; see torchphong._host_facts). Eager (``TORCHPHONG_COMPILE=0``), as a GPU runs: its
+compiled kernels hide no operation that syncs, and it draws every triangle on rows.
 """
 
 from __future__ import annotations
@@ -51,15 +52,16 @@ def main(argv: list[str] | None = None) -> None:
     os.environ["TORCHPHONG_COMPILE"] = "0"  # read per call: every render below runs eagerly
     print("$ python examples/benchmarks/benchmark_host_syncs.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print("\nHost syncs per frame of 2 views (the operations counted, summed over the kinds):\n")
-    print("| faces | size | hard | hard, with backward | antialiased | antialiased, with backward | "
+    print("| mesh | faces | size | hard | hard, with backward | antialiased | antialiased, with backward | "
           "what syncs (antialiased, with backward) |")
-    print("|---|---|---|---|---|---|---|")
-    for subdivisions in args.subdivisions:
-        meshes = tp.load_mesh(trimesh.creation.icosphere(subdivisions=subdivisions), material={"kd": 0.8})
+    print("|---|---|---|---|---|---|---|---|")
+    shapes = [("icosphere", trimesh.creation.icosphere(subdivisions=n)) for n in args.subdivisions]
+    for name, shape in [*shapes, ("box", trimesh.creation.box())]:
+        meshes = tp.load_mesh(shape, material={"kd": 0.8})
         for size in args.sizes:
             counts = {(a, b): count(meshes, a, size, b) for a in (False, True) for b in (False, True)}
-            kinds = ", ".join(f"{name} {n}" for name, n in counts[True, True].by_op.most_common())
-            print(f"| {len(meshes.faces)} | {size} | {counts[False, False].total} | {counts[False, True].total} | "
+            kinds = ", ".join(f"{op} {n}" for op, n in counts[True, True].by_op.most_common())
+            print(f"| {name} | {len(meshes.faces)} | {size} | {counts[False, False].total} | {counts[False, True].total} | "
                   f"{counts[True, False].total} | {counts[True, True].total} | {kinds} |")
 
 
