@@ -81,10 +81,11 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, mon
     assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
 
 
-def test_a_scene_that_needs_clipping_reads_the_pieces_sides_and_sizes():
-    """A long box that reaches behind the eye: the frame's first read finds that it needs
-    clipping; the pieces that the near plane cuts, their sides of the guard band and their
-    sizes are read, three more."""
+def test_a_scene_that_needs_clipping_reads_the_pieces_sides_and_sizes(monkeypatch):
+    """A long box that reaches behind the eye, eagerly: the frame's first read finds that it
+    needs clipping; the pieces that the near plane cuts, their sides of the guard band and
+    their sizes are read, three more."""
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     renderer = tp.Renderer(tp.load_lights([{"type": "ambient", "color": 1}]))
     meshes = tp.load_mesh(trimesh.creation.box(extents=(1.0, 1.0, 10.0)))
     camera = tp.Camera.look_at([0.0, 1.0, 4.0])  # above the top face, which runs on behind the eye

@@ -630,10 +630,12 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
         x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
             "raster.screen", _screen_corners, _compiled_screen_corners, clip, height, width, cull_backfaces)
         hidden = ~(drawn & ~beyond.index_select(0, source))[:, None]
-        box = torch.where(hidden, box.new_tensor([0.0, -1.0, 0.0, -1.0]), box).to(torch.int64)  # or empty
-        tiled = _drawn_in_tiles(box, tile_chunk)
-        rows = torch.where(tiled, 0, box[:, 3] - box[:, 2] + 1)
-        counts = torch.stack([rows.sum(), tiled.sum()])
+        box = torch.where(hidden, box.new_tensor([0.0, -1.0, 0.0, -1.0]), box)
+        rows = (box[:, 3] - box[:, 2] + 1).to(torch.int64)
+        tiled = None if tile_chunk is None else _drawn_in_tiles(box, tile_chunk)
+        if tiled is not None:
+            rows = torch.where(tiled, 0, rows)
+        counts = torch.stack([rows.sum(), rows.new_zeros(()) if tiled is None else tiled.sum()])
         read = (torch.cat([needed, counts]) if needed is not None else counts).tolist()
         if needed is None or not any(read[:2]):
             break
@@ -646,21 +648,20 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     order = torch.argsort(source + hidden[:, 0] * len(faces), stable=True)
     edges, depth_terms, bary_terms = run_kernel(
         "raster.triangles", _triangle_planes, _compiled_triangle_planes, order, x, y, area, exact_x, exact_y,
-        clip[..., 3].masked_fill(hidden, 1.0), depth, box.to(x.dtype))
-    box, source, tiled, rows = (t.index_select(0, order) for t in (box, source, tiled, rows))
+        clip[..., 3].masked_fill(hidden, 1.0), depth, box)
+    box = box.index_select(0, order).to(torch.int64)  # within the image, or empty
+    source, rows = source.index_select(0, order), rows.index_select(0, order)
     triangles = _Triangles(edges=edges, depth_terms=depth_terms, bary_terms=bary_terms.to(bary_dtype), box=box,
                            source=source, image=face_batch.index_select(0, source),
                            corner_bary=None if corner_bary is None else corner_bary.index_select(0, order))
     # The tiled triangles' indices, without a host read: those tiled sort first.
-    tiled = torch.argsort(~tiled, stable=True)[:tiled_count]
+    tiled = torch.argsort(~tiled.index_select(0, order), stable=True)[:tiled_count] if tiled_count else order[:0]
     return triangles, _Drawing(rows=rows, total_rows=total_rows, tiled=tiled)
 
 
-def _drawn_in_tiles(box: Tensor, tile_chunk: int | None) -> Tensor:
+def _drawn_in_tiles(box: Tensor, tile_chunk: int) -> Tensor:
     """``(T,)`` bool: whether each triangle of pixel boxes ``box`` ``(T, 4)`` is drawn tile by
-    tile (`_screen_triangles`): none without ``tile_chunk``."""
-    if tile_chunk is None:
-        return torch.zeros(len(box), dtype=torch.bool, device=box.device)
+    tile (`_screen_triangles`), with at most ``tile_chunk`` tiles."""
     return (_box_cells(box) >= TILED_MIN_PIXELS) & (_box_cells(box // TILE) <= tile_chunk)
 
 
