@@ -32,6 +32,7 @@ from ._host_facts import keep_for, kept_for
 from ._operators import operator
 from ._tracing import tracing
 from ._weld import weld
+from .compiled import compile_lazily, run_kernel
 from .raster import Fragments, _edge, _edge_planes, face_corners, pixel_coordinates
 
 #: The edges of a triangle as the rasterizer numbers them: edge ``i``, opposite corner ``i``,
@@ -68,6 +69,9 @@ MAX_STEPS = 256
 #: whatever its mesh and size, once or twice where a handful of triangles lie between two
 #: centres, and takes at most twice the steps that the segments still walking need.
 WALK_CHECKS = (4, 8, 16, 32, 64, 128, MAX_STEPS)
+#: The steps the walk takes per call of its kernel (`_walk_steps`): each of `WALK_CHECKS`
+#: comes after a whole number of them.
+WALK_STEP_GROUP = 4
 
 
 #: How far past its end (a fraction of the centres' distance) a segment may meet its edge:
@@ -158,9 +162,9 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     """The silhouette edge each segment meets, without gradient: ``(K,)`` ``3 * face + edge``,
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
 
-    Every segment takes the same steps, those that have stopped held where they are, and
-    which are still walking is looked at (a host sync) only after each of `WALK_CHECKS`
-    steps in all; those still walking go on.
+    Every segment takes the same steps (`WALK_STEP_GROUP` at a time: `_walk_steps`), those
+    that have stopped held where they are, and which are still walking is looked at (a host
+    sync) only after each of `WALK_CHECKS` steps in all; those still walking go on.
 
     Args:
         planes: ``(F, 3, 3)`` edge planes (`edge_planes`).
@@ -172,32 +176,52 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     crossed = torch.full_like(triangle, -1)
     active = torch.arange(len(triangle), device=triangle.device)
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
-    never = torch.full((), 2.0, dtype=planes.dtype, device=planes.device)
+    ends = ends[:, :2].flatten(1)  # (K, 4): x at both ends, then y
     taken = 0
     for check in WALK_CHECKS:
         if len(active) == 0:
             break
-        active_ends = ends.index_select(0, active)
+        active_ends = ends.index_select(0, active).unbind(1)
         met = torch.full_like(here, -1)
         walking = torch.ones_like(here, dtype=torch.bool)
-        for _ in range(check - taken):
-            at = torch.bmm(planes.index_select(0, here), active_ends)  # (k, 3, 2): at both ends
-            at_a, at_b = at.unbind(2)
-            falling = at_a - at_b
-            # Where the segment crosses each edge's line outward; at once where it is out already
-            # (a centre that the rasterizer's snapped edges put inside, just outside the exact ones).
-            t = torch.maximum(at_a / falling, after[:, None])
-            step, edge = torch.where(falling > 0, t, never).min(dim=1)
-            edge_id = 3 * here + edge
-            across = torch.where(walking & (step <= 1.0 + END_SLACK), onward.index_select(0, edge_id), -2)
-            met = torch.where(across == -1, edge_id, met)
-            walking = across >= 0
-            here, after = torch.where(walking, across, here), torch.where(walking, step, after)
+        for _ in range((check - taken) // WALK_STEP_GROUP):
+            here, after, met, walking = run_kernel("antialias.walk", _walk_steps, _compiled_walk_steps, planes,
+                                                   onward, here, after, *active_ends, met, walking)
         taken = check
         crossed.index_copy_(0, active, met)
         going = torch.nonzero(walking).squeeze(1)
         active, here, after = (t.index_select(0, going) for t in (active, here, after))
     return crossed
+
+
+def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax: Tensor, bx: Tensor, ay: Tensor,
+                by: Tensor, met: Tensor, walking: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """`WALK_STEP_GROUP` steps of `_walk`'s segments from ``(ax, ay)`` to ``(bx, by)``, each
+    ``(k,)``: each in triangle ``here``, ``after`` of the way along, ``walking`` or stopped,
+    having met edge ``met`` (-1: none). Returns the four after the steps. Compiled (where the
+    renderer's kernels are), one loop over the segments.
+
+    Args:
+        planes: ``(F, 3, 3)`` edge planes; onward: ``(F * 3,)`` (`_walk`).
+    """
+    for _ in range(WALK_STEP_GROUP):
+        a, b, c = planes.index_select(0, here).unbind(2)  # (k, 3) each: every edge of the triangle
+        at_a = a * ax[:, None] + b * ay[:, None] + c
+        at_b = a * bx[:, None] + b * by[:, None] + c
+        falling = at_a - at_b
+        # Where the segment crosses each edge's line outward; at once where it is out already
+        # (a centre that the rasterizer's snapped edges put inside, just outside the exact ones).
+        t = torch.maximum(at_a / falling, after[:, None])
+        step, edge = torch.where(falling > 0, t, 2.0).min(dim=1)
+        edge_id = 3 * here + edge
+        across = torch.where(walking & (step <= 1.0 + END_SLACK), onward.index_select(0, edge_id), -2)
+        met = torch.where(across == -1, edge_id, met)
+        walking = across >= 0
+        here, after = torch.where(walking, across, here), torch.where(walking, step, after)
+    return here, after, met, walking
+
+
+_compiled_walk_steps = compile_lazily(_walk_steps, dynamic=True)
 
 
 def _pairs(face_id: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
