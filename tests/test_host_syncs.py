@@ -38,7 +38,9 @@ def _as_a_gpu_runs(monkeypatch) -> None:
     run as the function it compiles, eagerly: the same operations outside the kernels, and
     inside them, none that syncs; and no triangle drawn tile by tile, as on a GPU."""
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
-    monkeypatch.setattr(compiled, "run_compiled", lambda name, eager, kernel, *args: kernel.__wrapped__(*args))
+    as_compiled = lambda name, eager, kernel, *args: kernel.__wrapped__(*args)  # noqa: E731
+    for module in (compiled, raster):
+        monkeypatch.setattr(module, "run_compiled", as_compiled)
     monkeypatch.setattr(raster, "TILED_DEVICES", frozenset())
 
 

@@ -623,7 +623,7 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
     needed = _clipping_needed(corners_clip, corners_depth, face_near, height, width)
     clips = (False, False)
-    while True:
+    while True:  # twice at most: unclipped, then clipped where the first read says they need it
         # 1. Clip to the near plane and the guard band (where it was read that they need it).
         clip, depth, source, corner_bary = _clip(corners_clip, corners_depth, face_near, height, width, clips)
         # 2. Screen space.
