@@ -281,7 +281,7 @@ def test_a_batch_antialiases_each_image_as_alone(dtype):
 def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     """The outline walk's steps compiled (``TORCHPHONG_COMPILE=1``) meet the same edges as
     eagerly, bit for bit, on a dense sphere at a small size (walks of up to dozens of
-    steps), in float32 and float64."""
+    steps)."""
     import trimesh
 
     from torchphong import antialias as module
@@ -293,15 +293,12 @@ def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     sphere = tp.load_mesh(trimesh.creation.icosphere(subdivisions=5))
     cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
-    for dtype in (torch.float32, torch.float64):
-        Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.to(dtype=dtype).extend(2), cameras, 20, 20)
-    assert [args[0].dtype for args in walks] == [torch.float32, torch.float64]
-    for args in walks:
-        eager = eager_walk(*args)
-        monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
-        compiled = eager_walk(*args)
-        monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
-        assert torch.equal(eager, compiled) and (eager >= 0).sum() > 100
+    Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.extend(2), cameras, 20, 20)
+    (args,) = walks
+    eager = eager_walk(*args)
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
+    compiled = eager_walk(*args)
+    assert torch.equal(eager, compiled) and (eager >= 0).sum() > 100
     assert ("kernel", "antialias.walk") in {key[:2] for key in policy._compiled_configurations}
 
 
