@@ -621,10 +621,11 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
     corners_clip, corners_depth = face_corners(verts_clip, faces), face_corners(verts_depth, faces)
     face_near = near.index_select(0, face_batch)
     beyond = (corners_depth > far.index_select(0, face_batch)[:, None]).all(dim=1)
+    # Read with the first pass's sizes; none is read with the second's.
     needed = _clipping_needed(corners_clip, corners_depth, face_near, height, width)
     clips = (False, False)
-    while True:  # twice at most: unclipped, then clipped where the first read says they need it
-        # 1. Clip to the near plane and the guard band (where it was read that they need it).
+    for _ in range(2):  # unclipped; then clipped, where the first read says they need it
+        # 1. Clip to the near plane and the guard band.
         clip, depth, source, corner_bary = _clip(corners_clip, corners_depth, face_near, height, width, clips)
         # 2. Screen space.
         x, y, area, exact_x, exact_y, exact_area, box, drawn = run_kernel(
@@ -635,12 +636,11 @@ def _screen_triangles(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, fa
         tiled = None if tile_chunk is None else _drawn_in_tiles(box, tile_chunk)
         if tiled is not None:
             rows = torch.where(tiled, 0, rows)
-        counts = torch.stack([rows.sum(), rows.new_zeros(()) if tiled is None else tiled.sum()])
-        read = (torch.cat([needed, counts]) if needed is not None else counts).tolist()
-        if needed is None or not any(read[:2]):
+        sizes = torch.stack([rows.sum(), rows.new_zeros(()) if tiled is None else tiled.sum()])
+        *clips_read, total_rows, tiled_count = torch.cat([needed, sizes]).tolist()
+        if not any(clips_read):
             break
-        clips, needed = tuple(read[:2]), None
-    total_rows, tiled_count = read[-2:]
+        clips, needed = tuple(clips_read), needed[:0]
     x, y, exact_x, exact_y = (t.masked_fill(hidden, 0.0) for t in (x, y, exact_x, exact_y))  # finite planes
     # Those drawn first (their tables stay as compact as if the others were dropped), in the
     # order of the source faces (clipping appends its pieces): the depth test's ties then go
@@ -744,9 +744,10 @@ _compiled_triangle_planes = compile_lazily(_triangle_planes, dynamic=True)
 def _draw_rows(tris: _Triangles, rows: Tensor, total_rows: int, key: Tensor, coverage: Tensor | None, *, height: int,
                width: int, near: Tensor, far: Tensor, chunk_pixels: int, discard: Discard | None = None) -> None:
     """Steps 3-5 on rows of pixels: the centres on the first ``rows`` ``(T,)`` rows of each
-    triangle's box (all of them, or none: `_Drawing`; ``total_rows`` in all), in chunks of about ``chunk_pixels``,
-    min-reduced into ``key`` ``(B*H*W,)`` (and counted into ``coverage``); fragments that
-    ``discard`` says fail their alpha test take no part in the depth test."""
+    triangle's box (all of them, or none: `_Drawing`; ``total_rows`` in all), in chunks of
+    about ``chunk_pixels``, min-reduced into ``key`` ``(B*H*W,)`` (and counted into
+    ``coverage``); fragments that ``discard`` says fail their alpha test take no part in the
+    depth test."""
     device = key.device
     edges, depth_terms, origins = tris.edges.reshape(-1, 9), tris.depth_terms.reshape(-1, 12), tris.box[:, 0::2]
     tri_near, tri_far = near.index_select(0, tris.image), far.index_select(0, tris.image)

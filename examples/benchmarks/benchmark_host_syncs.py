@@ -61,8 +61,9 @@ def main(argv: list[str] | None = None) -> None:
         for size in args.sizes:
             counts = {(a, b): count(meshes, a, size, b) for a in (False, True) for b in (False, True)}
             kinds = ", ".join(f"{op} {n}" for op, n in counts[True, True].by_op.most_common())
-            print(f"| {name} | {len(meshes.faces)} | {size} | {counts[False, False].total} | {counts[False, True].total} | "
-                  f"{counts[True, False].total} | {counts[True, True].total} | {kinds} |")
+            totals = " | ".join(str(counts[key].total) for key in ((False, False), (False, True), (True, False),
+                                                                    (True, True)))
+            print(f"| {name} | {len(meshes.faces)} | {size} | {totals} | {kinds} |")
 
 
 if __name__ == "__main__":
