@@ -302,6 +302,75 @@ def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     assert ("kernel", "antialias.walk") in {key[:2] for key in policy._compiled_configurations}
 
 
+def test_the_walk_that_learns_its_length_meets_the_same_edges_from_any_first_look(monkeypatch):
+    """Where host reads wait (a GPU), the walk looks first after as many steps as the walk
+    before among as many faces needed: from none learned yet or too few (it doubles) and from
+    `MAX_STEPS`, it meets the edges that the CPU's listed walk meets, bit for bit, and then
+    knows how far its walk goes (one look the next time)."""
+    import trimesh
+
+    from torchphong import antialias as module
+    from torchphong.host_syncs import HostSyncs
+
+    walks = []
+    walk = module._walk
+    monkeypatch.setattr(module, "_walk", lambda *args: walks.append(args) or walk(*args))
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    sphere = tp.load_mesh(trimesh.creation.icosphere(subdivisions=5))
+    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
+    Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.extend(2), cameras, 20, 20)
+    (args,) = walks
+    planes, onward, triangle, ends = args
+    ends = ends[:, :2].flatten(1)
+    listed = module._walk_listed(planes, onward, triangle, ends)
+    monkeypatch.setattr(module, "_WALK_STEPS_NEEDED", {})
+    key = len(planes), str(planes.device)
+    needed = []
+    for first in (None, module.WALK_STEP_GROUP * 3, module.MAX_STEPS):  # none yet: WALK_STEP_GROUP
+        module._WALK_STEPS_NEEDED.pop(key, None)
+        if first is not None:
+            module._WALK_STEPS_NEEDED[key] = first
+        assert torch.equal(module._walk_held(planes, onward, triangle, ends), listed)
+        needed.append(module._WALK_STEPS_NEEDED[key])
+        with HostSyncs() as again:
+            held = module._walk_held(planes, onward, triangle, ends)
+        assert torch.equal(held, listed) and again.total == 1 and module._WALK_STEPS_NEEDED[key] == needed[-1]
+    assert len(set(needed)) == 1 and 2 * module.WALK_STEP_GROUP < needed[0] < module.MAX_STEPS
+    assert (listed >= 0).sum() > 100
+
+
+@pytest.mark.parametrize("shape", ["dense sphere", "box"])
+def test_a_gpu_finds_the_same_crossings_in_two_host_reads(shape, monkeypatch):
+    """Where host reads make the device wait (a GPU; here the CPU taken out of
+    ``FREE_READ_DEVICES``), every pixel pair is tested and those to walk are listed at once,
+    and the walk, once it has learned how far it goes, is looked at once: the same pairs,
+    pixels and edges, bit for bit, as the CPU's two lists and its walk's checks."""
+    import trimesh
+
+    from torchphong import _host_facts
+    from torchphong import antialias as module
+    from torchphong.host_syncs import HostSyncs
+
+    calls = []
+    crossings = module.outline_crossings
+    monkeypatch.setattr(module, "outline_crossings", lambda *args: calls.append(args) or crossings(*args))
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    mesh = trimesh.creation.icosphere(subdivisions=5) if shape == "dense sphere" else trimesh.creation.box()
+    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
+    Renderer(tp.load_lights(AMBIENT), antialias=True)(tp.load_mesh(mesh).extend(2), cameras, 20, 20)
+    (args,) = calls
+    with HostSyncs() as on_the_cpu:
+        listed_twice = crossings(*args)
+    monkeypatch.setattr(_host_facts, "FREE_READ_DEVICES", frozenset())
+    monkeypatch.setattr(module, "_WALK_STEPS_NEEDED", {})
+    crossings(*args)  # learns how far the walk goes
+    with HostSyncs() as as_on_a_gpu:
+        listed_once = crossings(*args)
+    assert all(torch.equal(cpu, gpu) for cpu, gpu in zip(listed_twice, listed_once))
+    assert (listed_once[2] >= 0).sum() > 10
+    assert as_on_a_gpu.total == 2 and on_the_cpu.total >= 3
+
+
 def test_connectivity_is_reused_while_it_holds():
     """The welded edge neighbours are worked out once for equal faces (a scene rendered
     again packs new tensors), and again when split vertices it welded move apart."""

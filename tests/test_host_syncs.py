@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 import torchphong as tp
-from torchphong import compiled, raster
+from torchphong import _host_facts, compiled, raster
 from torchphong.antialias import WALK_CHECKS, edge_neighbours
 from torchphong._host_facts import known
 from torchphong.host_syncs import HostSyncs
@@ -36,24 +36,27 @@ def test_what_counts_as_a_host_sync():
 def _as_a_gpu_runs(monkeypatch) -> None:
     """The renderer's kernels as where they are compiled (``TORCHPHONG_COMPILE=1``), each
     run as the function it compiles, eagerly: the same operations outside the kernels, and
-    inside them, none that syncs; and no triangle drawn tile by tile, as on a GPU."""
+    inside them, none that syncs; and on a device whose host reads wait (no triangle drawn
+    tile by tile, the antialiasing pass's pairs listed at once), as on a GPU."""
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
     as_compiled = lambda name, eager, kernel, *args: kernel.__wrapped__(*args)  # noqa: E731
     for module in (compiled, raster):
         monkeypatch.setattr(module, "run_compiled", as_compiled)
-    monkeypatch.setattr(raster, "TILED_DEVICES", frozenset())
+    monkeypatch.setattr(_host_facts, "FREE_READ_DEVICES", frozenset())
 
 
 @pytest.mark.parametrize(("kernels", "backward"), [("eager", False), ("eager", True), ("as a GPU runs", True)],
                          ids=["forward", "backward", "as a GPU runs"])
 def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, monkeypatch):
     """Two views, each configuration's second frame (the first reads the lights'
-    attenuation and works out the mesh's edge neighbours, which later frames reuse), eager
-    and with the kernels a GPU compiles (with a backward: the shading stage compiles where
-    no gradient is wanted): a hard render's count is the same 3 for every mesh
-    and size, a box of large triangles too; antialiasing adds two (the pixel pairs that
-    differ, those to walk), and one for each of the outline walk's checks that its longest
-    walk reaches (a dense mesh at a small size walks longest)."""
+    attenuation, works out the mesh's edge neighbours and learns how long its outline walk
+    is, which later frames reuse), eager and as a GPU runs, its kernels compiled (with a
+    backward: the shading stage compiles where no gradient is wanted). A hard render's count
+    is the same 3 for every mesh and size, a box of large triangles too. Antialiasing adds,
+    on a GPU, the same 2: the pixel pairs to walk, listed at once, and one look at the walk,
+    which knows from the frame before how far to go. On the CPU, where reads are free, it
+    lists those pairs in two steps and looks after each of the outline walk's checks that its
+    longest walk reaches but the last (a dense mesh at a small size walks longest)."""
     if kernels == "eager":
         monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     else:
@@ -79,8 +82,11 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, mon
                 frame()
             counts[antialiased].add(syncs.total)
     assert counts[False] == {3}
-    assert all(3 + 2 + 1 <= count <= 3 + 2 + len(WALK_CHECKS) for count in counts[True]), counts
-    assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
+    if kernels == "eager":
+        assert all(3 + 2 + 1 <= count <= 3 + 2 + len(WALK_CHECKS) - 1 for count in counts[True]), counts
+        assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
+    else:
+        assert counts[True] == {3 + 2}
 
 
 def test_a_scene_that_needs_clipping_reads_the_pieces_sides_and_sizes(monkeypatch):

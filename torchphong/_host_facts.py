@@ -31,6 +31,12 @@ from torch import Tensor
 from ._tracing import tracing
 
 T = TypeVar("T")
+#: The device types whose values the host reads for free (it computes them itself): the CPU.
+#: There the renderer reads sizes as it goes where that is faster (large triangles drawn
+#: tile by tile, the antialiasing pass's pixel pairs listed in two steps, its outline walk
+#: checked as it goes); on the others (GPUs) it reads a few per frame, the same few for
+#: every mesh and size.
+FREE_READ_DEVICES = frozenset({"cpu"})
 _ATTRIBUTE = "_torchphong_facts"
 
 

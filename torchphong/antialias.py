@@ -28,6 +28,7 @@ from torch import Tensor
 
 from ._autocast import without_autocast
 from ._checks import InputError
+from . import _host_facts
 from ._host_facts import keep_for, kept_for
 from ._operators import operator
 from ._tracing import tracing
@@ -64,10 +65,11 @@ def facing(x: Tensor, y: Tensor) -> Tensor:
 #: as soon as every segment has met its edge or its far end, and this only bounds walks
 #: that stop advancing (a segment through a vertex, passed back and forth).
 MAX_STEPS = 256
-#: The step counts after which `_walk` looks at which segments are still walking (a host
-#: sync each), doubling to `MAX_STEPS`: a frame's walk waits for the host at most 7 times
-#: whatever its mesh and size, once or twice where a handful of triangles lie between two
-#: centres, and takes at most twice the steps that the segments still walking need.
+#: The step counts after which `_walk` lists the segments still walking where host reads
+#: are free (a host sync each, but after the last), doubling to `MAX_STEPS`: a frame's walk
+#: reads at most 6 times whatever its mesh and size, once or twice where a handful of
+#: triangles lie between two centres, and takes at most twice the steps that the segments
+#: still walking need.
 WALK_CHECKS = (4, 8, 16, 32, 64, 128, MAX_STEPS)
 #: The steps the walk takes per call of its kernel (`_walk_steps`): each of `WALK_CHECKS`
 #: comes after a whole number of them.
@@ -163,8 +165,8 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
 
     Every segment takes the same steps (`WALK_STEP_GROUP` at a time: `_walk_steps`), those
-    that have stopped held where they are, and which are still walking is looked at (a host
-    sync) only after each of `WALK_CHECKS` steps in all; those still walking go on.
+    that have stopped held where they are, and whether any is still walking is looked at (a
+    host sync) after some of them (`_walk_listed`, `_walk_held`); those still walking go on.
 
     Args:
         planes: ``(F, 3, 3)`` edge planes (`edge_planes`).
@@ -173,25 +175,77 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
         triangle: ``(K,)`` the face each segment starts in.
         ends: ``(K, 3, 2)`` the segments' two ends, columns ``(x, y, 1)``.
     """
+    if len(triangle) == 0:
+        return triangle.clone()
+    walk = _walk_listed if planes.device.type in _host_facts.FREE_READ_DEVICES else _walk_held
+    return walk(planes, onward, triangle, ends[:, :2].flatten(1))
+
+
+def _walk_listed(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
+    """`_walk` where host reads are free: after each of `WALK_CHECKS` steps but the last,
+    those still walking are listed, and only they go on. ``ends`` ``(K, 4)``: x at both
+    ends, then y."""
     crossed = torch.full_like(triangle, -1)
     active = torch.arange(len(triangle), device=triangle.device)
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
-    ends = ends[:, :2].flatten(1)  # (K, 4): x at both ends, then y
     taken = 0
     for check in WALK_CHECKS:
         if len(active) == 0:
             break
-        active_ends = ends.index_select(0, active).unbind(1)
-        met = torch.full_like(here, -1)
-        walking = torch.ones_like(here, dtype=torch.bool)
-        for _ in range((check - taken) // WALK_STEP_GROUP):
-            here, after, met, walking = run_kernel("antialias.walk", _walk_steps, _compiled_walk_steps, planes,
-                                                   onward, here, after, *active_ends, met, walking)
+        met, walking = torch.full_like(here, -1), torch.ones_like(here, dtype=torch.bool)
+        here, after, met, walking = _steps(check - taken, planes, onward, here, after,
+                                           ends.index_select(0, active), met, walking)
         taken = check
         crossed.index_copy_(0, active, met)
-        going = torch.nonzero(walking).squeeze(1)
-        active, here, after = (t.index_select(0, going) for t in (active, here, after))
+        if check < MAX_STEPS:
+            going = torch.nonzero(walking).squeeze(1)
+            active, here, after = (t.index_select(0, going) for t in (active, here, after))
     return crossed
+
+
+def _walk_held(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
+    """`_walk` where a host read makes the device wait (a GPU): every segment takes every
+    step until none is walking, looked at, with the longest walk, in one read per check. The
+    first check comes after the steps that the last walk among as many faces needed
+    (`_WALK_STEPS_NEEDED`; `WALK_STEP_GROUP` at first), then the checks double to
+    `MAX_STEPS`: a frame walked as long as the one before (a loop of frames) reads once."""
+    key = len(planes), str(planes.device)
+    here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
+    met, walking = torch.full_like(triangle, -1), torch.ones_like(triangle, dtype=torch.bool)
+    calls_walked = torch.zeros_like(triangle)  # (K,): the kernel calls after which each still walked
+    taken, check = 0, _WALK_STEPS_NEEDED.get(key, WALK_STEP_GROUP)
+    while True:
+        here, after, met, walking = _steps(check - taken, planes, onward, here, after, ends, met, walking,
+                                           calls_walked)
+        taken = check
+        still_walking, longest = torch.stack([walking.sum(), calls_walked.max()]).tolist()
+        if not still_walking or taken == MAX_STEPS:
+            break
+        check = min(2 * check, MAX_STEPS)
+    if len(_WALK_STEPS_NEEDED) >= _WALKS_KEPT:
+        _WALK_STEPS_NEEDED.clear()
+    _WALK_STEPS_NEEDED[key] = min(MAX_STEPS, WALK_STEP_GROUP * (longest + 1))
+    return met
+
+
+def _steps(count: int, planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ends: Tensor, met: Tensor,
+           walking: Tensor, calls_walked: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``count`` more steps (a multiple of `WALK_STEP_GROUP`) of `_walk_steps`' segments
+    ``ends`` ``(k, 4)``, returning its four; ``calls_walked`` ``(k,)``, where given, counts
+    for each segment the calls after which it is still walking."""
+    for _ in range(count // WALK_STEP_GROUP):
+        here, after, met, walking = run_kernel("antialias.walk", _walk_steps, _compiled_walk_steps, planes, onward,
+                                               here, after, *ends.unbind(1), met, walking)
+        if calls_walked is not None:
+            calls_walked.add_(walking)
+    return here, after, met, walking
+
+
+#: The steps that `_walk_held`'s last walk needed, rounded up to `WALK_STEP_GROUP`, by the
+#: number of faces and the device: where its next walk looks first.
+_WALK_STEPS_NEEDED: dict[tuple[int, str], int] = {}
+#: The most meshes' walks `_WALK_STEPS_NEEDED` holds; it starts again when full.
+_WALKS_KEPT = 64
 
 
 def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax: Tensor, bx: Tensor, ay: Tensor,
@@ -224,15 +278,50 @@ def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax:
 _compiled_walk_steps = compile_lazily(_walk_steps, dynamic=True)
 
 
-def _pairs(face_id: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """The neighbour pairs that show different triangles, horizontal then vertical: their
-    index among the ``B * H * (W - 1)`` horizontal and ``B * (H - 1) * W`` vertical pairs
-    (`_pair_count`), and the flat pixel indices ``(front, other)``, the nearer (or the only)
-    triangle's pixel first: ``(K,)`` each."""
+def _pairs_to_walk(face_id: Tensor, depth: Tensor, neighbour: Tensor, silhouette: Tensor,
+                   in_front: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The neighbour pairs whose segment may cross an outline, horizontal then vertical: those
+    that show different triangles, the nearer (or the only) one in front of the eye, and not
+    two triangles of one surface side by side across an edge that is no silhouette (most
+    pairs). Their index among the `_pair_count` pairs (``B * H * (W - 1)`` horizontal, then
+    ``B * (H - 1) * W`` vertical) and their flat pixel indices ``(front, other)``, the nearer
+    triangle's pixel first: ``(K,)`` each.
+
+    Where host reads are free (`FREE_READ_DEVICES`) the pairs that differ are listed first
+    and tested (two reads; fewer pairs tested); elsewhere every pair is tested and those to
+    walk are listed at once (one read).
+    """
+    face = face_id.reshape(-1)
+    if face_id.device.type in _host_facts.FREE_READ_DEVICES:
+        differ = torch.cat([(face_id[..., :-1] != face_id[..., 1:]).reshape(-1),
+                            (face_id[:, :, :-1] != face_id[:, :, 1:]).reshape(-1)])
+        pair = torch.nonzero(differ).squeeze(1)
+        front, other = _pair_pixels(pair, face_id, depth)
+        walked = _walked(face.index_select(0, front), face.index_select(0, other), neighbour, silhouette, in_front)
+    else:
+        pair = torch.arange(_pair_count(face_id), device=face_id.device)
+        front, other = _pair_pixels(pair, face_id, depth)
+        triangle, beyond = face.index_select(0, front), face.index_select(0, other)
+        walked = (triangle != beyond) & _walked(triangle.clamp(min=0), beyond, neighbour, silhouette, in_front)
+    keep = torch.nonzero(walked).squeeze(1)
+    return tuple(t.index_select(0, keep) for t in (pair, front, other))
+
+
+def _walked(triangle: Tensor, beyond: Tensor, neighbour: Tensor, silhouette: Tensor, in_front: Tensor) -> Tensor:
+    """Whether the segments of pixel pairs that show different triangles, the nearer
+    ``triangle`` and ``beyond`` (-1: background) ``(K,)``, are walked (`_pairs_to_walk`):
+    ``triangle`` in front of the eye, and not joined to ``beyond`` across an edge that is no
+    silhouette."""
+    joined = ((neighbour.index_select(0, triangle) == beyond[:, None])
+              & ~silhouette.index_select(0, triangle)).any(dim=1)
+    return in_front.index_select(0, triangle) & ~joined
+
+
+def _pair_pixels(pair: Tensor, face_id: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
+    """The flat pixel indices ``(front, other)`` ``(K,)`` of pairs ``pair`` ``(K,)`` (indices
+    among the `_pair_count` pairs of ``face_id``, ``depth`` ``(B, 1, H, W)``), the nearer
+    (or the only) triangle's pixel first."""
     batch, _, height, width = face_id.shape
-    differ = torch.cat([(face_id[..., :-1] != face_id[..., 1:]).reshape(-1),
-                        (face_id[:, :, :-1] != face_id[:, :, 1:]).reshape(-1)])
-    pair = torch.nonzero(differ).squeeze(1)
     horizontal_pairs = batch * height * (width - 1)
     vertical = pair >= horizontal_pairs
     # Each axis' pairs as (image, row, column) of its first pixel, in images of W - 1 or W columns.
@@ -245,7 +334,7 @@ def _pairs(face_id: Tensor, depth: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     face, near = face_id.reshape(-1), depth.reshape(-1)
     fa, fb = face.index_select(0, first), face.index_select(0, second)
     second_in_front = (fa < 0) | ((fb >= 0) & (near.index_select(0, second) < near.index_select(0, first)))
-    return pair, torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
+    return torch.where(second_in_front, second, first), torch.where(second_in_front, first, second)
 
 
 def _centre(pixel: Tensor, height: int, width: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
@@ -317,17 +406,9 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     """
     silhouette = silhouettes(neighbour, winding)
     batch, _, height, width = face_id.shape
-    pair, front, other = _pairs(face_id, depth)
+    pair, front, other = _pairs_to_walk(face_id, depth, neighbour, silhouette, in_front)
     horizontal = pair < batch * height * (width - 1)
-    face_of = face_id.reshape(-1)
-    triangle, beyond = face_of.index_select(0, front), face_of.index_select(0, other)
-    # Two triangles of one surface, side by side across an edge that is no silhouette: no
-    # outline between their pixels (most pairs).
-    joined = ((neighbour.index_select(0, triangle) == beyond[:, None])
-              & ~silhouette.index_select(0, triangle)).any(dim=1)
-    keep = torch.nonzero(in_front.index_select(0, triangle) & ~joined).squeeze(1)
-    pair, front, other, horizontal, triangle = (t.index_select(0, keep) for t in (pair, front, other, horizontal,
-                                                                                   triangle))
+    triangle = face_id.reshape(-1).index_select(0, front)
     # Follow each segment through the triangles it crosses to a silhouette edge.
     onward = torch.where(silhouette, -1, torch.where(in_front[neighbour.clamp(min=0)], neighbour, -2)).reshape(-1)
     crossed = _walk(planes, onward, triangle, _ends(front, other, height, width, planes.dtype))

@@ -15,9 +15,10 @@ It reads top to bottom as the classic steps:
    edges on that row; rows are grouped into chunks of about ``chunk_pixels`` candidates,
    so memory is bounded whatever the size of a triangle or an image. Large triangles
    (a box of `TILED_MIN_PIXELS` centres or more), where the tile kernel is compiled and on
-   the CPU (`TILED_DEVICES`), instead take every centre of the ``TILE x TILE`` tiles their box
-   overlaps, less the tiles wholly outside one of their edges: one compiled loop per group
-   of tiles keeps each centre's nearest fragment in a register.
+   the CPU (whose host reads their lists of tiles for free), instead take every centre of
+   the ``TILE x TILE`` tiles their box overlaps, less the tiles wholly outside one of their
+   edges: one compiled loop per group of tiles keeps each centre's nearest fragment in a
+   register.
 4. **Inside test** on pixel centres ``(x + 0.5, y + 0.5)`` with integer edge functions and
    the top-left fill rule: a centre exactly on an edge shared by two triangles belongs to
    exactly one of them, so a closed mesh has no cracks and no double coverage.
@@ -50,6 +51,7 @@ from torch import Tensor
 
 from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
+from . import _host_facts
 from ._host_facts import carry, remember, remembered
 from ._operators import operator
 from ._tracing import tracing
@@ -69,10 +71,6 @@ TILE = 8
 #: Triangles whose pixel box holds at least this many centres are drawn tile by tile
 #: (where that kernel is compiled); smaller ones on the centres of their rows.
 TILED_MIN_PIXELS = 1024
-#: The device types where large triangles are drawn tile by tile: the CPU. Its lists of tiles
-#: are read on the host several times a frame, as many as the tiles take: free on a CPU, a
-#: wait each on a GPU, where every triangle is drawn on rows.
-TILED_DEVICES = frozenset({"cpu"})
 #: The most triangles per tile that one call of the tile kernel tests; a tile with more takes
 #: several calls.
 TILE_TRIANGLES = 64
@@ -1005,9 +1003,10 @@ def _nearest(verts_clip: Tensor, verts_depth: Tensor, faces: Tensor, face_batch:
     device = verts_clip.device
     with torch.no_grad():
         # Large triangles tile by tile where that kernel is compiled (eager, it would write
-        # every candidate to memory many times over) and `TILED_DEVICES`; the others on rows
-        # of pixels. (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
-        tiles = not count_coverage and discard is None and device.type in TILED_DEVICES \
+        # every candidate to memory many times over) and where host reads are free (its lists
+        # of tiles are read several times a frame: `FREE_READ_DEVICES`); the others on rows of
+        # pixels. (Bounded memory: a triangle with more tiles than chunk_pixels takes its rows.)
+        tiles = not count_coverage and discard is None and device.type in _host_facts.FREE_READ_DEVICES \
             and kernel_compiles("raster.tiles")
         tris, drawing = _screen_triangles(verts_clip, verts_depth, faces, face_batch, height=height, width=width,
                                           near=near, far=far, cull_backfaces=cull_backfaces,

@@ -8,8 +8,10 @@ triangles, hard and antialiased,
 forward alone and forward with the backward of a loss to the vertices, over mesh sizes
 and image sizes; each configuration rendered once before it is counted (its first render
 reads the lights' attenuation and works out the mesh's edge neighbours, which later renders
-reuse; see torchphong._host_facts). Eager (``TORCHPHONG_COMPILE=0``), as a GPU runs: its
-compiled kernels hide no operation that syncs, and it draws every triangle on rows.
+reuse; see torchphong._host_facts). Eager (``TORCHPHONG_COMPILE=0``: a GPU's compiled
+kernels hide no operation that syncs), with the CPU counted as a device whose host reads
+wait (``torchphong._host_facts.FREE_READ_DEVICES`` empty), as a GPU runs: every triangle
+drawn on rows, the antialiasing pass's pixel pairs listed at once.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import torch
 import trimesh
 
 import torchphong as tp
+from torchphong import _host_facts
 from torchphong.host_syncs import HostSyncs
 
 LIGHTS = [{"type": "point", "position": [1, 2, 3], "color": 1}]
@@ -50,6 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     args = parser.parse_args(argv)
     os.environ["TORCHPHONG_COMPILE"] = "0"  # read per call: every render below runs eagerly
+    _host_facts.FREE_READ_DEVICES = frozenset()  # read per call: the paths a GPU takes
     print("$ python examples/benchmarks/benchmark_host_syncs.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     print("\nHost syncs per frame of 2 views (the operations counted, summed over the kinds):\n")
     print("| mesh | faces | size | hard | hard, with backward | antialiased | antialiased, with backward | "
