@@ -302,11 +302,11 @@ def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     assert ("kernel", "antialias.walk") in {key[:2] for key in policy._compiled_configurations}
 
 
-def test_the_walk_that_learns_its_length_meets_the_same_edges_from_any_first_look(monkeypatch):
-    """Where host reads wait (a GPU), the walk looks first after as many steps as the walk
-    before among as many faces needed: from none learned yet or too few (it doubles) and from
-    `MAX_STEPS`, it meets the edges that the CPU's listed walk meets, bit for bit, and then
-    knows how far its walk goes (one look the next time)."""
+def test_the_held_walk_meets_the_same_edges_from_any_first_look(monkeypatch):
+    """Where host reads wait (a GPU), the walk holds every segment and looks first after as
+    many steps as the frame before needed: from too few (it doubles), as many and
+    `MAX_STEPS`, it meets the edges that the CPU's listed walk meets, bit for bit, with
+    one look where the first is far enough, and says how far it went."""
     import trimesh
 
     from torchphong import antialias as module
@@ -321,30 +321,26 @@ def test_the_walk_that_learns_its_length_meets_the_same_edges_from_any_first_loo
     Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.extend(2), cameras, 20, 20)
     (args,) = walks
     planes, onward, triangle, ends = args
-    ends = ends[:, :2].flatten(1)
-    listed = module._walk_listed(planes, onward, triangle, ends)
-    monkeypatch.setattr(module, "_WALK_STEPS_NEEDED", {})
-    key = len(planes), str(planes.device)
-    needed = []
-    for first in (None, module.WALK_STEP_GROUP * 3, module.MAX_STEPS):  # none yet: WALK_STEP_GROUP
-        module._WALK_STEPS_NEEDED.pop(key, None)
-        if first is not None:
-            module._WALK_STEPS_NEEDED[key] = first
-        assert torch.equal(module._walk_held(planes, onward, triangle, ends), listed)
-        needed.append(module._WALK_STEPS_NEEDED[key])
-        with HostSyncs() as again:
-            held = module._walk_held(planes, onward, triangle, ends)
-        assert torch.equal(held, listed) and again.total == 1 and module._WALK_STEPS_NEEDED[key] == needed[-1]
-    assert len(set(needed)) == 1 and 2 * module.WALK_STEP_GROUP < needed[0] < module.MAX_STEPS
-    assert (listed >= 0).sum() > 100
+    listed = walk(*args)
+    held = lambda first: module._walk_held(planes, onward, triangle, ends[:, :2].flatten(1),  # noqa: E731
+                                           torch.ones_like(triangle, dtype=torch.bool), first, triangle[:1])
+    crossed, needed, also = held(module.WALK_STEP_GROUP)
+    assert torch.equal(crossed, listed) and also == triangle[:1].tolist()
+    assert 2 * module.WALK_STEP_GROUP < needed < module.MAX_STEPS and (listed >= 0).sum() > 100
+    for first in (needed, module.MAX_STEPS):
+        with HostSyncs() as looks:
+            crossed, again, _ = held(first)
+        assert torch.equal(crossed, listed) and looks.total == 1 and again == needed
 
 
 @pytest.mark.parametrize("shape", ["dense sphere", "box"])
-def test_a_gpu_finds_the_same_crossings_in_two_host_reads(shape, monkeypatch):
+def test_a_gpu_finds_the_same_crossings_in_one_host_read(shape, monkeypatch):
     """Where host reads make the device wait (a GPU; here the CPU taken out of
-    ``FREE_READ_DEVICES``), every pixel pair is tested and those to walk are listed at once,
-    and the walk, once it has learned how far it goes, is looked at once: the same pairs,
-    pixels and edges, bit for bit, as the CPU's two lists and its walk's checks."""
+    ``FREE_READ_DEVICES``), every pixel pair is tested, and a frame like the one before
+    lists as many pairs to walk as it did and walks them as far without a read, then looks
+    once: the same crossings at every pixel pair (the traced operator's outputs), bit for
+    bit, as the CPU's lists and walk; a frame with more pairs to walk than the last lists
+    them again."""
     import trimesh
 
     from torchphong import _host_facts
@@ -352,23 +348,25 @@ def test_a_gpu_finds_the_same_crossings_in_two_host_reads(shape, monkeypatch):
     from torchphong.host_syncs import HostSyncs
 
     calls = []
-    crossings = module.outline_crossings
-    monkeypatch.setattr(module, "outline_crossings", lambda *args: calls.append(args) or crossings(*args))
+    monkeypatch.setattr(module, "outline_crossings", lambda *args: calls.append(args) or
+                        module._listed_crossings(*args)[1:])
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     mesh = trimesh.creation.icosphere(subdivisions=5) if shape == "dense sphere" else trimesh.creation.box()
     cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
     Renderer(tp.load_lights(AMBIENT), antialias=True)(tp.load_mesh(mesh).extend(2), cameras, 20, 20)
     (args,) = calls
-    with HostSyncs() as on_the_cpu:
-        listed_twice = crossings(*args)
+    on_the_cpu = module._every_pair(*args)
     monkeypatch.setattr(_host_facts, "FREE_READ_DEVICES", frozenset())
-    monkeypatch.setattr(module, "_WALK_STEPS_NEEDED", {})
-    crossings(*args)  # learns how far the walk goes
-    with HostSyncs() as as_on_a_gpu:
-        listed_once = crossings(*args)
-    assert all(torch.equal(cpu, gpu) for cpu, gpu in zip(listed_twice, listed_once))
-    assert (listed_once[2] >= 0).sum() > 10
-    assert as_on_a_gpu.total == 2 and on_the_cpu.total >= 3
+    monkeypatch.setattr(module, "_LAST_WALKS", {})
+    assert all(torch.equal(cpu, gpu) for cpu, gpu in zip(on_the_cpu, module._every_pair(*args)))  # its first frame
+    with HostSyncs() as looks:
+        as_on_a_gpu = module._every_pair(*args)
+    assert all(torch.equal(cpu, gpu) for cpu, gpu in zip(on_the_cpu, as_on_a_gpu))
+    assert looks.total == 1 and (as_on_a_gpu[2] >= 0).sum() > 10
+    (key, (listed, needed)), = module._LAST_WALKS.items()
+    module._LAST_WALKS[key] = listed // 4, needed  # fewer than walk: listed again, the same crossings
+    assert all(torch.equal(cpu, gpu) for cpu, gpu in zip(on_the_cpu, module._every_pair(*args)))
+    assert module._LAST_WALKS[key] == (listed, needed)
 
 
 def test_connectivity_is_reused_while_it_holds():

@@ -127,14 +127,16 @@ def test_the_c_loop_leaves_the_process_floating_point_state_alone():
 
 def test_the_cuda_check_runs_its_table_on_the_cpu(capsys, monkeypatch):
     """The GPU check's timings and syncs, with the CPU standing in for the GPU (its tests are
-    skipped here: without CUDA, ``-k cuda`` selects only skipped ones); without CUDA, asked
+    skipped here: without CUDA, ``-k cuda`` selects only skipped ones; CUDA's own report of
+    its synchronisations is "-" on the CPU); without CUDA, asked
     for CUDA, it says so and exits 2."""
     monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     main = script("cuda_check")["main"]
     assert main(["--device", "cpu", "--size", "16", "--repeats", "1", "--no-tests"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("| render", "| relight",
                                                                                        "| antialiased"))]
-    assert len(rows) == 3 and all(int(row.rstrip(" |").rsplit("|", 1)[1]) > 0 for row in rows)
+    cells = [[cell.strip() for cell in row.strip(" |").split("|")] for row in rows]
+    assert len(rows) == 3 and all(int(syncs) > 0 and reported == "-" for *_, syncs, reported in cells)
     if not torch.cuda.is_available():
         assert main(["--no-tests"]) == 2
         assert "no CUDA device" in capsys.readouterr().err

@@ -53,10 +53,10 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, mon
     is, which later frames reuse), eager and as a GPU runs, its kernels compiled (with a
     backward: the shading stage compiles where no gradient is wanted). A hard render's count
     is the same 3 for every mesh and size, a box of large triangles too. Antialiasing adds,
-    on a GPU, the same 2: the pixel pairs to walk, listed at once, and one look at the walk,
-    which knows from the frame before how far to go. On the CPU, where reads are free, it
-    lists those pairs in two steps and looks after each of the outline walk's checks that its
-    longest walk reaches but the last (a dense mesh at a small size walks longest)."""
+    on a GPU, the same 1: one look at its outline walk, which lists as many pixel pairs and
+    walks them as far as the frame before. On the CPU, where reads are free, it lists those
+    pairs in two steps and looks after each of the walk's checks that its longest walk
+    reaches but the last (a dense mesh at a small size walks longest)."""
     if kernels == "eager":
         monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     else:
@@ -86,7 +86,7 @@ def test_a_renders_syncs_do_not_grow_with_faces_or_pixels(kernels, backward, mon
         assert all(3 + 2 + 1 <= count <= 3 + 2 + len(WALK_CHECKS) - 1 for count in counts[True]), counts
         assert len(counts[True]) > 1  # the dense mesh walks further: the bound is reached for, not assumed
     else:
-        assert counts[True] == {3 + 2}
+        assert counts[True] == {3 + 1}
 
 
 def test_a_scene_that_needs_clipping_reads_the_pieces_sides_and_sizes(monkeypatch):

@@ -165,8 +165,9 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
     or -1 where the segment ends, or walks onto a triangle not in front of the eye, first.
 
     Every segment takes the same steps (`WALK_STEP_GROUP` at a time: `_walk_steps`), those
-    that have stopped held where they are, and whether any is still walking is looked at (a
-    host sync) after some of them (`_walk_listed`, `_walk_held`); those still walking go on.
+    that have stopped held where they are; after each of `WALK_CHECKS` steps but the last,
+    those still walking are listed (a host read), and only they go on: the walk where host
+    reads are free (`_walked_at_once` is the other).
 
     Args:
         planes: ``(F, 3, 3)`` edge planes (`edge_planes`).
@@ -175,19 +176,10 @@ def _walk(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Ten
         triangle: ``(K,)`` the face each segment starts in.
         ends: ``(K, 3, 2)`` the segments' two ends, columns ``(x, y, 1)``.
     """
-    if len(triangle) == 0:
-        return triangle.clone()
-    walk = _walk_listed if planes.device.type in _host_facts.FREE_READ_DEVICES else _walk_held
-    return walk(planes, onward, triangle, ends[:, :2].flatten(1))
-
-
-def _walk_listed(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
-    """`_walk` where host reads are free: after each of `WALK_CHECKS` steps but the last,
-    those still walking are listed, and only they go on. ``ends`` ``(K, 4)``: x at both
-    ends, then y."""
     crossed = torch.full_like(triangle, -1)
     active = torch.arange(len(triangle), device=triangle.device)
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
+    ends = ends[:, :2].flatten(1)  # (K, 4): x at both ends, then y
     taken = 0
     for check in WALK_CHECKS:
         if len(active) == 0:
@@ -203,29 +195,34 @@ def _walk_listed(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor)
     return crossed
 
 
-def _walk_held(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor) -> Tensor:
+def _walk_held(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor, walking: Tensor, first_check: int,
+               also_read: Tensor) -> tuple[Tensor, int, list]:
     """`_walk` where a host read makes the device wait (a GPU): every segment takes every
-    step until none is walking, looked at, with the longest walk, in one read per check. The
-    first check comes after the steps that the last walk among as many faces needed
-    (`_WALK_STEPS_NEEDED`; `WALK_STEP_GROUP` at first), then the checks double to
-    `MAX_STEPS`: a frame walked as long as the one before (a loop of frames) reads once."""
-    key = len(planes), str(planes.device)
+    step until none is walking, which is looked at, with the longest walk and ``also_read``
+    ``(n,)``, in one read per check: after ``first_check`` steps, then doubling to
+    `MAX_STEPS`.
+
+    Args:
+        ends: ``(K, 4)`` x at both ends, then y; walking: ``(K,)`` the segments that walk
+            (the others meet no edge); the rest as `_walk`.
+
+    Returns:
+        ``(crossed, needed, also)``: `_walk`'s ``(K,)``, the steps that the longest walk
+        needed (rounded up to `WALK_STEP_GROUP`), and ``also_read``'s values.
+    """
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
-    met, walking = torch.full_like(triangle, -1), torch.ones_like(triangle, dtype=torch.bool)
+    met = torch.full_like(triangle, -1)
     calls_walked = torch.zeros_like(triangle)  # (K,): the kernel calls after which each still walked
-    taken, check = 0, _WALK_STEPS_NEEDED.get(key, WALK_STEP_GROUP)
+    taken, check = 0, first_check
     while True:
         here, after, met, walking = _steps(check - taken, planes, onward, here, after, ends, met, walking,
                                            calls_walked)
         taken = check
-        still_walking, longest = torch.stack([walking.sum(), calls_walked.max()]).tolist()
+        longest = calls_walked.max() if len(calls_walked) else calls_walked.new_zeros(())
+        still_walking, longest, *also = torch.cat([torch.stack([walking.sum(), longest]), also_read]).tolist()
         if not still_walking or taken == MAX_STEPS:
-            break
+            return met, min(MAX_STEPS, WALK_STEP_GROUP * (longest + 1)), also
         check = min(2 * check, MAX_STEPS)
-    if len(_WALK_STEPS_NEEDED) >= _WALKS_KEPT:
-        _WALK_STEPS_NEEDED.clear()
-    _WALK_STEPS_NEEDED[key] = min(MAX_STEPS, WALK_STEP_GROUP * (longest + 1))
-    return met
 
 
 def _steps(count: int, planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ends: Tensor, met: Tensor,
@@ -241,11 +238,14 @@ def _steps(count: int, planes: Tensor, onward: Tensor, here: Tensor, after: Tens
     return here, after, met, walking
 
 
-#: The steps that `_walk_held`'s last walk needed, rounded up to `WALK_STEP_GROUP`, by the
-#: number of faces and the device: where its next walk looks first.
-_WALK_STEPS_NEEDED: dict[tuple[int, str], int] = {}
-#: The most meshes' walks `_WALK_STEPS_NEEDED` holds; it starts again when full.
+#: What the last frame of each shape (its ``face_id``'s, its faces' count, its device) told
+#: `_walked_at_once`: how many pixel pairs it walked and the steps its walk needed.
+_LAST_WALKS: dict[tuple, tuple[int, int]] = {}
+#: The most shapes `_LAST_WALKS` holds; it starts again when full.
 _WALKS_KEPT = 64
+#: The pairs that `_walked_at_once` lists beyond those the last frame walked: a quarter more,
+#: and at least this many.
+PAIRS_MARGIN = 64
 
 
 def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax: Tensor, bx: Tensor, ay: Tensor,
@@ -278,38 +278,66 @@ def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax:
 _compiled_walk_steps = compile_lazily(_walk_steps, dynamic=True)
 
 
-def _pairs_to_walk(face_id: Tensor, depth: Tensor, neighbour: Tensor, silhouette: Tensor,
-                   in_front: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def _pairs_listed(face_id: Tensor, depth: Tensor, neighbour: Tensor, silhouette: Tensor,
+                  in_front: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """The neighbour pairs whose segment may cross an outline, horizontal then vertical: those
     that show different triangles, the nearer (or the only) one in front of the eye, and not
     two triangles of one surface side by side across an edge that is no silhouette (most
     pairs). Their index among the `_pair_count` pairs (``B * H * (W - 1)`` horizontal, then
     ``B * (H - 1) * W`` vertical) and their flat pixel indices ``(front, other)``, the nearer
-    triangle's pixel first: ``(K,)`` each.
-
-    Where host reads are free (`FREE_READ_DEVICES`) the pairs that differ are listed first
-    and tested (two reads; fewer pairs tested); elsewhere every pair is tested and those to
-    walk are listed at once (one read).
-    """
+    triangle's pixel first: ``(K,)`` each. Where host reads are free: the pairs that differ
+    are listed, then those of them to walk (two reads, and only those that differ tested)."""
     face = face_id.reshape(-1)
-    if face_id.device.type in _host_facts.FREE_READ_DEVICES:
-        differ = torch.cat([(face_id[..., :-1] != face_id[..., 1:]).reshape(-1),
-                            (face_id[:, :, :-1] != face_id[:, :, 1:]).reshape(-1)])
-        pair = torch.nonzero(differ).squeeze(1)
-        front, other = _pair_pixels(pair, face_id, depth)
-        walked = _walked(face.index_select(0, front), face.index_select(0, other), neighbour, silhouette, in_front)
-    else:
-        pair = torch.arange(_pair_count(face_id), device=face_id.device)
-        front, other = _pair_pixels(pair, face_id, depth)
-        triangle, beyond = face.index_select(0, front), face.index_select(0, other)
-        walked = (triangle != beyond) & _walked(triangle.clamp(min=0), beyond, neighbour, silhouette, in_front)
-    keep = torch.nonzero(walked).squeeze(1)
+    differ = torch.cat([(face_id[..., :-1] != face_id[..., 1:]).reshape(-1),
+                        (face_id[:, :, :-1] != face_id[:, :, 1:]).reshape(-1)])
+    pair = torch.nonzero(differ).squeeze(1)
+    front, other = _pair_pixels(pair, face_id, depth)
+    keep = torch.nonzero(_walked(face.index_select(0, front), face.index_select(0, other), neighbour, silhouette,
+                                 in_front)).squeeze(1)
     return tuple(t.index_select(0, keep) for t in (pair, front, other))
+
+
+def _walked_at_once(face_id: Tensor, depth: Tensor, planes: Tensor, onward: Tensor, neighbour: Tensor,
+                    silhouette: Tensor, in_front: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """`_pairs_listed` and their `_walk`, ``(pair, front, other, crossed)``, where a host read
+    makes the device wait (a GPU): every pair is tested, and the frame reads the host once
+    where it is like the frame of its shape before (`_LAST_WALKS`: a loop of frames). Those
+    to walk are listed without a read, as many as the last frame walked and `PAIRS_MARGIN`
+    more (the rest, ``pair`` `_pair_count`, meet no edge), and walk as far as the last
+    frame's walk needed (`_walk_held`); the look at the walk reads how many there were.
+    Where they were more, or on a shape's first frame, they are listed (a read) and walked
+    again."""
+    pairs = _pair_count(face_id)
+    face = face_id.reshape(-1)
+    front, other = _pair_pixels(torch.arange(pairs, device=face_id.device), face_id, depth)
+    triangle, beyond = face.index_select(0, front), face.index_select(0, other)
+    walked = (triangle != beyond) & _walked(triangle.clamp(min=0), beyond, neighbour, silhouette, in_front)
+    triangle = triangle.clamp(min=0)  # a face for every pair (those not walked stay there)
+    key = tuple(face_id.shape), len(planes), str(face_id.device)
+    listed, needed = _LAST_WALKS.get(key, (None, WALK_STEP_GROUP))
+    while True:
+        if listed is None:  # listed as they are
+            pair = torch.nonzero(walked).squeeze(1)
+        else:
+            pair = torch.nonzero_static(walked, size=listed, fill_value=pairs).squeeze(1)
+        within = pair.clamp(max=pairs - 1)
+        pair_front, pair_other = front.index_select(0, within), other.index_select(0, within)
+        crossed, needed, (count,) = _walk_held(
+            planes, onward, triangle.index_select(0, within), _ends(pair_front, pair_other, *face_id.shape[2:],
+                                                                   planes.dtype)[:, :2].flatten(1),
+            pair < pairs, needed, walked.sum()[None])
+        if listed is None or count <= listed:
+            break
+        listed = None
+    if len(_LAST_WALKS) >= _WALKS_KEPT:
+        _LAST_WALKS.clear()
+    _LAST_WALKS[key] = min(pairs, count + max(count // 4, PAIRS_MARGIN)), needed
+    return pair, pair_front, pair_other, crossed
 
 
 def _walked(triangle: Tensor, beyond: Tensor, neighbour: Tensor, silhouette: Tensor, in_front: Tensor) -> Tensor:
     """Whether the segments of pixel pairs that show different triangles, the nearer
-    ``triangle`` and ``beyond`` (-1: background) ``(K,)``, are walked (`_pairs_to_walk`):
+    ``triangle`` and ``beyond`` (-1: background) ``(K,)``, are walked (`_pairs_listed`):
     ``triangle`` in front of the eye, and not joined to ``beyond`` across an edge that is no
     silhouette."""
     joined = ((neighbour.index_select(0, triangle) == beyond[:, None])
@@ -406,12 +434,15 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     """
     silhouette = silhouettes(neighbour, winding)
     batch, _, height, width = face_id.shape
-    pair, front, other = _pairs_to_walk(face_id, depth, neighbour, silhouette, in_front)
-    horizontal = pair < batch * height * (width - 1)
-    triangle = face_id.reshape(-1).index_select(0, front)
-    # Follow each segment through the triangles it crosses to a silhouette edge.
+    # Each segment is followed through the triangles it crosses to a silhouette edge.
     onward = torch.where(silhouette, -1, torch.where(in_front[neighbour.clamp(min=0)], neighbour, -2)).reshape(-1)
-    crossed = _walk(planes, onward, triangle, _ends(front, other, height, width, planes.dtype))
+    if face_id.device.type in _host_facts.FREE_READ_DEVICES:
+        pair, front, other = _pairs_listed(face_id, depth, neighbour, silhouette, in_front)
+        crossed = _walk(planes, onward, face_id.reshape(-1).index_select(0, front),
+                        _ends(front, other, height, width, planes.dtype))
+    else:
+        pair, front, other, crossed = _walked_at_once(face_id, depth, planes, onward, neighbour, silhouette, in_front)
+    horizontal = pair < batch * height * (width - 1)
     # Each edge is antialiased across the axis it is closer to perpendicular to (as in
     # nvdiffrast): a steep edge by horizontal pairs, a flat one by vertical pairs.
     edge_id = crossed.clamp(min=0)
@@ -480,10 +511,10 @@ def _every_pair(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor, y: Te
     W`` of them (the operator ``torchphong::outline_crossings``): ``(P,)`` each, ``crossed``
     -1 where a pair crosses no outline (and pixel 0 twice where it was not walked)."""
     pair, *crossing = _listed_crossings(face_id, depth, planes, x, y, in_front, neighbour, winding)
-    pairs = _pair_count(face_id)
+    pairs = _pair_count(face_id) + 1  # and a last, where entries of no pair go (`_walked_at_once`)
     every = [face_id.new_zeros(pairs, dtype=torch.int64), face_id.new_zeros(pairs, dtype=torch.int64),
              face_id.new_full((pairs,), -1, dtype=torch.int64)]
-    return tuple(whole.index_copy_(0, pair, part) for whole, part in zip(every, crossing))
+    return tuple(whole.index_copy_(0, pair, part)[:-1] for whole, part in zip(every, crossing))
 
 
 def _pair_count(face_id: Tensor) -> int:

@@ -91,14 +91,16 @@ RUNS: dict[str, Run] = {
     "benchmark_host_syncs": Run(
         "Host syncs", "The operations of a render that would make a GPU wait for the host (`nonzero`, `unique`, "
         "`item()`, `tolist()`, boolean indexing, ...), counted per frame of 2 views, hard and antialiased, "
-        "forward and backward, over mesh and image sizes, each configuration's second frame, eagerly: a GPU's "
-        "count, whose compiled kernels sync nothing and which draws every triangle on rows (a test counts it "
-        "so too). A hard frame's count is 3 for every mesh and size: the triangles' sizes read with whether "
-        "they need clipping, the chunks' bounds and the winners' list (a mesh that reaches behind the eye "
-        "adds 3: the pieces clipped, their sides of the guard band, their sizes). Antialiasing adds two, "
-        "the pixel pairs that show different triangles and those that may cross an outline, and one per "
-        "check of its outline walk, whose checks come after 4, 8, 16, ... steps (at most 7: dense meshes at "
-        "small sizes walk longest).", [],
+        "forward and backward, over mesh and image sizes, each configuration's second frame, eagerly, on the "
+        "paths a GPU takes (the CPU counted as a device whose host reads wait; a GPU's compiled kernels sync "
+        "nothing; a test counts it so too). A hard frame's count is 3 for every mesh and size: the triangles' "
+        "sizes read with whether they need clipping, the chunks' bounds and the winners' list (a mesh that "
+        "reaches behind the eye adds 3: the pieces clipped, their sides of the guard band, their sizes). "
+        "Antialiasing adds one: a frame lists as many pixel pairs to walk as the frame of its shape before "
+        "(and a margin), walks them as far as that frame's outline walk needed, and then reads whether every "
+        "walk ended and how many pairs there were (a shape's first frame, or one with more pairs or longer "
+        "walks, reads again). On the CPU, where host reads are free, the pass lists the pairs in two steps "
+        "and its walk reads after 4, 8, 16, ... steps, as far as its longest walk goes.", [],
         ["--subdivisions", "1", "--sizes", "16"]),
     "benchmark_multiview": Run(
         "Multi-view fitting", "`examples/fit_multiview.py` (shape, albedo and a light of the textured barrel "

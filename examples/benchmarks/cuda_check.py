@@ -6,7 +6,8 @@ antialiasing timings on the GPU against the CPU, in a few minutes.
 First ``pytest -k cuda`` over the tests (every test that takes the ``device`` fixture, on
 CUDA). Then, eagerly (``TORCHPHONG_COMPILE=0``) and with each side synchronised before its
 clock stops, the medians of ``--repeats`` calls on ``--device`` and on the CPU, timed in
-alternating rounds, and the host syncs per frame: a hard render of a 20k-face icosphere at
+alternating rounds, and the host syncs per frame (counted by ``HostSyncs``, and as CUDA's sync
+debug mode reports them): a hard render of a 20k-face icosphere at
 ``--size``, a relight of the analytic sphere's G-buffer under 4 point lights at ``--size``,
 and an antialiased fitting step (render, loss, backward) of 6 views of a 5k-face sphere
 at 96x96. Prints a markdown table for the benchmarks page.
@@ -20,6 +21,7 @@ import platform
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -75,6 +77,21 @@ def host_syncs(run: Callable[[], object]) -> int:
     return syncs.total
 
 
+def cuda_synchronisations(run: Callable[[], object], device: str) -> str:
+    """The synchronising calls that torch's CUDA sync debug mode reports in one call of
+    ``run``; "-" on another device."""
+    if not device.startswith("cuda"):
+        return "-"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            run()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    return str(sum("synchroniz" in str(warning.message) for warning in caught))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda")
@@ -102,13 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     here, cpu = workloads(args.device, args.size), workloads("cpu", args.size)
     print(f"Medians of {args.repeats} calls, ms, eager, the {args.device} and CPU sides alternated; host syncs per "
           "call:\n")
-    print(f"| call | {args.device} | CPU | CPU / {args.device} | host syncs |")
-    print("|---|---|---|---|---|")
+    print(f"| call | {args.device} | CPU | CPU / {args.device} | host syncs | synchronisations CUDA reports |")
+    print("|---|---|---|---|---|---|")
     for name in here:
         times = interleaved_medians({"device": synchronised(here[name], args.device),
                                      "cpu": synchronised(cpu[name], "cpu")}, args.repeats)
         print(f"| {name} | {1000 * times['device']:.2f} | {1000 * times['cpu']:.2f} | "
-              f"{times['cpu'] / times['device']:.1f}x | {host_syncs(here[name])} |")
+              f"{times['cpu'] / times['device']:.1f}x | {host_syncs(here[name])} | "
+              f"{cuda_synchronisations(here[name], args.device)} |")
     return status
 
 
