@@ -278,6 +278,22 @@ def test_a_batch_antialiases_each_image_as_alone(dtype):
     assert vertices.grad[both.vertex_batch == 1].abs().max() > 0
 
 
+def _args_of(monkeypatch, name: str, mesh) -> tuple:
+    """The arguments of the one call of ``torchphong.antialias.<name>`` in an eager,
+    antialiased render of the trimesh ``mesh``: two views at 20x20."""
+    from torchphong import antialias as module
+
+    calls = []
+    function = getattr(module, name)
+    monkeypatch.setattr(module, name, lambda *args: calls.append(args) or function(*args))
+    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
+    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
+    Renderer(tp.load_lights(AMBIENT), antialias=True)(tp.load_mesh(mesh).extend(2), cameras, 20, 20)
+    monkeypatch.setattr(module, name, function)
+    (args,) = calls
+    return args
+
+
 def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     """The outline walk's steps compiled (``TORCHPHONG_COMPILE=1``) meet the same edges as
     eagerly, bit for bit, on a dense sphere at a small size (walks of up to dozens of
@@ -287,17 +303,10 @@ def test_the_compiled_walk_meets_the_eager_walks_edges(monkeypatch):
     from torchphong import antialias as module
     from torchphong import compiled as policy
 
-    walks = []
-    eager_walk = module._walk
-    monkeypatch.setattr(module, "_walk", lambda *args: walks.append(args) or eager_walk(*args))
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
-    sphere = tp.load_mesh(trimesh.creation.icosphere(subdivisions=5))
-    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
-    Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.extend(2), cameras, 20, 20)
-    (args,) = walks
-    eager = eager_walk(*args)
+    args = _args_of(monkeypatch, "_walk", trimesh.creation.icosphere(subdivisions=5))
+    eager = module._walk(*args)
     monkeypatch.setenv("TORCHPHONG_COMPILE", "1")
-    compiled = eager_walk(*args)
+    compiled = module._walk(*args)
     assert torch.equal(eager, compiled) and (eager >= 0).sum() > 100
     assert ("kernel", "antialias.walk") in {key[:2] for key in policy._compiled_configurations}
 
@@ -312,17 +321,10 @@ def test_the_held_walk_meets_the_same_edges_from_any_first_look(monkeypatch):
     from torchphong import antialias as module
     from torchphong.host_syncs import HostSyncs
 
-    walks = []
-    walk = module._walk
-    monkeypatch.setattr(module, "_walk", lambda *args: walks.append(args) or walk(*args))
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
-    sphere = tp.load_mesh(trimesh.creation.icosphere(subdivisions=5))
-    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
-    Renderer(tp.load_lights(AMBIENT), antialias=True)(sphere.extend(2), cameras, 20, 20)
-    (args,) = walks
+    args = _args_of(monkeypatch, "_walk", trimesh.creation.icosphere(subdivisions=5))
     planes, onward, triangle, ends = args
-    listed = walk(*args)
-    held = lambda first: module._walk_held(planes, onward, triangle, ends[:, :2].flatten(1),  # noqa: E731
+    listed = module._walk(*args)
+    held = lambda first: module._walk_held(planes, onward, triangle, ends,  # noqa: E731
                                            torch.ones_like(triangle, dtype=torch.bool), first, triangle[:1])
     crossed, needed, also = held(module.WALK_STEP_GROUP)
     assert torch.equal(crossed, listed) and also == triangle[:1].tolist()
@@ -347,14 +349,8 @@ def test_a_gpu_finds_the_same_crossings_in_one_host_read(shape, monkeypatch):
     from torchphong import antialias as module
     from torchphong.host_syncs import HostSyncs
 
-    calls = []
-    monkeypatch.setattr(module, "outline_crossings", lambda *args: calls.append(args) or
-                        module._listed_crossings(*args)[1:])
-    monkeypatch.setenv("TORCHPHONG_COMPILE", "0")
     mesh = trimesh.creation.icosphere(subdivisions=5) if shape == "dense sphere" else trimesh.creation.box()
-    cameras = Camera.look_at(torch.tensor([[0.0, 0.4, 3.0], [2.5, 0.3, 1.0]]))
-    Renderer(tp.load_lights(AMBIENT), antialias=True)(tp.load_mesh(mesh).extend(2), cameras, 20, 20)
-    (args,) = calls
+    args = _args_of(monkeypatch, "outline_crossings", mesh)
     on_the_cpu = module._every_pair(*args)
     monkeypatch.setattr(_host_facts, "FREE_READ_DEVICES", frozenset())
     monkeypatch.setattr(module, "_LAST_WALKS", {})

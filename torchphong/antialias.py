@@ -203,14 +203,15 @@ def _walk_held(planes: Tensor, onward: Tensor, triangle: Tensor, ends: Tensor, w
     `MAX_STEPS`.
 
     Args:
-        ends: ``(K, 4)`` x at both ends, then y; walking: ``(K,)`` the segments that walk
-            (the others meet no edge); the rest as `_walk`.
+        walking: ``(K,)`` the segments that walk (the others meet no edge); the rest as
+            `_walk`.
 
     Returns:
         ``(crossed, needed, also)``: `_walk`'s ``(K,)``, the steps that the longest walk
         needed (rounded up to `WALK_STEP_GROUP`), and ``also_read``'s values.
     """
     here, after = triangle, torch.zeros(len(triangle), dtype=planes.dtype, device=planes.device)
+    ends = ends[:, :2].flatten(1)  # (K, 4): x at both ends, then y
     met = torch.full_like(triangle, -1)
     calls_walked = torch.zeros_like(triangle)  # (K,): the kernel calls after which each still walked
     taken, check = 0, first_check
@@ -236,16 +237,6 @@ def _steps(count: int, planes: Tensor, onward: Tensor, here: Tensor, after: Tens
         if calls_walked is not None:
             calls_walked.add_(walking)
     return here, after, met, walking
-
-
-#: What the last frame of each shape (its ``face_id``'s, its faces' count, its device) told
-#: `_walked_at_once`: how many pixel pairs it walked and the steps its walk needed.
-_LAST_WALKS: dict[tuple, tuple[int, int]] = {}
-#: The most shapes `_LAST_WALKS` holds; it starts again when full.
-_WALKS_KEPT = 64
-#: The pairs that `_walked_at_once` lists beyond those the last frame walked: a quarter more,
-#: and at least this many.
-PAIRS_MARGIN = 64
 
 
 def _walk_steps(planes: Tensor, onward: Tensor, here: Tensor, after: Tensor, ax: Tensor, bx: Tensor, ay: Tensor,
@@ -297,6 +288,16 @@ def _pairs_listed(face_id: Tensor, depth: Tensor, neighbour: Tensor, silhouette:
     return tuple(t.index_select(0, keep) for t in (pair, front, other))
 
 
+#: What the last frame of each shape (its ``face_id``'s, its faces' count, its device) told
+#: `_walked_at_once`: how many pixel pairs it walked and the steps its walk needed.
+_LAST_WALKS: dict[tuple, tuple[int, int]] = {}
+#: The most shapes `_LAST_WALKS` holds; it starts again when full.
+_WALKS_KEPT = 64
+#: The pairs that `_walked_at_once` lists beyond those the last frame walked: a quarter more,
+#: and at least this many.
+PAIRS_MARGIN = 64
+
+
 def _walked_at_once(face_id: Tensor, depth: Tensor, planes: Tensor, onward: Tensor, neighbour: Tensor,
                     silhouette: Tensor, in_front: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """`_pairs_listed` and their `_walk`, ``(pair, front, other, crossed)``, where a host read
@@ -311,21 +312,21 @@ def _walked_at_once(face_id: Tensor, depth: Tensor, planes: Tensor, onward: Tens
     face = face_id.reshape(-1)
     front, other = _pair_pixels(torch.arange(pairs, device=face_id.device), face_id, depth)
     triangle, beyond = face.index_select(0, front), face.index_select(0, other)
-    walked = (triangle != beyond) & _walked(triangle.clamp(min=0), beyond, neighbour, silhouette, in_front)
+    differ = triangle != beyond
     triangle = triangle.clamp(min=0)  # a face for every pair (those not walked stay there)
+    walked = differ & _walked(triangle, beyond, neighbour, silhouette, in_front)
     key = tuple(face_id.shape), len(planes), str(face_id.device)
     listed, needed = _LAST_WALKS.get(key, (None, WALK_STEP_GROUP))
-    while True:
-        if listed is None:  # listed as they are
+    for _ in range(2):  # as many as the last frame listed; then as they are, where they were more
+        if listed is None:
             pair = torch.nonzero(walked).squeeze(1)
         else:
             pair = torch.nonzero_static(walked, size=listed, fill_value=pairs).squeeze(1)
         within = pair.clamp(max=pairs - 1)
         pair_front, pair_other = front.index_select(0, within), other.index_select(0, within)
         crossed, needed, (count,) = _walk_held(
-            planes, onward, triangle.index_select(0, within), _ends(pair_front, pair_other, *face_id.shape[2:],
-                                                                   planes.dtype)[:, :2].flatten(1),
-            pair < pairs, needed, walked.sum()[None])
+            planes, onward, triangle.index_select(0, within),
+            _ends(pair_front, pair_other, *face_id.shape[2:], planes.dtype), pair < pairs, needed, walked.sum()[None])
         if listed is None or count <= listed:
             break
         listed = None
@@ -423,7 +424,9 @@ def _listed_crossings(face_id: Tensor, depth: Tensor, planes: Tensor, x: Tensor,
     """`outline_crossings`, and first each pair's index among every pair (the ``B * H *
     (W - 1)`` horizontal ones, then the vertical ones): ``(pair, front, other, crossed)``.
     The pairs walked are listed, those that meet no edge to antialias across with
-    ``crossed`` -1: listing only the others would cost a host sync.
+    ``crossed`` -1: listing only the others would cost a host sync. On a device whose host
+    reads wait, the list may end with entries of no pair (``pair`` `_pair_count`, the
+    last pair's pixels, ``crossed`` -1: `_walked_at_once`).
 
     Args:
         face_id, depth: the fragments' ``(B, 1, H, W)``.
