@@ -20,6 +20,7 @@ from torch import nn
 
 import torchphong as tp
 from torchphong import antialias as antialiasing
+from torchphong import raster, textures
 from torchphong.textures import texture_images
 
 GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
@@ -101,6 +102,30 @@ def test_a_textured_mesh_traces_to_eagers_image():
     torch.testing.assert_close(compiled, render(barrel.vertices), rtol=1e-5, atol=1e-6)
 
 
+def test_a_learned_texture_and_uvs_trace_to_eagers_gradients():
+    """A floating texture and the UVs as parameters: the traced render's gradients to both
+    (sampled at every pixel, a gather per channel) are eager's, in float64."""
+    barrel = tp.load_mesh(GALLERY / "barrel.obj").to(dtype=torch.float64)
+    (kd,), face_texture = barrel.textures["kd"]
+    texture = textures.linear_texels(kd, torch.float64).requires_grad_()
+    uv = barrel.uv.clone().requires_grad_()
+    renderer = tp.Renderer(tp.load_lights(LIGHTS, dtype=torch.float64))
+    cameras = views(2)
+
+    def loss() -> torch.Tensor:
+        learned = barrel.replace(uv=uv, textures={**barrel.textures, "kd": ([texture], face_texture)}).extend(2)
+        return renderer(learned, cameras, 24, 24).square().sum()
+
+    def gradients(run) -> tuple[torch.Tensor, ...]:
+        return torch.autograd.grad(run(), (texture, uv))
+
+    eager = gradients(loss)
+    torch._dynamo.reset()
+    traced = gradients(torch.compile(loss, fullgraph=True, backend="aot_eager"))
+    assert all(gradient.abs().max() > 0 for gradient in eager)
+    torch.testing.assert_close(traced, eager, rtol=1e-12, atol=1e-12 * float(eager[1].abs().max()))
+
+
 def test_steps_of_equal_shapes_compile_once_and_sizes_once_with_dynamic_shapes():
     module, target = fit(True, dtype=torch.float32)
     torch._dynamo.reset()
@@ -144,28 +169,36 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     blend_args = (image, planes.detach().requires_grad_(), front, other, crossed)
     torch.library.opcheck(torch.ops.torchphong.blend_outlines.default, blend_args)
     values = meshes.vertices.detach().requires_grad_()
-    torch.library.opcheck(torch.ops.torchphong.interpolate.default, (values, meshes.faces, fragments.face_id,
-                                                                     fragments.bary))
-    torch.autograd.gradcheck(lambda values: torch.ops.torchphong.interpolate(values, meshes.faces, fragments.face_id,
-                                                                             fragments.bary), values, fast_mode=True)
+    interpolation_args = (values, meshes.faces, fragments.face_id, fragments.bary)
+    grad = torch.rand(3, 3, SIZE, SIZE, dtype=torch.float64)
+    torch.library.opcheck(torch.ops.torchphong.interpolate_backward.default, (grad, *interpolation_args[1:],
+                                                                              len(values)))
+    # The traced interpolation: every pixel forward, the covered pixels' operator backward.
+    torch.autograd.gradcheck(lambda values: raster._EveryPixelInterpolation.apply(values, *interpolation_args[1:]),
+                             values, fast_mode=True)
     torch.autograd.gradcheck(lambda image, planes: torch.ops.torchphong.blend_outlines(image, planes, front, other,
                                                                                        crossed), blend_args[:2],
                              fast_mode=True)
 
 
-def test_the_texture_operator_samples_as_eager_code():
-    """One operator for every textured term (the UVs at the covered pixels found once):
-    each term's image as eager code samples it."""
+def test_traced_texture_and_interpolation_passes_meet_eagers(monkeypatch):
+    """Traced, the textures are sampled and the vertex attributes interpolated at every
+    pixel, in the graph (a gather per texture channel): the covered pixels hold eager's
+    values, the background 0."""
     barrel = tp.load_mesh(GALLERY / "barrel.obj").extend(2)
     fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(barrel, views(2), 24, 24)
     terms = ["kd", "ks"]
-    args = ([texture for name in terms for texture in barrel.textures[name][0]],
-            [len(barrel.textures[name][0]) for name in terms], [barrel.textures[name][1] for name in terms],
-            barrel.uv, barrel.faces, fragments.face_id, fragments.bary)
-    torch.library.opcheck(torch.ops.torchphong.texture_images.default, args)
-    expected = texture_images(barrel.textures, terms, barrel.uv, barrel.faces, fragments)
-    torch.testing.assert_close(torch.ops.torchphong.texture_images(*args),
-                               torch.cat([expected[name] for name in terms], dim=1), rtol=0, atol=0)
+    values = torch.cat([barrel.vertices, barrel.vertex_normals], dim=1)
+    eager = texture_images(barrel.textures, terms, barrel.uv, barrel.faces, fragments)
+    eager["values"] = raster.interpolate(values, barrel.faces, fragments)
+    for module in (raster, textures):
+        monkeypatch.setattr(module, "tracing", lambda: True)
+    traced = texture_images(barrel.textures, terms, barrel.uv, barrel.faces, fragments)
+    traced["values"] = raster.interpolate(values, barrel.faces, fragments)
+    assert 0 < int(fragments.mask.sum()) < fragments.mask.numel()
+    for name, image in eager.items():
+        assert image[fragments.mask.expand_as(image)].abs().max() > 0
+        torch.testing.assert_close(traced[name], image, rtol=1e-6, atol=1e-7)
 
 
 def test_every_operator_is_kept_out_of_cuda_graphs():
@@ -175,5 +208,5 @@ def test_every_operator_is_kept_out_of_cuda_graphs():
     operators = [getattr(namespace, name).default for name in dir(namespace)
                  if isinstance(getattr(namespace, name, None), torch._ops.OpOverloadPacket)]
     assert {op.name() for op in operators} >= {"torchphong::rasterize", "torchphong::outline_crossings",
-                                                "torchphong::texture_images", "torchphong::interpolate_backward"}
+                                                "torchphong::interpolate_backward"}
     assert all(torch.Tag.cudagraph_unsafe in op.tags for op in operators)

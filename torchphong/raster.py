@@ -1116,15 +1116,16 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     (no image-sized transposes); without, one compiled loop where compiling is asked for
     (`torchphong.compiled.run_kernel`), with the same values.
 
-    Traced (a caller's ``torch.compile``), the operator ``torchphong::interpolate``, which
-    works at the covered pixels as eager code does, forward and backward (a compiled
-    gradient over every pixel adds into the vertices atomically, several times slower).
+    Traced (a caller's ``torch.compile``), every pixel in the graph, where it fuses with
+    what reads it; its gradient is the operator ``torchphong::interpolate_backward``,
+    which adds the covered pixels' gradients into the vertices as eager code does (a
+    compiled gradient over every pixel adds into them atomically, several times slower).
 
     Returns:
         ``(B, C, H, W)``.
     """
     if tracing():
-        return _INTERPOLATE(values, faces, fragments.face_id, fragments.bary)
+        return _EveryPixelInterpolation.apply(values, faces, fragments.face_id, fragments.bary)
     return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments)
 
 
@@ -1139,14 +1140,8 @@ def fragments_of(face_id: Tensor, bary: Tensor) -> Fragments:
     return Fragments(face_id=face_id, bary=bary, depth=bary[:, :0], mask=mask)
 
 
-def _interpolated(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
-    """[`interpolate`][] at the covered pixels of ``face_id`` ``(B, 1, H, W)`` and ``bary``
-    ``(B, 3, H, W)`` (the operator ``torchphong::interpolate``)."""
-    return _interpolate_covered(values, faces, fragments_of(face_id, bary))
-
-
 def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor, vertices: int) -> Tensor:
-    """The gradient of `_interpolated` with respect to its ``(vertices, C)`` values,
+    """The gradient of [`interpolate`][] with respect to its ``(vertices, C)`` values,
     given ``grad`` ``(B, C, H, W)``: each covered pixel's gradient times its barycentrics,
     added into its face's corners (the operator ``torchphong::interpolate_backward``)."""
     hit, face = covered(fragments_of(face_id, bary))
@@ -1159,19 +1154,26 @@ def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: 
     return out
 
 
-def _save_interpolation_inputs(ctx, inputs: tuple, output: Tensor) -> None:
-    values, faces, face_id, bary = inputs
-    ctx.vertices = values.shape[0]
-    ctx.save_for_backward(faces, face_id, bary)
+class _EveryPixelInterpolation(torch.autograd.Function):
+    """[`interpolate`][] traced: ``(values, faces, face_id, bary)`` to ``(B, C, H, W)``, over
+    every pixel, its gradient at the covered pixels (``torchphong::interpolate_backward``)."""
+
+    @staticmethod
+    def forward(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
+        return _interpolate_every_pixel(values, faces, Fragments(face_id=face_id, bary=bary, depth=bary[:, :0],
+                                                                 mask=face_id >= 0))
+
+    @staticmethod
+    def setup_context(ctx, inputs: tuple, output: Tensor) -> None:
+        values, faces, face_id, bary = inputs
+        ctx.vertices = values.shape[0]
+        ctx.save_for_backward(faces, face_id, bary)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple:
+        faces, face_id, bary = ctx.saved_tensors
+        return _INTERPOLATE_BACKWARD(grad, faces, face_id, bary, ctx.vertices), None, None, None
 
 
-def _interpolation_backward(ctx, grad: Tensor) -> tuple:
-    faces, face_id, bary = ctx.saved_tensors
-    return _INTERPOLATE_BACKWARD(grad, faces, face_id, bary, ctx.vertices), None, None, None
-
-
-_INTERPOLATE = operator("interpolate", _interpolated, lambda values, faces, face_id, bary: values.new_empty(
-    face_id.shape[0], values.shape[1], *face_id.shape[2:]), backward=_interpolation_backward,
-    setup_context=_save_interpolation_inputs)
 _INTERPOLATE_BACKWARD = operator("interpolate_backward", _interpolation_gradient,
                                  lambda grad, faces, face_id, bary, vertices: grad.new_empty(vertices, grad.shape[1]))

@@ -34,13 +34,12 @@ import torch
 from torch import Tensor
 
 from ._checks import InputError
-from ._operators import operator
 from ._tracing import tracing
 from .limits import check_limit
 from .gltf_material import gltf_material
 from .mesh_files import MTL_MAPS
 from .unread import notice
-from .raster import Fragments, covered, fragments_of, interpolate_at, scatter_hits
+from .raster import Fragments, covered, interpolate_at, scatter_hits
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: PNG colour types kornia-rs decodes at 16 bits, and its name for each.
@@ -276,12 +275,15 @@ def sample(texture: Tensor, uv: Tensor) -> Tensor:
     column = torch.stack([left, left + 1]).long() % width  # (2, N)
     row = torch.stack([top, top + 1]).long() % height
     corners = (row[:, None] * width + column[None]).reshape(-1)  # (top|bottom) x (left|right) x N
+    wx, wy = torch.stack([1 - fx, fx]), torch.stack([1 - fy, fy])
+    weights = (wy[:, None] * wx[None]).reshape(4, -1)
+    if tracing():  # a gather per channel: compiled, one loop over the points, not over channels within each
+        return torch.stack([(linear_texels(plane.reshape(-1).index_select(0, corners), uv.dtype).view(4, -1)
+                             * weights).sum(dim=0) for plane in texture])
     # Texels as rows of their channels (a view for the textures files give, see image_texels).
     rows = texture.permute(1, 2, 0).reshape(-1, channels).index_select(0, corners)
     texels = linear_texels(rows, uv.dtype).reshape(4, -1, channels)
-    wx, wy = torch.stack([1 - fx, fx]), torch.stack([1 - fy, fy])
-    weights = (wy[:, None] * wx[None]).reshape(4, -1, 1)
-    return (texels * weights).sum(dim=0).t()
+    return (texels * weights[..., None]).sum(dim=0).t()
 
 
 def sample_textures(textures: Sequence[Tensor], face_texture: Tensor, face: Tensor, uv: Tensor) -> Tensor:
@@ -310,7 +312,8 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
                    faces: Tensor, fragments: Fragments) -> dict[str, Tensor]:
     """The textures of the terms ``names`` that have one, seen at every pixel: each
     ``(B, 3, H, W)``, 1 on faces without a texture, 0 on the background (the multiplier of
-    that term's interpolated factor). The covered pixels' UVs are interpolated once for all.
+    that term's interpolated factor). The covered pixels' UVs are interpolated once for all
+    (traced, every pixel's, in the graph, where the sampling fuses with the shading).
 
     Args:
         textures: `textures`, ``{term: (maps, face_texture)}``.
@@ -319,41 +322,7 @@ def texture_images(textures: dict[str, tuple[Sequence[Tensor], Tensor]], names: 
     names = [name for name in names if name in textures]
     if not names:
         return {}
-    if tracing() and not uv.requires_grad and not any(t.requires_grad for name in names for t in textures[name][0]):
-        # Nothing to differentiate: the operator samples the covered pixels, as eager code does.
-        maps = [texture for name in names for texture in textures[name][0]]
-        counts = [len(textures[name][0]) for name in names]
-        images = _TEXTURE_IMAGES(maps, counts, [textures[name][1] for name in names], uv, faces, fragments.face_id,
-                                 fragments.bary)
-        return dict(zip(names, images.split(_channels(maps, counts), dim=1)))
     hit, face = covered(fragments)
     uv_hit = interpolate_at(uv, faces, fragments, hit, face).t()
     return {name: scatter_hits(sample_textures(textures[name][0], textures[name][1], face, uv_hit), hit, fragments) for name in names}
 
-
-def _texture_images_at(maps: list[Tensor], counts: list[int], face_textures: list[Tensor], uv: Tensor,
-                       faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
-    """`texture_images` of several terms at the covered pixels of ``face_id`` ``(B, 1, H, W)``
-    and ``bary`` ``(B, 3, H, W)``, without gradients (the operator
-    ``torchphong::texture_images``): term ``i`` has the next ``counts[i]`` textures of
-    ``maps`` and ``face_textures[i]`` ``(F,)``; its image's ``C_i`` channels follow the
-    previous terms': ``(B, sum C_i, H, W)``."""
-    terms = {str(i): (maps[start:start + count], face_texture)
-             for i, (start, count, face_texture) in enumerate(zip(_term_starts(counts), counts, face_textures))}
-    return torch.cat(list(texture_images(terms, list(terms), uv, faces, fragments_of(face_id, bary)).values()), dim=1)
-
-
-def _term_starts(counts: list[int]) -> list[int]:
-    """Where each term's textures start in the one list of them all, given how many each has."""
-    return [sum(counts[:i]) for i in range(len(counts))]
-
-
-def _channels(maps: list[Tensor], counts: list[int]) -> list[int]:
-    """The channels ``C_i`` of each term's image: those of its first texture."""
-    return [maps[start].shape[0] for start in _term_starts(counts)]
-
-
-_TEXTURE_IMAGES = operator(
-    "texture_images", _texture_images_at,
-    lambda maps, counts, face_textures, uv, faces, face_id, bary: uv.new_empty(
-        face_id.shape[0], sum(_channels(maps, counts)), *face_id.shape[2:]))
