@@ -65,8 +65,8 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     dtype = meshes.vertices.dtype
     normal_mapped = "normal" in fields and not face_normal and NORMAL_MAP in meshes.textures
     covered = fragments.mask.to(dtype)
-    # Every per-vertex attribute asked for, interpolated in one pass, then split by channels;
-    # a material the same at every vertex (and not learned) is that value on the covered
+    # Every per-vertex attribute asked for, interpolated in one pass (two, with gradients),
+    # then split by channels; a material the same at every vertex (and not learned) is that value on the covered
     # pixels, without interpolating it (half the work of a typical G-buffer).
     per_vertex = {}
     out: dict[str, Tensor] = {}
@@ -87,10 +87,13 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
             out[name] = covered * materials[name][0].view(1, -1, 1, 1)
         else:
             per_vertex[name] = materials[name]
-    if per_vertex:
-        interpolated = interpolate(torch.cat(list(per_vertex.values()), dim=1), meshes.faces, fragments)
-        sizes = [v.shape[1] for v in per_vertex.values()]
-        out.update(zip(per_vertex, torch.split(interpolated, sizes, dim=1)))
+    # Those with gradients apart from the rest: a gradient is worked out for every channel
+    # interpolated together (traced, a mesh's materials are interpolated too, see below).
+    for learned in (True, False):
+        group = {name: values for name, values in per_vertex.items() if values.requires_grad == learned}
+        if group:
+            interpolated = interpolate(torch.cat(list(group.values()), dim=1), meshes.faces, fragments)
+            out.update(zip(group, torch.split(interpolated, [v.shape[1] for v in group.values()], dim=1)))
     textured = [name for name in out if name in MATERIAL_TERMS]
     for name, image in texture_images(meshes.textures, textured, meshes.uv, meshes.faces, fragments).items():
         out[name] = out[name] * image  # the texture times the interpolated factor
