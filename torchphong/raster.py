@@ -1148,10 +1148,12 @@ def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: 
     on_hits = grad.transpose(0, 1).reshape(grad.shape[1], -1).index_select(1, hit)  # (C, N)
     weights = bary.transpose(0, 1).reshape(3, -1).index_select(1, hit).to(grad.dtype)  # (3, N)
     corners = faces.index_select(0, face)  # (N, 3)
-    out = grad.new_zeros(vertices, grad.shape[1])
+    # Channels first, each channel's row added into in pixel order (on two threads, twice as
+    # fast as adding (N, C) rows with index_add_, and the same sums).
+    out = grad.new_zeros(grad.shape[1], vertices)
     for i in range(3):
-        out.index_add_(0, corners[:, i], (weights[i] * on_hits).t())
-    return out
+        out.scatter_add_(1, corners[:, i].expand(len(on_hits), -1), weights[i] * on_hits)
+    return out.t().contiguous()
 
 
 class _EveryPixelInterpolation(torch.autograd.Function):
