@@ -66,8 +66,9 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     normal_mapped = "normal" in fields and not face_normal and NORMAL_MAP in meshes.textures
     covered = fragments.mask.to(dtype)
     # Every per-vertex attribute asked for, interpolated in one pass (two, with gradients),
-    # then split by channels; a material the same at every vertex (and not learned) is that value on the covered
-    # pixels, without interpolating it (half the work of a typical G-buffer).
+    # then split by channels; a material the same at every vertex (and not learned) is that
+    # value on the covered pixels, without interpolating it (half the work of a typical
+    # G-buffer).
     per_vertex = {}
     out: dict[str, Tensor] = {}
     if "position" in fields:
@@ -88,7 +89,8 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
         else:
             per_vertex[name] = materials[name]
     # Those with gradients apart from the rest: a gradient is worked out for every channel
-    # interpolated together (traced, a mesh's materials are interpolated too, see below).
+    # interpolated together (traced, a mesh's materials are interpolated too:
+    # `_uniform_materials`).
     for learned in (True, False):
         group = {name: values for name, values in per_vertex.items() if values.requires_grad == learned}
         if group:
