@@ -122,8 +122,10 @@ def test_a_learned_texture_and_uvs_trace_to_eagers_gradients():
     eager = gradients(loss)
     torch._dynamo.reset()
     traced = gradients(torch.compile(loss, fullgraph=True, backend="aot_eager"))
-    assert all(gradient.abs().max() > 0 for gradient in eager)
-    torch.testing.assert_close(traced, eager, rtol=1e-12, atol=1e-12 * float(eager[1].abs().max()))
+    for traced_gradient, eager_gradient in zip(traced, eager):
+        scale = float(eager_gradient.abs().max())
+        assert scale > 0
+        torch.testing.assert_close(traced_gradient, eager_gradient, rtol=1e-12, atol=1e-12 * scale)
 
 
 def test_steps_of_equal_shapes_compile_once_and_sizes_once_with_dynamic_shapes():
@@ -184,7 +186,7 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
 def test_traced_texture_and_interpolation_passes_meet_eagers(monkeypatch):
     """Traced, the textures are sampled and the vertex attributes interpolated at every
     pixel, in the graph (a gather per texture channel): the covered pixels hold eager's
-    values, the background 0."""
+    values bit for bit, the background 0."""
     barrel = tp.load_mesh(GALLERY / "barrel.obj").extend(2)
     fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(barrel, views(2), 24, 24)
     terms = ["kd", "ks"]
@@ -198,7 +200,7 @@ def test_traced_texture_and_interpolation_passes_meet_eagers(monkeypatch):
     assert 0 < int(fragments.mask.sum()) < fragments.mask.numel()
     for name, image in eager.items():
         assert image[fragments.mask.expand_as(image)].abs().max() > 0
-        torch.testing.assert_close(traced[name], image, rtol=1e-6, atol=1e-7)
+        assert torch.equal(traced[name], image), name
 
 
 def test_every_operator_is_kept_out_of_cuda_graphs():

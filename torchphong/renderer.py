@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from ._checks import check_choice
 from ._host_facts import known, remember
-from ._numerics import unit_field
+from ._numerics import gradients_needed, unit_field
 from ._tracing import tracing
 from .alpha import alpha_test
 from .antialias import antialias
@@ -92,7 +92,7 @@ def gbuffer_from_fragments(fragments: Fragments, meshes: MeshBatch, camera: Came
     # interpolated together (traced, a mesh's materials are interpolated too:
     # `_uniform_materials`).
     for learned in (True, False):
-        group = {name: values for name, values in per_vertex.items() if values.requires_grad == learned}
+        group = {name: values for name, values in per_vertex.items() if gradients_needed([values]) == learned}
         if group:
             interpolated = interpolate(torch.cat(list(group.values()), dim=1), meshes.faces, fragments)
             out.update(zip(group, torch.split(interpolated, [v.shape[1] for v in group.values()], dim=1)))
