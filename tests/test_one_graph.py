@@ -20,7 +20,9 @@ from torch import nn
 
 import torchphong as tp
 from torchphong import antialias as antialiasing
+from torchphong import _numerics as numerics
 from torchphong import raster, textures
+from torchphong._numerics import reciprocal
 from torchphong.textures import texture_images
 
 GALLERY = Path(__file__).resolve().parents[1] / "examples" / "gallery"
@@ -175,12 +177,47 @@ def test_the_operators_schemas_fake_shapes_and_gradients():
     grad = torch.rand(3, 3, SIZE, SIZE, dtype=torch.float64)
     torch.library.opcheck(torch.ops.torchphong.interpolate_backward.default, (grad, *interpolation_args[1:],
                                                                               len(values)))
-    # The traced interpolation: every pixel forward, the covered pixels' operator backward.
-    torch.autograd.gradcheck(lambda values: raster._EveryPixelInterpolation.apply(values, *interpolation_args[1:]),
-                             values, fast_mode=True)
+    torch.library.opcheck(torch.ops.torchphong.interpolation_gradient.default, interpolation_args)
+    torch.library.opcheck(torch.ops.torchphong.reciprocal_gradient.default,
+                          (torch.rand(3, 1, 4, dtype=torch.float64, requires_grad=True) + 0.5,))
     torch.autograd.gradcheck(lambda image, planes: torch.ops.torchphong.blend_outlines(image, planes, front, other,
                                                                                        crossed), blend_args[:2],
                              fast_mode=True)
+
+
+def test_the_traced_interpolation_and_reciprocals_gradients_are_eagers(monkeypatch):
+    """Traced, the interpolation (every pixel forward, the covered pixels' operator backward)
+    and the saturating reciprocal take their gradients from operators: gradcheck, and the
+    reciprocal's gradient saturates where eager's does."""
+    module, _ = fit(False)
+    meshes, cameras = module.meshes, module.cameras
+    fragments = tp.Renderer(tp.load_lights(LIGHTS)).fragments(meshes, cameras, SIZE, SIZE)
+    values = meshes.vertices.detach().requires_grad_()
+    x = torch.tensor([1e-300, 1e-200, 1e-3, 0.5, 4.0], dtype=torch.float64, requires_grad=True)
+    eager = torch.autograd.grad(reciprocal(x).sum(), x)[0]
+    for module_ in (raster, numerics):
+        monkeypatch.setattr(module_, "tracing", lambda: True)
+    torch.autograd.gradcheck(lambda values: raster.interpolate(values, meshes.faces, fragments), values,
+                             fast_mode=True)
+    traced = torch.autograd.grad(reciprocal(x).sum(), x)[0]
+    assert torch.equal(traced, eager) and eager[0] == -torch.finfo(torch.float64).max
+    torch.autograd.gradcheck(reciprocal, x[2:].detach().requires_grad_())
+
+
+def test_a_compiled_step_holds_no_autograd_function():
+    """torch's AOTAutograd cache keeps no graph holding an ``autograd.Function``: a step's
+    graph has none, so a second process loads its compiled step instead of tracing it."""
+    module, target = fit(True, dtype=torch.float32)
+    targets = []
+
+    def backend(graph, inputs):
+        targets.extend(str(node.target) for node in graph.graph.nodes)
+        return graph.forward
+
+    torch._dynamo.reset()
+    loss_and_gradient(module, torch.compile(module, fullgraph=True, backend=backend), target)
+    assert {"torchphong.interpolation_gradient.default", "torchphong.reciprocal_gradient.default"} <= set(targets)
+    assert not [target for target in targets if "autograd_function_apply" in target]
 
 
 def test_traced_texture_and_interpolation_passes_meet_eagers(monkeypatch):
@@ -211,4 +248,5 @@ def test_every_operator_is_kept_out_of_cuda_graphs():
                  if isinstance(getattr(namespace, name, None), torch._ops.OpOverloadPacket)]
     assert {op.name() for op in operators} >= {"torchphong::rasterize", "torchphong::outline_crossings",
                                                 "torchphong::interpolate_backward"}
-    assert all(torch.Tag.cudagraph_unsafe in op.tags for op in operators)
+    gradients_only = {"torchphong::interpolation_gradient", "torchphong::reciprocal_gradient"}  # no host reads
+    assert all((torch.Tag.cudagraph_unsafe in op.tags) == (op.name() not in gradients_only) for op in operators)

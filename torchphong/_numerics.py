@@ -15,6 +15,8 @@ from collections.abc import Iterable
 import torch
 from torch import Tensor
 
+from ._operators import operator
+from ._tracing import tracing
 from .vectors import Vectors
 
 
@@ -83,13 +85,43 @@ class _SaturatingReciprocal(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor) -> Tensor:
         (reciprocal,) = ctx.saved_tensors
-        largest = torch.finfo(reciprocal.dtype).max
-        return (-(grad * reciprocal).clamp(-largest, largest) * reciprocal).clamp(-largest, largest)
+        return _saturating_gradient(grad, reciprocal)
+
+
+def _saturating_gradient(grad: Tensor, reciprocal: Tensor) -> Tensor:
+    """``-grad * reciprocal^2``, each product clamped to the dtype's finite range."""
+    largest = torch.finfo(reciprocal.dtype).max
+    return (-(grad * reciprocal).clamp(-largest, largest) * reciprocal).clamp(-largest, largest)
+
+
+def _zeros_like_input(x: Tensor) -> Tensor:
+    return x.new_zeros(()).expand(x.shape)
+
+
+def _keep_input(ctx, inputs: tuple, output: Tensor) -> None:
+    ctx.save_for_backward(inputs[0])
+
+
+def _reciprocal_gradient(ctx, grad: Tensor) -> Tensor:
+    (x,) = ctx.saved_tensors
+    return _saturating_gradient(grad, 1.0 / x)
+
+
+#: Traced, the gradient of `_SaturatingReciprocal` without an ``autograd.Function`` (whose
+#: graphs torch's AOTAutograd cache does not keep): zeros shaped like ``x`` (one element in
+#: memory), added to ``1 / x`` computed from ``x`` detached (see `torchphong._operators`).
+_RECIPROCAL_GRADIENT = operator("reciprocal_gradient", _zeros_like_input, _zeros_like_input,
+                                backward=_reciprocal_gradient, setup_context=_keep_input,
+                                reads_on_host=False)
 
 
 def reciprocal(x: Tensor, *, safe_gradients: bool = True) -> Tensor:
     """``1 / x`` for ``x >= finfo.tiny``, with a finite gradient everywhere when ``safe_gradients``."""
-    return _SaturatingReciprocal.apply(x) if safe_gradients else 1.0 / x
+    if not safe_gradients:
+        return 1.0 / x
+    if tracing() and gradients_needed([x]):
+        return 1.0 / x.detach() + _RECIPROCAL_GRADIENT(x)
+    return _SaturatingReciprocal.apply(x)
 
 
 def unit_and_length(v: Vectors, *, safe_gradients: bool = True) -> tuple[Vectors, Tensor, Tensor]:

@@ -53,6 +53,7 @@ from ._allocator import settle_malloc_thresholds
 from ._checks import InputError
 from . import _host_facts
 from ._host_facts import carry, remember, remembered
+from ._numerics import gradients_needed
 from ._operators import operator
 from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
@@ -1119,13 +1120,17 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     Traced (a caller's ``torch.compile``), every pixel in the graph, where it fuses with
     what reads it; its gradient is the operator ``torchphong::interpolate_backward``,
     which adds the covered pixels' gradients into the vertices as eager code does (a
-    compiled gradient over every pixel adds into them atomically, several times slower).
+    compiled gradient over every pixel adds into them atomically, several times slower),
+    carried by the operator ``torchphong::interpolation_gradient``.
 
     Returns:
         ``(B, C, H, W)``.
     """
     if tracing():
-        return _EveryPixelInterpolation.apply(values, faces, fragments.face_id, fragments.bary)
+        image = _interpolate_every_pixel(values.detach(), faces, fragments)
+        if not gradients_needed([values]):
+            return image
+        return image + _INTERPOLATION_GRADIENT(values, faces, fragments.face_id, fragments.bary)
     return run_kernel("raster.interpolate", _interpolate_covered, _compiled_interpolate, values, faces, fragments)
 
 
@@ -1156,26 +1161,29 @@ def _interpolation_gradient(grad: Tensor, faces: Tensor, face_id: Tensor, bary: 
     return out.t().contiguous()
 
 
-class _EveryPixelInterpolation(torch.autograd.Function):
-    """[`interpolate`][] traced: ``(values, faces, face_id, bary)`` to ``(B, C, H, W)``, over
-    every pixel, its gradient at the covered pixels (``torchphong::interpolate_backward``)."""
-
-    @staticmethod
-    def forward(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
-        return _interpolate_every_pixel(values, faces, Fragments(face_id=face_id, bary=bary, depth=bary[:, :0],
-                                                                 mask=face_id >= 0))
-
-    @staticmethod
-    def setup_context(ctx, inputs: tuple, output: Tensor) -> None:
-        values, faces, face_id, bary = inputs
-        ctx.vertices = values.shape[0]
-        ctx.save_for_backward(faces, face_id, bary)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple:
-        faces, face_id, bary = ctx.saved_tensors
-        return _INTERPOLATE_BACKWARD(grad, faces, face_id, bary, ctx.vertices), None, None, None
-
-
 _INTERPOLATE_BACKWARD = operator("interpolate_backward", _interpolation_gradient,
                                  lambda grad, faces, face_id, bary, vertices: grad.new_empty(vertices, grad.shape[1]))
+
+
+def _image_zeros(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
+    """Zeros shaped as [`interpolate`][]'s ``(B, C, H, W)`` image, one element in memory."""
+    return values.new_zeros(()).expand(face_id.shape[0], values.shape[1], *face_id.shape[2:])
+
+
+def _keep_for_gradient(ctx, inputs: tuple, output: Tensor) -> None:
+    values, faces, face_id, bary = inputs
+    ctx.vertices = values.shape[0]
+    ctx.save_for_backward(faces, face_id, bary)
+
+
+def _covered_pixels_gradient(ctx, grad: Tensor) -> tuple:
+    faces, face_id, bary = ctx.saved_tensors
+    return _INTERPOLATE_BACKWARD(grad, faces, face_id, bary, ctx.vertices), None, None, None
+
+
+#: Traced, the gradient of [`interpolate`][] with respect to ``values`` without an
+#: ``autograd.Function`` (whose graphs torch's AOTAutograd cache does not keep): zeros added
+#: to the image interpolated from ``values`` detached (see `torchphong._operators`).
+_INTERPOLATION_GRADIENT = operator("interpolation_gradient", _image_zeros, _image_zeros,
+                                   backward=_covered_pixels_gradient, setup_context=_keep_for_gradient,
+                                   reads_on_host=False)
