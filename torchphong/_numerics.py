@@ -117,9 +117,9 @@ _RECIPROCAL_GRADIENT = operator("reciprocal_gradient", _zeros_like_input, _zeros
 
 def reciprocal(x: Tensor, *, safe_gradients: bool = True) -> Tensor:
     """``1 / x`` for ``x >= finfo.tiny``, with a finite gradient everywhere when ``safe_gradients``."""
-    if not safe_gradients:
+    if not (safe_gradients and gradients_needed([x])):
         return 1.0 / x
-    if tracing() and gradients_needed([x]):
+    if tracing():
         return 1.0 / x.detach() + _RECIPROCAL_GRADIENT(x)
     return _SaturatingReciprocal.apply(x)
 
