@@ -240,9 +240,10 @@ def test_traced_texture_and_interpolation_passes_meet_eagers(monkeypatch):
         assert torch.equal(traced[name], image), name
 
 
-def test_every_operator_is_kept_out_of_cuda_graphs():
-    """Each operator reads sizes on the host, which a CUDA graph cannot capture: each is
-    tagged so that ``mode="reduce-overhead"`` leaves it out of its graphs."""
+def test_every_operator_that_reads_on_the_host_is_kept_out_of_cuda_graphs():
+    """An operator that reads sizes on the host, which a CUDA graph cannot capture, is
+    tagged so that ``mode="reduce-overhead"`` leaves it out of its graphs; the two that only
+    carry gradients read nothing there and stay in."""
     namespace = torch.ops.torchphong
     operators = [getattr(namespace, name).default for name in dir(namespace)
                  if isinstance(getattr(namespace, name, None), torch._ops.OpOverloadPacket)]

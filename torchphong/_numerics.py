@@ -15,7 +15,7 @@ from collections.abc import Iterable
 import torch
 from torch import Tensor
 
-from ._operators import operator
+from ._operators import expanded_zeros, operator
 from ._tracing import tracing
 from .vectors import Vectors
 
@@ -95,7 +95,7 @@ def _saturating_gradient(grad: Tensor, reciprocal: Tensor) -> Tensor:
 
 
 def _zeros_like_input(x: Tensor) -> Tensor:
-    return x.new_zeros(()).expand(x.shape)
+    return expanded_zeros(x, x.shape)
 
 
 def _keep_input(ctx, inputs: tuple, output: Tensor) -> None:
@@ -108,8 +108,8 @@ def _reciprocal_gradient(ctx, grad: Tensor) -> Tensor:
 
 
 #: Traced, the gradient of `_SaturatingReciprocal` without an ``autograd.Function`` (whose
-#: graphs torch's AOTAutograd cache does not keep): zeros shaped like ``x`` (one element in
-#: memory), added to ``1 / x`` computed from ``x`` detached (see `torchphong._operators`).
+#: graphs torch's AOTAutograd cache does not keep): zeros shaped like ``x``, added to
+#: ``1 / x`` computed from ``x`` detached (see `torchphong._operators`).
 _RECIPROCAL_GRADIENT = operator("reciprocal_gradient", _zeros_like_input, _zeros_like_input,
                                 backward=_reciprocal_gradient, setup_context=_keep_input,
                                 reads_on_host=False)

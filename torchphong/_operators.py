@@ -15,9 +15,10 @@ those inputs their gradient.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
+from torch import Tensor
 
 
 def operator(name: str, function: Callable, fake: Callable, *, backward: Callable | None = None,
@@ -34,3 +35,9 @@ def operator(name: str, function: Callable, fake: Callable, *, backward: Callabl
     if backward is not None:
         custom.register_autograd(backward, setup_context=setup_context)
     return getattr(torch.ops.torchphong, name).default
+
+
+def expanded_zeros(like: Tensor, shape: Sequence[int]) -> Tensor:
+    """Zeros of ``shape`` in ``like``'s dtype and device, one element in memory: the value of
+    an operator that carries a gradient (module docstring)."""
+    return like.new_zeros(()).expand(*shape)

@@ -54,7 +54,7 @@ from ._checks import InputError
 from . import _host_facts
 from ._host_facts import carry, remember, remembered
 from ._numerics import gradients_needed
-from ._operators import operator
+from ._operators import expanded_zeros, operator
 from ._tracing import tracing
 from .compiled import compile_lazily, count_kernel_call, kernel_compiles, run_compiled, run_kernel
 
@@ -1113,8 +1113,8 @@ def interpolate(values: Tensor, faces: Tensor, fragments: Fragments) -> Tensor:
     """Per-pixel values from per-vertex ``values`` ``(V, C)``: ``sum_i bary_i * values[face_i]``.
 
     Background pixels are 0. Differentiable with respect to ``values`` (not through
-    coverage): with gradients, only covered pixels are computed, channels first throughout
-    (no image-sized transposes); without, one compiled loop where compiling is asked for
+    coverage): with gradients, only covered pixels are computed, channels first; without,
+    one compiled loop where compiling is asked for
     (`torchphong.compiled.run_kernel`), with the same values.
 
     Traced (a caller's ``torch.compile``), every pixel in the graph, where it fuses with
@@ -1166,8 +1166,8 @@ _INTERPOLATE_BACKWARD = operator("interpolate_backward", _interpolation_gradient
 
 
 def _image_zeros(values: Tensor, faces: Tensor, face_id: Tensor, bary: Tensor) -> Tensor:
-    """Zeros shaped as [`interpolate`][]'s ``(B, C, H, W)`` image, one element in memory."""
-    return values.new_zeros(()).expand(face_id.shape[0], values.shape[1], *face_id.shape[2:])
+    """Zeros shaped as [`interpolate`][]'s ``(B, C, H, W)`` image."""
+    return expanded_zeros(values, (face_id.shape[0], values.shape[1], *face_id.shape[2:]))
 
 
 def _keep_for_gradient(ctx, inputs: tuple, output: Tensor) -> None:
